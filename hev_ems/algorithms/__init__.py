@@ -1,0 +1,1 @@
+"""Strategies on the model: TB-LP, and the MILP and relaxed LP as references."""

@@ -1,0 +1,498 @@
+"""TB-LP: threshold-based linear programming (Section 3 of the paper).
+
+1. The relaxed LP (Eq. 32) over a part of the cycle gives b_e^rlx and a battery-energy price.
+2. TPBVP (Algorithm 1): a threshold turns that into an engine schedule (Eq. 33), and a scheduled
+   LP with slack (Eqs. 35-37) tells whether the schedule can meet the request and the final energy.
+   A bisection finds the boundary between infeasible and feasible thresholds.
+3. MPBVP (Algorithm 2): where the battery leaves its bounds the cycle is split at the worst
+   violation and each part solved again (:mod:`hev_ems.segments`), for both bounds.
+4. Polish (beyond the paper): the scheduled LP of the whole cycle with the final schedule and
+   the path bounds, so that the power split is optimal for the schedule; its objective is
+   TB-LP's result (and the problem ``--write-model`` writes).
+
+Two threshold rules:
+
+``paper``
+    Algorithm 1 as published: threshold b_th on b_e^rlx, bisection on [0, max b_e^rlx] to the
+    tolerance Delta b_tol, and the largest feasible threshold.
+``price``
+    A threshold on the battery-energy price lambda: a step's engine is on where, at that price,
+    its best operating point with the engine on costs less than with it off
+    (min P_f + lambda P_i, :mod:`hev_ems.stepopt`). This ranks steps by what running the engine
+    is worth there, not by the relaxed engine load. Bisection on lambda (relative tolerance
+    ``threshold_tol``) finds the lowest price whose schedule is feasible; the feasible schedule
+    with the lowest J among all evaluated is kept.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from hev_ems.backends import Backend
+from hev_ems.model import StepMaps
+from hev_ems.problems import DEFAULT_SLACK_PENALTY, EnergyProblem, Formulation, relaxed, scheduled
+from hev_ems.results import SLACK_TOLERANCE_J, LpRecord, StrategyResult
+from hev_ems.segments import split_at_violations
+from hev_ems.solution import LpSolution, SolveStatus
+from hev_ems.stepopt import Candidates, EngineMode, candidates
+
+
+class ThresholdRule(enum.Enum):
+    """How TPBVP turns the relaxed solution into an engine schedule."""
+
+    PAPER = 'paper'
+    PRICE = 'price'
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class TblpOptions:
+    """Parameters of TB-LP.
+
+    Attributes:
+        threshold_tol: bisection tolerance: Delta b_tol of Algorithm 1 (paper rule) or the
+            relative width of the price bracket (price rule) [-].
+        rule: threshold rule.
+        slack_penalty: k_eps (Eq. 36) [-].
+        formulation: form of Eq. (1) in the LPs.
+        polish: solve the whole cycle once more with the final schedule and the path bounds.
+        max_parts: most MPBVP parts (None: split until feasible).
+    """
+
+    threshold_tol: float = 1e-3
+    rule: ThresholdRule = ThresholdRule.PRICE
+    slack_penalty: float = DEFAULT_SLACK_PENALTY
+    formulation: Formulation = Formulation.HULL
+    polish: bool = True
+    max_parts: int | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.threshold_tol) and 0.0 < self.threshold_tol < 1.0):
+            raise ValueError(f'threshold_tol = {self.threshold_tol!r} is outside (0, 1)')
+        if not self.slack_penalty > 0.0:
+            raise ValueError(f'slack_penalty = {self.slack_penalty!r} must be positive')
+
+
+PRICE_STEP = 1.25
+"""Factor by which the price rule widens its bracket."""
+
+MIN_PRICE = 1e-3
+"""Below this battery-energy price the price rule stops looking for a lower bracket end [-]."""
+
+
+class BudgetExhaustedError(Exception):
+    """Raised internally when the deadline passes; carries nothing."""
+
+
+@dataclass
+class _Run:
+    """State shared by the parts of one TB-LP run."""
+
+    backend: Backend
+    options: TblpOptions
+    deadline: float | None
+    records: list[LpRecord] = field(default_factory=list)
+    thresholds: list[float] = field(default_factory=list)
+    price_hint: float | None = None
+    tables: dict[EngineMode, Candidates] | None = None
+    root: StepMaps | None = None
+    search: _Search | None = None
+
+    def check_deadline(self) -> None:
+        if self.deadline is not None and time.perf_counter() >= self.deadline:
+            raise BudgetExhaustedError
+
+    def solve(
+        self, problem: EnergyProblem, stage: str, segment: tuple[int, int], threshold: float
+    ) -> tuple[LpSolution, LpRecord]:
+        self.check_deadline()
+        sol = self.backend.solve(problem)
+        rec = LpRecord(
+            stage=stage,
+            segment=segment,
+            threshold=threshold,
+            objective_j=sol.objective,
+            slack_j=sol.slack_j(problem.maps.time_step_s),
+            solve_time_s=sol.solve_time_s,
+            iterations=sol.iterations,
+        )
+        self.records.append(rec)
+        return sol, rec
+
+    def advantage_tables(self, maps: StepMaps) -> tuple[dict[EngineMode, Candidates], int]:
+        root, offset = maps.origin if maps.origin is not None else (maps, 0)
+        if self.tables is None or self.root is not root:
+            penalty = self.options.slack_penalty
+            self.tables = {
+                mode: candidates(root, mode, penalty) for mode in (EngineMode.ON, EngineMode.OFF)
+            }
+            self.root = root
+        return self.tables, offset
+
+
+def engine_advantage_w(
+    tables: dict[EngineMode, Candidates], rows: slice, price: float
+) -> np.ndarray:
+    """Per-step cost of the best engine-on point minus that of the best engine-off point [W].
+
+    Cost = P_f + k_eps eps + lambda P_i; negative where running the engine pays at this price.
+    """
+    on = tables[EngineMode.ON]
+    off = tables[EngineMode.OFF]
+    cost_on = np.min(on.cost_w[rows] + price * on.internal_power_w[rows], axis=1)
+    cost_off = np.min(off.cost_w[rows] + price * off.internal_power_w[rows], axis=1)
+    return cost_on - cost_off
+
+
+@dataclass
+class _Best:
+    solution: LpSolution | None = None
+    objective: float = math.inf
+    threshold: float = math.nan
+    schedule: np.ndarray | None = None
+
+    def offer(
+        self, sol: LpSolution, rec: LpRecord, threshold: float, schedule: np.ndarray
+    ) -> None:
+        if rec.feasible and sol.objective < self.objective:
+            self.solution, self.objective = sol, sol.objective
+            self.threshold, self.schedule = threshold, schedule
+
+
+class _Search:
+    """Evaluates schedules of one part, caching repeats and keeping the best feasible one."""
+
+    def __init__(self, run: _Run, template: EnergyProblem, segment: tuple[int, int]) -> None:
+        self.run = run
+        self.template = template
+        self.segment = segment
+        self.avail = template.maps.engine_available
+        self.best = _Best()
+        self.seen: dict[bytes, tuple[LpSolution, LpRecord]] = {}
+
+    def evaluate(self, schedule: np.ndarray, threshold: float) -> bool:
+        """Solve the scheduled LP (Eq. 37); True if it needs no slack."""
+        schedule = schedule & self.avail
+        key = np.packbits(schedule).tobytes()
+        if key in self.seen:
+            sol, first = self.seen[key]
+            rec = replace(first, threshold=threshold, solve_time_s=0.0, iterations=0, cached=True)
+            self.run.records.append(rec)
+        else:
+            sol, rec = self.run.solve(
+                self.template.with_schedule(schedule), 'search', self.segment, threshold
+            )
+            self.seen[key] = (sol, rec)
+        self.best.offer(sol, rec, threshold, schedule)
+        return rec.feasible
+
+
+def _paper_rule(search: _Search, b_rlx: np.ndarray, tol: float) -> tuple[np.ndarray, float]:
+    """Algorithm 1: bisection on b_th, the largest feasible threshold."""
+    low, high = 0.0, float(np.max(b_rlx, initial=0.0))
+    while high - low > tol / 2.0:
+        mid = 0.5 * (low + high)
+        if search.evaluate(b_rlx >= mid, mid):
+            low = mid
+        else:
+            high = mid
+    final = (b_rlx >= low) & search.avail
+    search.evaluate(final, low)
+    return final, low
+
+
+def _price_rule(
+    search: _Search,
+    advantage: Callable[[float], np.ndarray],
+    start: float,
+    tol: float,
+    max_price: float,
+) -> tuple[np.ndarray, float]:
+    """Bisection on lambda for the lowest feasible price, then on the steps that switch there.
+
+    Steps with the same operating conditions (a cruise) have the same on/off advantage at every
+    price, so a price threshold switches them all at once, while the optimum runs the engine at
+    full load in only some of them and drives electrically in the rest. So once the price
+    bracket [low, high] is narrow, the steps on at ``high`` but off at ``low`` are ranked (by
+    their advantage at ``high``, ties spread evenly in time) and a second bisection finds the
+    fewest of them that keep the schedule feasible. The feasible schedule with the lowest J
+    among all evaluated wins.
+    """
+
+    def feasible(price: float) -> bool:
+        return search.evaluate(advantage(price) < 0.0, price)
+
+    low, high = math.nan, math.nan
+    price = float(np.clip(start, MIN_PRICE, max_price))
+    if feasible(price):
+        high = price
+        while price > MIN_PRICE:
+            price /= PRICE_STEP
+            if not feasible(price):
+                low = price
+                break
+            high = price
+    else:
+        low = price
+        while price < max_price:
+            price = min(price * PRICE_STEP, max_price)
+            if feasible(price):
+                high = price
+                break
+            low = price
+    if math.isfinite(low) and math.isfinite(high):
+        while high - low > tol * high:
+            mid = 0.5 * (low + high)
+            if feasible(mid):
+                high = mid
+            else:
+                low = mid
+        _refine_switching_steps(search, advantage, low, high)
+    if search.best.schedule is None:
+        # No price gives a feasible schedule: every available step on (the paper's b_th = 0).
+        search.evaluate(search.avail.copy(), 0.0)
+    if search.best.schedule is not None:
+        return search.best.schedule, search.best.threshold
+    return search.avail.copy(), 0.0
+
+
+def _refine_switching_steps(
+    search: _Search, advantage: Callable[[float], np.ndarray], low: float, high: float
+) -> None:
+    """Bisection on how many of the steps that switch between ``low`` and ``high`` run."""
+    gain_high = advantage(high)
+    base = (advantage(low) < 0.0) & search.avail
+    switching = np.flatnonzero((gain_high < 0.0) & ~base & search.avail)
+    if switching.size < 2:
+        return
+    # Rank by advantage at the feasible price; equal advantages in van der Corput order, so
+    # that any prefix of a run of identical steps is spread over the run.
+    spread = _van_der_corput(np.arange(switching.size))
+    scale = max(1.0, float(np.max(np.abs(gain_high[switching]))))
+    rounded = np.round(gain_high[switching] / scale, 9)
+    order = switching[np.lexsort((spread, rounded))]
+    fewest, most = 0, order.size  # 'most' is the feasible schedule at 'high'
+    while most - fewest > 1:
+        count = (fewest + most) // 2
+        schedule = base.copy()
+        schedule[order[:count]] = True
+        if search.evaluate(schedule, high):
+            most = count
+        else:
+            fewest = count
+
+
+def _van_der_corput(index: np.ndarray) -> np.ndarray:
+    """Radical inverse in base 2 of each index: a low-discrepancy order of 0..n-1."""
+    out = np.zeros(index.size)
+    value = index.astype(np.int64).copy()
+    weight = 0.5
+    while np.any(value):
+        out += weight * (value & 1)
+        value >>= 1
+        weight *= 0.5
+    return out
+
+
+def _tpbvp(
+    run: _Run,
+    maps: StepMaps,
+    segment: tuple[int, int],
+    initial_energy_j: float,
+    final_energy_j: float,
+) -> tuple[LpSolution, np.ndarray]:
+    """Algorithm 1 on one part: the chosen scheduled LP and its schedule.
+
+    Raises:
+        BudgetExhaustedError: the deadline passed; ``run.best_partial`` holds the best feasible
+            schedule of this part, if any.
+    """
+    opts = run.options
+    common = dict(
+        initial_energy_j=initial_energy_j,
+        target_energy_j=final_energy_j,
+        slack_penalty=opts.slack_penalty,
+        formulation=opts.formulation,
+    )
+    search = _Search(run, scheduled(maps, maps.engine_available, **common), segment)
+    run.search = search
+    rlx, _ = run.solve(relaxed(maps, **common), 'relaxed', segment, math.nan)
+    if opts.rule is ThresholdRule.PAPER:
+        b_rlx = (
+            np.asarray(rlx.values['engine_on'])
+            if rlx.has_solution
+            else maps.engine_available.astype(float)
+        )
+        schedule, threshold = _paper_rule(search, b_rlx, opts.threshold_tol)
+    else:
+        tables, offset = run.advantage_tables(maps)
+        rows = slice(offset, offset + maps.steps)
+        start = run.price_hint
+        if start is None or not math.isfinite(start) or start <= 0.0:
+            start = rlx.energy_price if math.isfinite(rlx.energy_price) else 1.0
+        schedule, threshold = _price_rule(
+            search,
+            lambda price: engine_advantage_w(tables, rows, price),
+            start,
+            opts.threshold_tol,
+            opts.slack_penalty,
+        )
+        run.price_hint = threshold if threshold > 0.0 else run.price_hint
+    sol, rec = search.seen[np.packbits(schedule).tobytes()]
+    run.records.append(
+        replace(rec, stage='final', threshold=threshold, solve_time_s=0.0, iterations=0,
+                cached=True)
+    )
+    run.thresholds.append(threshold)
+    return sol, schedule
+
+
+def tblp(
+    maps: StepMaps,
+    backend: Backend,
+    *,
+    initial_energy_j: float,
+    target_energy_j: float,
+    min_energy_j: float = -math.inf,
+    max_energy_j: float = math.inf,
+    options: TblpOptions | None = None,
+    deadline: float | None = None,
+    price_hint: float | None = None,
+) -> StrategyResult:
+    """Run TB-LP (relaxed LP, TPBVP, MPBVP, polish) on a cycle.
+
+    Args:
+        maps: per-step model data.
+        backend: LP solver.
+        initial_energy_j: E_b,0 [J].
+        target_energy_j: E_b,target [J].
+        min_energy_j: path lower bound (Eq. 20) [J].
+        max_energy_j: path upper bound (Eq. 20) [J].
+        options: TB-LP parameters.
+        deadline: ``time.perf_counter()`` value after which no new LP is started (anytime use).
+            Then the best complete plan found so far is returned with status TIME_LIMIT: the
+            polished or concatenated MPBVP plan if every part finished, else the whole-horizon
+            TPBVP plan (which may violate the path bounds), else the best feasible schedule of
+            the whole-horizon search; with none of these the result has no values.
+        price_hint: battery-energy price to start the price rule's search from (warm start).
+
+    Returns:
+        The result; ``status`` is OPTIMAL when every part found a feasible schedule,
+        INFEASIBLE when some part needs slack, TIME_LIMIT when the deadline cut the run short.
+    """
+    opts = options if options is not None else TblpOptions()
+    started = time.perf_counter()
+    run = _Run(backend=backend, options=opts, deadline=deadline, price_hint=price_hint)
+    scale = max(
+        abs(min_energy_j) if math.isfinite(min_energy_j) else 0.0,
+        abs(max_energy_j) if math.isfinite(max_energy_j) else 0.0,
+        1.0,
+    )
+    whole: list[tuple[LpSolution, np.ndarray]] = []
+
+    def solve_part(
+        start: int, stop: int, e0: float, e1: float
+    ) -> tuple[tuple[LpSolution, np.ndarray], np.ndarray]:
+        window = maps if (start, stop) == (0, maps.steps) else maps.window(start, stop)
+        sol, schedule = _tpbvp(run, window, (start, stop), e0, e1)
+        if (start, stop) == (0, maps.steps):
+            whole.append((sol, schedule))
+        return (sol, schedule), np.asarray(sol.values['battery_energy_j'])
+
+    def finish(
+        status: SolveStatus,
+        values: dict[str, np.ndarray],
+        objective: float,
+        segments: tuple[tuple[int, int], ...],
+    ) -> StrategyResult:
+        return StrategyResult(
+            method='tblp',
+            status=status,
+            objective_j=objective,
+            values=values,
+            time_step_s=maps.time_step_s,
+            solve_time_s=time.perf_counter() - started,
+            lp_solves=sum(1 for r in run.records if not r.cached),
+            records=tuple(run.records),
+            segments=segments,
+            thresholds=tuple(run.thresholds),
+            backend=backend.name,
+        )
+
+    try:
+        segments, _ = split_at_violations(
+            solve_part,
+            maps.steps,
+            initial_energy_j,
+            target_energy_j,
+            min_energy_j,
+            max_energy_j,
+            1e-6 * scale,
+            opts.max_parts,
+        )
+    except BudgetExhaustedError:
+        if whole:
+            sol, _ = whole[0]
+        elif (
+            run.search is not None
+            and run.search.segment == (0, maps.steps)
+            and run.search.best.solution is not None
+        ):
+            sol = run.search.best.solution
+        else:
+            return finish(SolveStatus.TIME_LIMIT, {}, math.nan, ())
+        return finish(SolveStatus.TIME_LIMIT, _copy(sol.values), sol.objective, ((0, maps.steps),))
+    schedule = np.zeros(maps.steps, dtype=bool)
+    for seg in segments:
+        schedule[seg.start : seg.stop] = seg.result[1]
+    spans = tuple((seg.start, seg.stop) for seg in segments)
+    values = _join([seg.result[0].values for seg in segments])
+    objective = float(sum(seg.result[0].objective for seg in segments))
+    status = SolveStatus.OPTIMAL
+    if opts.polish:
+        problem = scheduled(
+            maps,
+            schedule,
+            initial_energy_j=initial_energy_j,
+            target_energy_j=target_energy_j,
+            min_energy_j=min_energy_j,
+            max_energy_j=max_energy_j,
+            slack_penalty=opts.slack_penalty,
+            formulation=opts.formulation,
+        )
+        try:
+            polished, _ = run.solve(problem, 'polish', (0, maps.steps), math.nan)
+            if polished.has_solution:
+                values, objective = _copy(polished.values), polished.objective
+        except BudgetExhaustedError:
+            status = SolveStatus.TIME_LIMIT
+    slack = float(
+        np.sum(values['slack_power_w']) * maps.time_step_s + values['terminal_slack_j'][0]
+    )
+    if status is SolveStatus.OPTIMAL and slack > SLACK_TOLERANCE_J:
+        status = SolveStatus.INFEASIBLE
+    return finish(status, values, objective, spans)
+
+
+def _copy(values: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {name: np.array(v, dtype=float) for name, v in values.items()}
+
+
+def _join(parts: list[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Concatenate the trajectories of consecutive parts."""
+    out: dict[str, np.ndarray] = {}
+    for name in parts[0]:
+        if name == 'battery_energy_j':
+            out[name] = np.concatenate(
+                [np.asarray(parts[0][name])[:1]] + [np.asarray(p[name])[1:] for p in parts]
+            )
+        elif name == 'terminal_slack_j':
+            out[name] = np.array(parts[-1][name], dtype=float)
+        else:
+            out[name] = np.concatenate([np.asarray(p[name]) for p in parts])
+    return out

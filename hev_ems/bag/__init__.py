@@ -1,0 +1,1 @@
+"""MCAP bags: recording, reading, replay (the only home of mcap)."""

@@ -1,0 +1,381 @@
+"""Vehicle parameters: frozen dataclasses, validation, and the one place YAML is read into them.
+
+All values are SI. Speed-dependent maps are small tables over a speed grid, linearly interpolated
+(and held constant outside the grid), see :mod:`hev_ems.model`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from hev_ems.errors import ConfigError
+
+DEFAULT_VEHICLE_FILE = 'vehicle.yaml'
+
+
+def _check_range(
+    field: str,
+    value: float,
+    low: float,
+    high: float,
+    *,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> None:
+    """Raise ConfigError naming the field, the value and the allowed range."""
+    ok = math.isfinite(value) or (high == math.inf and value == math.inf and not high_open)
+    if ok:
+        ok = (value > low if low_open else value >= low) and (
+            value < high if high_open else value <= high
+        )
+    if not ok:
+        left = '(' if low_open else '['
+        right = ')' if high_open else ']'
+        raise ConfigError(
+            f'{field} = {value!r} is outside the allowed range {left}{low}, {high}{right}'
+        )
+
+
+def _check_table(
+    field: str,
+    values: Sequence[float],
+    length: int,
+    low: float,
+    high: float,
+    *,
+    low_open: bool = False,
+) -> None:
+    if len(values) != length:
+        raise ConfigError(
+            f'{field} has {len(values)} entries but the speed table has {length}; '
+            'give one value per speed'
+        )
+    for i, v in enumerate(values):
+        _check_range(f'{field}[{i}]', v, low, high, low_open=low_open)
+
+
+def _check_speed_table(field: str, speeds: Sequence[float]) -> None:
+    if len(speeds) < 2:
+        raise ConfigError(f'{field} needs at least 2 speeds, got {len(speeds)}')
+    for i, v in enumerate(speeds):
+        _check_range(f'{field}[{i}]', v, 0.0, 5000.0)
+    for i in range(1, len(speeds)):
+        if speeds[i] <= speeds[i - 1]:
+            raise ConfigError(
+                f'{field} must increase strictly: {field}[{i}] = {speeds[i]!r} '
+                f'after {speeds[i - 1]!r}'
+            )
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class ChassisParams:
+    """Longitudinal dynamics of the vehicle body.
+
+    Attributes:
+        mass_kg: test mass [kg].
+        rotational_inertia_factor: equivalent-mass factor for rotating parts [-] (m_eq = m (1+f)).
+        rolling_coefficient: rolling-resistance coefficient c_r [-].
+        drag_area_m2: aerodynamic drag area c_d A [m2].
+        air_density_kg_m3: air density [kg/m3].
+        wheel_radius_m: dynamic wheel radius [m].
+        gravity_m_s2: gravitational acceleration [m/s2].
+    """
+
+    mass_kg: float
+    rotational_inertia_factor: float
+    rolling_coefficient: float
+    drag_area_m2: float
+    air_density_kg_m3: float
+    wheel_radius_m: float
+    gravity_m_s2: float = 9.81
+
+    def __post_init__(self) -> None:
+        _check_range('chassis.mass_kg', self.mass_kg, 100.0, 60000.0)
+        _check_range('chassis.rotational_inertia_factor', self.rotational_inertia_factor, 0.0, 1.0)
+        _check_range('chassis.rolling_coefficient', self.rolling_coefficient, 0.0, 0.05)
+        _check_range('chassis.drag_area_m2', self.drag_area_m2, 0.0, 20.0)
+        _check_range('chassis.air_density_kg_m3', self.air_density_kg_m3, 0.5, 2.0)
+        _check_range('chassis.wheel_radius_m', self.wheel_radius_m, 0.1, 1.5)
+        _check_range('chassis.gravity_m_s2', self.gravity_m_s2, 9.0, 10.5)
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class GearboxParams:
+    """Automated gearbox and final drive, Eqs. (4)-(5) and (15)-(16).
+
+    Attributes:
+        ratios: gear ratios of gears 1..n [-] (engine speed / gearbox output speed).
+        efficiency: gearbox efficiency eta_gb,e [-].
+        final_drive_ratio: final-drive ratio [-].
+        final_drive_efficiency: final drive and differential efficiency eta_fd [-].
+    """
+
+    ratios: tuple[float, ...]
+    efficiency: float
+    final_drive_ratio: float
+    final_drive_efficiency: float
+
+    def __post_init__(self) -> None:
+        if not 1 <= len(self.ratios) <= 12:
+            raise ConfigError(f'gearbox.ratios has {len(self.ratios)} gears; allowed 1 to 12')
+        for i, r in enumerate(self.ratios):
+            _check_range(f'gearbox.ratios[{i}]', r, 0.1, 20.0)
+        _check_range('gearbox.efficiency', self.efficiency, 0.0, 1.0, low_open=True)
+        _check_range('gearbox.final_drive_ratio', self.final_drive_ratio, 0.5, 20.0)
+        _check_range(
+            'gearbox.final_drive_efficiency', self.final_drive_efficiency, 0.0, 1.0, low_open=True
+        )
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class EngineParams:
+    """Speed-dependent Willans engine, Eqs. (1)-(3) and (31).
+
+    Attributes:
+        speed_table_rad_s: speed grid of the maps [rad/s].
+        max_torque_n_m: full-load torque at each speed [N m]; P_e,max = T_max w (Eq. 2).
+        willans_efficiency: Willans slope e(w) [-] (Eq. 1).
+        drag_torque_n_m: drag torque at each speed [N m]; P_e,0 = T_drag w (Eq. 1).
+        min_speed_rad_s: lowest speed at which the engine may be engaged [rad/s].
+        max_speed_rad_s: highest engine speed [rad/s].
+        fuel_lower_heating_value_j_kg: lower heating value of the fuel [J/kg].
+        fuel_density_kg_m3: fuel density [kg/m3].
+    """
+
+    speed_table_rad_s: tuple[float, ...]
+    max_torque_n_m: tuple[float, ...]
+    willans_efficiency: tuple[float, ...]
+    drag_torque_n_m: tuple[float, ...]
+    min_speed_rad_s: float
+    max_speed_rad_s: float
+    fuel_lower_heating_value_j_kg: float
+    fuel_density_kg_m3: float
+
+    def __post_init__(self) -> None:
+        _check_speed_table('engine.speed_table_rad_s', self.speed_table_rad_s)
+        n = len(self.speed_table_rad_s)
+        _check_table('engine.max_torque_n_m', self.max_torque_n_m, n, 0.0, 5000.0)
+        _check_table(
+            'engine.willans_efficiency', self.willans_efficiency, n, 0.0, 1.0, low_open=True
+        )
+        _check_table('engine.drag_torque_n_m', self.drag_torque_n_m, n, 0.0, 1000.0)
+        _check_range('engine.min_speed_rad_s', self.min_speed_rad_s, 0.0, 2000.0)
+        _check_range(
+            'engine.max_speed_rad_s',
+            self.max_speed_rad_s,
+            self.min_speed_rad_s,
+            5000.0,
+            low_open=True,
+        )
+        _check_range(
+            'engine.fuel_lower_heating_value_j_kg', self.fuel_lower_heating_value_j_kg, 1e6, 2e8
+        )
+        _check_range('engine.fuel_density_kg_m3', self.fuel_density_kg_m3, 100.0, 2000.0)
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class MotorParams:
+    """Electric motor and its gear set, Eqs. (6)-(10).
+
+    Attributes:
+        speed_table_rad_s: speed grid of the maps [rad/s].
+        max_torque_n_m: peak torque at each speed [N m], in motor and generator mode.
+        max_power_w: peak mechanical power [W]; P_m,max = min(T_max w, max_power_w) and
+            P_m,min = -P_m,max (Eq. 8).
+        motor_efficiency: eta_m^m(w) in motor mode [-] (Eq. 6).
+        generator_efficiency: eta_m^g(w) in generator mode [-] (Eq. 6).
+        max_speed_rad_s: highest motor speed [rad/s].
+        gear_ratio: motor speed / gearbox output speed [-].
+        gear_efficiency: efficiency of the motor gear set eta_gb,m [-] (Eq. 9).
+    """
+
+    speed_table_rad_s: tuple[float, ...]
+    max_torque_n_m: tuple[float, ...]
+    max_power_w: float
+    motor_efficiency: tuple[float, ...]
+    generator_efficiency: tuple[float, ...]
+    max_speed_rad_s: float
+    gear_ratio: float
+    gear_efficiency: float
+
+    def __post_init__(self) -> None:
+        _check_speed_table('motor.speed_table_rad_s', self.speed_table_rad_s)
+        n = len(self.speed_table_rad_s)
+        _check_table('motor.max_torque_n_m', self.max_torque_n_m, n, 0.0, 5000.0)
+        _check_range('motor.max_power_w', self.max_power_w, 0.0, 1e6)
+        _check_table('motor.motor_efficiency', self.motor_efficiency, n, 0.0, 1.0, low_open=True)
+        _check_table(
+            'motor.generator_efficiency', self.generator_efficiency, n, 0.0, 1.0, low_open=True
+        )
+        _check_range('motor.max_speed_rad_s', self.max_speed_rad_s, 0.0, 5000.0, low_open=True)
+        _check_range('motor.gear_ratio', self.gear_ratio, 0.1, 20.0)
+        _check_range('motor.gear_efficiency', self.gear_efficiency, 0.0, 1.0, low_open=True)
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class BatteryParams:
+    """Battery, Eqs. (11)-(13), (19)-(20).
+
+    Attributes:
+        energy_capacity_j: usable energy capacity [J]; battery fractions (CLI, BatteryState
+            percentage) are fractions of this value.
+        charge_efficiency: loss coefficient eta_b^c when charging [-] (P_i = eta_c P_b).
+        discharge_efficiency: loss coefficient eta_b^d when discharging [-] (P_i = P_b / eta_d).
+        auxiliary_power_w: constant auxiliary load P_aux [W] (Eq. 11).
+    """
+
+    energy_capacity_j: float
+    charge_efficiency: float
+    discharge_efficiency: float
+    auxiliary_power_w: float
+
+    def __post_init__(self) -> None:
+        _check_range('battery.energy_capacity_j', self.energy_capacity_j, 0.0, 1e10, low_open=True)
+        _check_range('battery.charge_efficiency', self.charge_efficiency, 0.0, 1.0, low_open=True)
+        _check_range(
+            'battery.discharge_efficiency', self.discharge_efficiency, 0.0, 1.0, low_open=True
+        )
+        _check_range('battery.auxiliary_power_w', self.auxiliary_power_w, 0.0, 1e5)
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class VehicleParams:
+    """A complete parallel-HEV parameter set."""
+
+    name: str
+    chassis: ChassisParams
+    gearbox: GearboxParams
+    engine: EngineParams
+    motor: MotorParams
+    battery: BatteryParams
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the parameters as plain data (the YAML layout), e.g. for bag metadata."""
+        return _plain(dataclasses.asdict(self))
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+_SECTIONS: dict[str, type] = {
+    'chassis': ChassisParams,
+    'gearbox': GearboxParams,
+    'engine': EngineParams,
+    'motor': MotorParams,
+    'battery': BatteryParams,
+}
+
+
+def _number(field: str, value: Any) -> float:
+    """A YAML scalar as float; also '42.7e6', which YAML 1.1 reads as a string."""
+    if isinstance(value, bool):
+        raise ConfigError(f'{field} = {value!r} must be a number')
+    if isinstance(value, (int, float)):
+        return float(value)
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            pass
+    raise ConfigError(f'{field} = {value!r} must be a number')
+
+
+def _build_section(name: str, cls: type, data: Any) -> Any:
+    if not isinstance(data, Mapping):
+        raise ConfigError(f'{name} must be a mapping of fields, got {type(data).__name__}')
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(f'{name} has unknown field(s) {unknown}; known: {sorted(fields)}')
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        field = f'{name}.{key}'
+        if isinstance(value, list):
+            kwargs[key] = tuple(_number(f'{field}[{i}]', v) for i, v in enumerate(value))
+        else:
+            kwargs[key] = _number(field, value)
+    try:
+        return cls(**kwargs)
+    except TypeError as err:
+        missing = sorted(
+            f.name
+            for f in dataclasses.fields(cls)
+            if f.name not in kwargs and f.default is dataclasses.MISSING
+        )
+        raise ConfigError(f'{name} is missing field(s) {missing}') from err
+
+
+def vehicle_from_dict(data: Mapping[str, Any]) -> VehicleParams:
+    """Build and validate a :class:`VehicleParams` from plain data (the YAML layout).
+
+    Raises:
+        ConfigError: a field is missing, unknown, of the wrong type or out of range.
+    """
+    if not isinstance(data, Mapping):
+        raise ConfigError(f'a vehicle file must hold a mapping, got {type(data).__name__}')
+    unknown = sorted(set(data) - set(_SECTIONS) - {'name'})
+    if unknown:
+        raise ConfigError(f'vehicle has unknown section(s) {unknown}; known: {sorted(_SECTIONS)}')
+    missing = sorted(set(_SECTIONS) - set(data))
+    if missing:
+        raise ConfigError(f'vehicle is missing section(s) {missing}')
+    sections = {name: _build_section(name, cls, data[name]) for name, cls in _SECTIONS.items()}
+    return VehicleParams(name=str(data.get('name', 'vehicle')), **sections)
+
+
+def default_config_path(filename: str = DEFAULT_VEHICLE_FILE) -> Path:
+    """Return the path of a file in the package's config folder (source tree or ament install).
+
+    Raises:
+        ConfigError: the file is in neither place.
+    """
+    here = Path(__file__).resolve().parent.parent / 'config' / filename
+    if here.is_file():
+        return here
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        shared = Path(get_package_share_directory('hev_ems')) / 'config' / filename
+    except (ImportError, LookupError, ValueError) as err:
+        raise ConfigError(f'cannot find config/{filename}: not in {here.parent} ({err})') from err
+    if not shared.is_file():
+        raise ConfigError(f'cannot find config/{filename} in {here.parent} or {shared.parent}')
+    return shared
+
+
+def read_yaml(path: Path) -> Any:
+    """Read a YAML file; errors name the file and what is wrong with it."""
+    try:
+        text = Path(path).read_text(encoding='utf-8')
+    except OSError as err:
+        raise ConfigError(f'cannot read {path}: {err.strerror or err}') from err
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError(f'{path} is not valid YAML: {err}') from err
+
+
+def load_vehicle(path: str | Path | None = None) -> VehicleParams:
+    """Load a vehicle parameter file (default: the package's ``config/vehicle.yaml``).
+
+    Raises:
+        ConfigError: the file cannot be read or holds invalid parameters.
+    """
+    file = Path(path) if path is not None else default_config_path()
+    data = read_yaml(file)
+    try:
+        return vehicle_from_dict(data)
+    except ConfigError as err:
+        raise ConfigError(f'{file}: {err}') from err

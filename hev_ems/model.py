@@ -1,0 +1,368 @@
+"""Piecewise-affine parallel-HEV model, Eqs. (1)-(20) of Robuschi, Salazar et al. (the paper).
+
+Data flow: a :class:`~hev_ems.cycles.Cycle` and a :class:`~hev_ems.config.VehicleParams` give,
+through longitudinal dynamics, the exogenous power request and shaft speeds of every interval,
+and from the speed-dependent maps the per-step coefficients and bounds (:class:`StepMaps`) that
+the problem builders and the plant simulation use.
+
+Sign conventions (see also README, nomenclature): powers are positive when they propel the
+vehicle or discharge the battery; P_i > 0 discharges, dE_b/dt = -P_i (Eq. 19); P_m > 0 motors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from hev_ems.config import VehicleParams
+from hev_ems.cycles import Cycle
+from hev_ems.errors import CycleError, InfeasibleError
+
+SPEED_EPS_M_S = 1e-6
+"""Below this mean speed the vehicle is at standstill: no rolling resistance, engine off."""
+
+
+def mean_speed_m_s(cycle: Cycle) -> np.ndarray:
+    """Mean speed of every interval [m/s] (trapezoidal, consistent with Eq. (22))."""
+    v = cycle.speed_m_s
+    return 0.5 * (v[1:] + v[:-1])
+
+
+def power_request_w(cycle: Cycle, vehicle: VehicleParams) -> np.ndarray:
+    """Power request at the wheels of every interval [W] from longitudinal dynamics.
+
+    F = m (1 + f_rot) a + m g c_r cos(theta) + m g sin(theta) + rho/2 c_d A v^2, P_req = F v, with
+    a = (v[k+1] - v[k]) / Ts and v the interval's mean speed, so that the inertial part equals the
+    exact change of kinetic energy over the interval.
+    """
+    ch = vehicle.chassis
+    v = mean_speed_m_s(cycle)
+    accel = np.diff(cycle.speed_m_s) / cycle.time_step_s
+    moving = v > SPEED_EPS_M_S
+    theta = cycle.grade_rad
+    force = (
+        ch.mass_kg * (1.0 + ch.rotational_inertia_factor) * accel
+        + ch.mass_kg
+        * ch.gravity_m_s2
+        * (ch.rolling_coefficient * np.cos(theta) * moving + np.sin(theta))
+        + 0.5 * ch.air_density_kg_m3 * ch.drag_area_m2 * v**2
+    )
+    return force * v
+
+
+def gearbox_output_speed_rad_s(cycle: Cycle, vehicle: VehicleParams) -> np.ndarray:
+    """Speed of the gearbox output shaft of every interval [rad/s]."""
+    return (
+        mean_speed_m_s(cycle) / vehicle.chassis.wheel_radius_m * vehicle.gearbox.final_drive_ratio
+    )
+
+
+def engine_max_power_w(vehicle: VehicleParams, speed_rad_s: np.ndarray) -> np.ndarray:
+    """Full-load engine power P_e,max(w) = T_max(w) w [W] (Eq. 2)."""
+    eng = vehicle.engine
+    return np.interp(speed_rad_s, eng.speed_table_rad_s, eng.max_torque_n_m) * speed_rad_s
+
+
+def choose_gears(cycle: Cycle, vehicle: VehicleParams) -> np.ndarray:
+    """Gear rule for cycles without a gear column.
+
+    At standstill: gear 0. Moving: the highest gear whose engine speed lies within
+    [min_speed_rad_s, max_speed_rad_s] and whose full-load engine power after the gearbox covers
+    the power request; if none covers it, the permitted gear with the most engine power; if no
+    gear keeps the engine speed permitted (crawling), gear 1 (the motor drives).
+    """
+    gb = vehicle.gearbox
+    eng = vehicle.engine
+    out = gearbox_output_speed_rad_s(cycle, vehicle)
+    request = power_request_w(cycle, vehicle) / gb.final_drive_efficiency
+    ratios = np.asarray(gb.ratios)
+    w = out[None, :] * ratios[:, None]  # (gears, steps)
+    allowed = (w >= eng.min_speed_rad_s) & (w <= eng.max_speed_rad_s)
+    power = engine_max_power_w(vehicle, w) * gb.efficiency
+    covers = allowed & (power >= request[None, :])
+    n = ratios.size
+    gear_idx = np.arange(1, n + 1)[:, None]
+    highest_cover = np.max(np.where(covers, gear_idx, 0), axis=0)
+    best_power = np.argmax(np.where(allowed, power, -np.inf), axis=0) + 1
+    gear = np.where(highest_cover > 0, highest_cover, np.where(allowed.any(axis=0), best_power, 1))
+    return np.where(mean_speed_m_s(cycle) > SPEED_EPS_M_S, gear, 0).astype(np.int64)
+
+
+@dataclass(frozen=True, kw_only=True, slots=True, eq=False)
+class StepMaps:
+    """Per-step exogenous signals, coefficients and bounds of the model (N steps).
+
+    Arrays have one value per interval; the scalars hold for every step.
+
+    Attributes:
+        time_step_s: Ts [s].
+        power_request_w: P_req (Eq. 17) [W].
+        speed_m_s: mean vehicle speed [m/s].
+        gear: engaged gear (0: disengaged) [-].
+        engine_speed_rad_s: w_e [rad/s] (0 when disengaged).
+        motor_speed_rad_s: w_m [rad/s].
+        engine_available: whether the engine may be on (gear engaged, speed permitted).
+        willans_efficiency: e(w_e) [-] (Eq. 1).
+        engine_drag_power_w: P_e,0(w_e) [W] (Eq. 1); 0 where the engine is unavailable.
+        engine_max_power_w: P_e,max(w_e) [W] (Eq. 2); 0 where unavailable.
+        fuel_max_power_w: P_f,max = (P_e,max + P_e,0) / e [W] (Eq. 31).
+        motor_min_power_w: P_m,min(w_m) [W] (Eq. 8), <= 0.
+        motor_max_power_w: P_m,max(w_m) [W] (Eq. 8), >= 0.
+        motor_efficiency: eta_m^m(w_m) [-] (Eq. 6).
+        generator_efficiency: eta_m^g(w_m) [-] (Eq. 6).
+        gearbox_efficiency: eta_gb,e [-] (Eq. 4).
+        motor_gear_efficiency: eta_gb,m [-] (Eq. 9).
+        final_drive_efficiency: eta_fd [-] (Eq. 15).
+        charge_efficiency: eta_b^c [-] (Eq. 12).
+        discharge_efficiency: eta_b^d [-] (Eq. 12).
+        auxiliary_power_w: P_aux [W] (Eq. 11).
+        origin: for a window, the maps it was cut from and its first step (lets solvers reuse
+            per-step tables computed on the whole cycle).
+    """
+
+    time_step_s: float
+    power_request_w: np.ndarray
+    speed_m_s: np.ndarray
+    gear: np.ndarray
+    engine_speed_rad_s: np.ndarray
+    motor_speed_rad_s: np.ndarray
+    engine_available: np.ndarray
+    willans_efficiency: np.ndarray
+    engine_drag_power_w: np.ndarray
+    engine_max_power_w: np.ndarray
+    fuel_max_power_w: np.ndarray
+    motor_min_power_w: np.ndarray
+    motor_max_power_w: np.ndarray
+    motor_efficiency: np.ndarray
+    generator_efficiency: np.ndarray
+    gearbox_efficiency: float
+    motor_gear_efficiency: float
+    final_drive_efficiency: float
+    charge_efficiency: float
+    discharge_efficiency: float
+    auxiliary_power_w: float
+    origin: tuple[StepMaps, int] | None = None
+
+    @property
+    def steps(self) -> int:
+        """Number of steps N."""
+        return int(self.power_request_w.size)
+
+    def window(self, start: int, stop: int) -> StepMaps:
+        """Return steps [start, stop) as maps of their own."""
+        if not 0 <= start < stop <= self.steps:
+            raise ValueError(f'window [{start}, {stop}) is outside [0, {self.steps})')
+        sliced = {
+            name: getattr(self, name)[start:stop]
+            for name in self.__slots__  # type: ignore[attr-defined]
+            if isinstance(getattr(self, name), np.ndarray)
+        }
+        root, offset = self.origin if self.origin is not None else (self, 0)
+        return replace(self, origin=(root, offset + start), **sliced)
+
+
+def step_maps(vehicle: VehicleParams, cycle: Cycle) -> StepMaps:
+    """Evaluate the speed-dependent maps of Eqs. (1)-(20) for every interval of a cycle.
+
+    Raises:
+        CycleError: the cycle names a gear the gearbox does not have.
+    """
+    gb = vehicle.gearbox
+    eng = vehicle.engine
+    mot = vehicle.motor
+    gear = choose_gears(cycle, vehicle) if cycle.gear is None else cycle.gear
+    if np.any(gear > len(gb.ratios)):
+        k = int(np.flatnonzero(gear > len(gb.ratios))[0])
+        raise CycleError(
+            f'cycle {cycle.name!r} uses gear {gear[k]} at t = {k * cycle.time_step_s:g} s, but '
+            f'the gearbox has {len(gb.ratios)} gears'
+        )
+    v = mean_speed_m_s(cycle)
+    out = gearbox_output_speed_rad_s(cycle, vehicle)
+    ratios = np.concatenate(([0.0], np.asarray(gb.ratios)))
+    w_e = out * ratios[gear]
+    w_m = out * mot.gear_ratio
+    available = (
+        (gear > 0) & (v > 1e-6) & (w_e >= eng.min_speed_rad_s) & (w_e <= eng.max_speed_rad_s)
+    )
+    e = np.interp(w_e, eng.speed_table_rad_s, eng.willans_efficiency)
+    drag = np.where(
+        available, np.interp(w_e, eng.speed_table_rad_s, eng.drag_torque_n_m) * w_e, 0.0
+    )
+    p_e_max = np.where(available, engine_max_power_w(vehicle, w_e), 0.0)
+    torque_m = np.interp(w_m, mot.speed_table_rad_s, mot.max_torque_n_m)
+    p_m_max = np.where(
+        w_m <= mot.max_speed_rad_s, np.minimum(torque_m * w_m, mot.max_power_w), 0.0
+    )
+    # At standstill the motor speed is 0 and so is its power: nothing to drive.
+    return StepMaps(
+        time_step_s=cycle.time_step_s,
+        power_request_w=power_request_w(cycle, vehicle),
+        speed_m_s=v,
+        gear=gear,
+        engine_speed_rad_s=w_e,
+        motor_speed_rad_s=w_m,
+        engine_available=available,
+        willans_efficiency=e,
+        engine_drag_power_w=drag,
+        engine_max_power_w=p_e_max,
+        fuel_max_power_w=(p_e_max + drag) / e,  # Eq. (31)
+        motor_min_power_w=-p_m_max,
+        motor_max_power_w=p_m_max,
+        motor_efficiency=np.interp(w_m, mot.speed_table_rad_s, mot.motor_efficiency),
+        generator_efficiency=np.interp(w_m, mot.speed_table_rad_s, mot.generator_efficiency),
+        gearbox_efficiency=gb.efficiency,
+        motor_gear_efficiency=mot.gear_efficiency,
+        final_drive_efficiency=gb.final_drive_efficiency,
+        charge_efficiency=vehicle.battery.charge_efficiency,
+        discharge_efficiency=vehicle.battery.discharge_efficiency,
+        auxiliary_power_w=vehicle.battery.auxiliary_power_w,
+    )
+
+
+# --- the piecewise-affine relations, exact (non-relaxed) form ------------------------------
+
+
+def transmitted_w(power_w: np.ndarray, efficiency: float | np.ndarray) -> np.ndarray:
+    """Power after a lossy link: eta P when P >= 0, P / eta when P < 0 (Eqs. 4, 9, 15)."""
+    return np.where(power_w >= 0.0, efficiency * power_w, power_w / efficiency)
+
+
+def required_input_w(output_w: np.ndarray, efficiency: float | np.ndarray) -> np.ndarray:
+    """Inverse of :func:`transmitted_w`: the input power that delivers ``output_w``."""
+    return np.where(output_w >= 0.0, output_w / efficiency, efficiency * output_w)
+
+
+def motor_electric_power_w(maps: StepMaps, motor_power_w: np.ndarray) -> np.ndarray:
+    """Electrical motor power P_m,dc (Eq. 6) [W]."""
+    return np.where(
+        motor_power_w >= 0.0,
+        motor_power_w / maps.motor_efficiency,
+        maps.generator_efficiency * motor_power_w,
+    )
+
+
+def internal_battery_power_w(maps: StepMaps, battery_power_w: np.ndarray) -> np.ndarray:
+    """Internal battery power P_i (Eq. 12) [W]; > 0 discharges."""
+    return np.where(
+        battery_power_w >= 0.0,
+        battery_power_w / maps.discharge_efficiency,
+        maps.charge_efficiency * battery_power_w,
+    )
+
+
+def max_deliverable_power_w(maps: StepMaps) -> np.ndarray:
+    """Largest power at the wheels with engine (where available) and motor at full load [W]."""
+    p = transmitted_w(maps.engine_max_power_w, maps.gearbox_efficiency) + transmitted_w(
+        maps.motor_max_power_w, maps.motor_gear_efficiency
+    )
+    return transmitted_w(p, maps.final_drive_efficiency)
+
+
+def check_drivable(maps: StepMaps, tolerance_w: float = 1e-6) -> None:
+    """Raise if the powertrain cannot meet the power request at some step.
+
+    Raises:
+        InfeasibleError: naming the first such step, the request and the maximum.
+    """
+    shortfall = maps.power_request_w - max_deliverable_power_w(maps)
+    bad = np.flatnonzero(shortfall > tolerance_w * np.maximum(1.0, np.abs(maps.power_request_w)))
+    if bad.size:
+        k = int(bad[0])
+        raise InfeasibleError(
+            f'the vehicle is too weak for the cycle: at t = {k * maps.time_step_s:g} s '
+            f'(gear {maps.gear[k]}, {maps.speed_m_s[k]:.2f} m/s) the request is '
+            f'{maps.power_request_w[k] / 1e3:.2f} kW but engine and motor deliver at most '
+            f'{(maps.power_request_w[k] - shortfall[k]) / 1e3:.2f} kW '
+            f'({bad.size} step(s) short)'
+        )
+
+
+@dataclass(frozen=True, kw_only=True, slots=True, eq=False)
+class PlantTrajectory:
+    """Every power flow of the exact piecewise-affine model over N steps, and E_b at N+1."""
+
+    engine_on: np.ndarray
+    engine_power_w: np.ndarray
+    fuel_power_w: np.ndarray
+    engine_gearbox_power_w: np.ndarray
+    motor_power_w: np.ndarray
+    motor_gear_power_w: np.ndarray
+    motor_electric_power_w: np.ndarray
+    battery_power_w: np.ndarray
+    internal_battery_power_w: np.ndarray
+    powertrain_power_w: np.ndarray
+    final_drive_power_w: np.ndarray
+    brake_power_w: np.ndarray
+    unmet_power_w: np.ndarray
+    battery_energy_j: np.ndarray
+
+    def fuel_energy_j(self, time_step_s: float) -> float:
+        """Fuel energy used, sum P_f Ts (Eq. 23) [J]."""
+        return float(np.sum(self.fuel_power_w) * time_step_s)
+
+
+def simulate(
+    maps: StepMaps,
+    engine_on: np.ndarray,
+    motor_power_w: np.ndarray,
+    initial_energy_j: float,
+    engine_power_w: np.ndarray | None = None,
+) -> PlantTrajectory:
+    """Apply setpoints to the exact (non-relaxed) model, Eqs. (1), (4), (6), (9), (11)-(19).
+
+    The motor power is clipped to its limits (Eq. 8) and the engine, where on and available,
+    supplies the rest of the request within [-P_e,0, P_e,max] unless ``engine_power_w`` is given
+    (then that is applied, clipped). The brakes absorb any surplus (Eq. 17); what neither can
+    deliver is reported as unmet power. Fuel follows the Willans line (Eq. 1), and the battery
+    the explicit Euler integrator (Eq. 24).
+
+    Args:
+        maps: per-step model data.
+        engine_on: engine on/off per step (ignored where the engine is unavailable).
+        motor_power_w: motor mechanical power setpoint per step [W].
+        initial_energy_j: E_b[0] [J].
+        engine_power_w: optional engine power per step [W].
+
+    Returns:
+        The trajectory of every power flow and of the battery energy.
+    """
+    on = np.asarray(engine_on, dtype=bool) & maps.engine_available
+    p_m = np.clip(
+        np.asarray(motor_power_w, dtype=float), maps.motor_min_power_w, maps.motor_max_power_w
+    )
+    p_m_gb = transmitted_w(p_m, maps.motor_gear_efficiency)
+    low = -maps.engine_drag_power_w
+    if engine_power_w is None:
+        needed_pp = required_input_w(maps.power_request_w, maps.final_drive_efficiency)
+        needed_e = required_input_w(needed_pp - p_m_gb, maps.gearbox_efficiency)
+        p_e = np.clip(needed_e, low, maps.engine_max_power_w)
+    else:
+        p_e = np.clip(np.asarray(engine_power_w, dtype=float), low, maps.engine_max_power_w)
+    p_e = np.where(on, p_e, 0.0)
+    p_f = np.where(on, (p_e + maps.engine_drag_power_w) / maps.willans_efficiency, 0.0)
+    p_e_gb = transmitted_w(p_e, maps.gearbox_efficiency)
+    p_p = p_e_gb + p_m_gb
+    p_fd = transmitted_w(p_p, maps.final_drive_efficiency)
+    surplus = p_fd - maps.power_request_w
+    p_dc = motor_electric_power_w(maps, p_m)
+    p_b = p_dc + maps.auxiliary_power_w
+    p_i = internal_battery_power_w(maps, p_b)
+    energy = initial_energy_j - np.concatenate(([0.0], np.cumsum(p_i * maps.time_step_s)))
+    return PlantTrajectory(
+        engine_on=on,
+        engine_power_w=p_e,
+        fuel_power_w=p_f,
+        engine_gearbox_power_w=p_e_gb,
+        motor_power_w=p_m,
+        motor_gear_power_w=p_m_gb,
+        motor_electric_power_w=p_dc,
+        battery_power_w=p_b,
+        internal_battery_power_w=p_i,
+        powertrain_power_w=p_p,
+        final_drive_power_w=p_fd,
+        brake_power_w=np.maximum(surplus, 0.0),
+        unmet_power_w=np.maximum(-surplus, 0.0),
+        battery_energy_j=energy,
+    )

@@ -1,0 +1,160 @@
+"""PNG figures of results (the only module that imports matplotlib)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from hev_ems.cycles import Cycle  # noqa: E402
+from hev_ems.model import StepMaps  # noqa: E402
+from hev_ems.results import StrategyResult  # noqa: E402
+from hev_ems.units import J_PER_KWH, KMH_PER_M_S, W_PER_KW  # noqa: E402
+
+
+def _save(fig: plt.Figure, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_solution(
+    path: Path,
+    result: StrategyResult,
+    maps: StepMaps,
+    cycle: Cycle,
+    capacity_j: float,
+    bounds_frac: tuple[float, float],
+    title: str,
+) -> Path:
+    """Speed, power request, engine and motor power, engine on/off, battery energy and bounds."""
+    t = cycle.time_s
+    v = result.values
+    fig, axes = plt.subplots(5, 1, figsize=(11, 11), sharex=True)
+    axes[0].plot(t, maps.speed_m_s * KMH_PER_M_S, color='k', lw=1)
+    axes[0].set_ylabel('speed [km/h]')
+    axes[0].set_title(title)
+    axes[1].plot(t, maps.power_request_w / W_PER_KW, color='k', lw=1)
+    axes[1].set_ylabel('P_req [kW]')
+    axes[2].plot(t, np.asarray(v['engine_power_w']) / W_PER_KW, label='engine P_e', lw=1)
+    axes[2].plot(t, np.asarray(v['motor_power_w']) / W_PER_KW, label='motor P_m', lw=1)
+    axes[2].set_ylabel('power [kW]')
+    axes[2].legend(loc='upper left', fontsize=8)
+    axes[3].step(t, result.engine_on.astype(int), where='post', color='tab:red', lw=1)
+    axes[3].set_ylabel('engine on')
+    axes[3].set_yticks([0, 1])
+    te = np.arange(maps.steps + 1) * maps.time_step_s
+    axes[4].plot(te, np.asarray(v['battery_energy_j']) / capacity_j, color='tab:green', lw=1.2)
+    for frac in bounds_frac:
+        axes[4].axhline(frac, color='gray', ls='-.', lw=1)
+    axes[4].set_ylabel('E_b / capacity [-]')
+    axes[4].set_xlabel('time [s]')
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_threshold_curve(
+    path: Path,
+    thresholds: np.ndarray,
+    objective_j: np.ndarray,
+    feasible: np.ndarray,
+    marks: Mapping[str, float],
+    xlabel: str,
+    title: str,
+) -> Path:
+    """J against the threshold (the paper's Fig. 9, measured), infeasible points marked."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    th = np.asarray(thresholds)
+    j = np.asarray(objective_j) / 1e6
+    ok = np.asarray(feasible, dtype=bool)
+    ax.plot(th[ok], j[ok], 'o-', ms=3, label='feasible (no slack)')
+    if (~ok).any():
+        ax.plot(
+            th[~ok],
+            np.minimum(j[~ok], np.nanmax(j[ok]) * 1.1 if ok.any() else j[~ok]),
+            'x',
+            color='tab:red',
+            label='infeasible (slack; clipped)',
+        )
+    for name, value in marks.items():
+        ax.axhline(value / 1e6, ls='--', lw=1, color='k' if 'MILP' in name else 'gray', label=name)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel('J [MJ]')
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_scan(
+    path: Path,
+    delta_frac: Sequence[float],
+    fuel_g: Mapping[str, Sequence[float]],
+    title: str,
+) -> Path:
+    """Fuel against the battery-energy change (the paper's Fig. 12), and gaps to the MILP."""
+    has_milp = 'MILP' in fuel_g
+    fig, axes = plt.subplots(
+        2 if has_milp else 1, 1, figsize=(8, 7 if has_milp else 4.5), squeeze=False
+    )
+    ax = axes[0][0]
+    for name, fuel in fuel_g.items():
+        ax.plot(delta_frac, fuel, 'o-' if name == 'MILP' else 's-', ms=4, label=name)
+    ax.set_xlabel('Delta E_b = E_b,target - E_b,0 [fraction of capacity]')
+    ax.set_ylabel('fuel [g]')
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    if has_milp:
+        ax2 = axes[1][0]
+        milp = np.asarray(fuel_g['MILP'], dtype=float)
+        for name, fuel in fuel_g.items():
+            if name != 'MILP':
+                ax2.plot(
+                    delta_frac,
+                    (np.asarray(fuel, dtype=float) / milp - 1.0) * 100,
+                    's-',
+                    ms=4,
+                    label=name,
+                )
+        ax2.set_xlabel('Delta E_b [fraction of capacity]')
+        ax2.set_ylabel('fuel above MILP [%]')
+        ax2.grid(alpha=0.3)
+        ax2.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_battery_traces(
+    path: Path,
+    traces: Mapping[str, np.ndarray],
+    time_step_s: float,
+    capacity_j: float,
+    bounds_frac: tuple[float, float],
+    title: str,
+) -> Path:
+    """Battery energy of several strategies on one cycle."""
+    fig, ax = plt.subplots(figsize=(11, 4.5))
+    for name, energy in traces.items():
+        e = np.asarray(energy)
+        ax.plot(np.arange(e.size) * time_step_s, e / capacity_j, lw=1.2, label=name)
+    for frac in bounds_frac:
+        ax.axhline(frac, color='gray', ls='-.', lw=1)
+    ax.set_xlabel('time [s]')
+    ax.set_ylabel('E_b / capacity [-]')
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def kwh(energy_j: float) -> float:
+    """J to kWh, for labels."""
+    return energy_j / J_PER_KWH

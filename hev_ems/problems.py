@@ -1,0 +1,523 @@
+"""The discretised optimal-control problems: the MILP (Eqs. 23-29) and the LPs of TB-LP.
+
+A builder returns a solver-neutral :class:`EnergyProblem`: the per-step model data, which kind of
+problem it is, and the battery boundary conditions. :meth:`EnergyProblem.linear_program` turns it
+into a sparse :class:`LinearProgram` (cost, CSC matrix, bounds, integrality, and a map from
+variable names to column ranges), assembled in one vectorised pass. Backends solve either form:
+HiGHS the matrix, the special-purpose solver the structure.
+
+Variables per step k (N steps), all in W except b_e and the energies (J):
+
+====================  ==========  ==============================================
+name                  symbol      role
+====================  ==========  ==============================================
+fuel_power_w          P_f         fuel power, >= 0 (Eq. 1)
+engine_power_w        P_e         engine power (Eqs. 1-3)
+engine_on             b_e         on/off: binary (MILP), [0, 1] (Eq. 30), fixed (Eq. 34)
+engine_gearbox_w      P_e,gb      engine power after the gearbox (Eq. 5)
+motor_power_w         P_m         motor mechanical power (Eq. 8)
+motor_gear_w          P_m,gb      motor power after its gear set (Eq. 10)
+motor_electric_w      P_m,dc      motor electrical power (Eq. 7)
+battery_power_w       P_b         battery terminal power (Eq. 11)
+internal_power_w      P_i         internal battery power (Eq. 13)
+powertrain_power_w    P_p         gearbox output power (Eq. 14)
+final_drive_power_w   P_p,fd      power at the wheels (Eq. 16)
+slack_power_w         eps         unmet request (Eq. 35), scheduled LPs only (else 0)
+battery_energy_j      E_b         battery energy, N+1 values (Eqs. 24-25)
+terminal_slack_j      eps_T       shortfall of the final energy, 1 value (0 in the MILP)
+====================  ==========  ==============================================
+
+The objective is sum_k (P_f[k] + k_eps eps[k]) Ts + k_eps eps_T (Eqs. 23 and 36). The terminal
+condition E_b[N] + eps_T = E_b,target allows no surplus, but since Eq. (13) is an inequality the
+battery may always dissipate energy, so it is equivalent to E_b[N] >= E_b,target - eps_T.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from hev_ems.model import StepMaps
+
+DEFAULT_SLACK_PENALTY = 100.0
+"""k_eps [-]: joules of objective per joule of unmet request or final-energy shortfall (Eq. 36).
+
+It exceeds every marginal price of battery energy the model can produce (about 2-6 J of fuel per
+joule stored), so slack is used only where no engine schedule can do without it.
+"""
+
+INF = math.inf
+
+
+class Formulation(enum.Enum):
+    """How the engine on/off relation, Eq. (1), is written."""
+
+    HULL = 'hull'
+    """Convex hull: P_e = e P_f - P_e,0 b_e, P_f <= P_f,max b_e, P_e <= P_e,max b_e."""
+    BIG_M = 'bigm'
+    """The paper's big-M form, Eq. (3); its relaxed LP uses Eqs. (30)-(31)."""
+
+
+class Kind(enum.Enum):
+    """Which problem an :class:`EnergyProblem` is."""
+
+    MILP = 'milp'
+    """Eqs. (23)-(29): b_e binary, path bounds enforced."""
+    RELAXED = 'relaxed'
+    """Eq. (32): b_e in [0, 1] on the maximum-efficiency line."""
+    SCHEDULED = 'scheduled'
+    """Eq. (37): b_e fixed to a schedule, request slack allowed (a TPBVP when unbounded)."""
+
+
+@dataclass(frozen=True, kw_only=True, slots=True, eq=False)
+class LinearProgram:
+    """A sparse (MI)LP: min c'x s.t. row_lower <= A x <= row_upper, col_lower <= x <= col_upper.
+
+    Attributes:
+        cost: objective coefficients.
+        col_lower, col_upper, row_lower, row_upper: bounds (+-inf where free).
+        a_start, a_index, a_value: A in compressed sparse column form.
+        integrality: 1 for integer columns, 0 for continuous (None when all continuous).
+        columns: variable name -> slice of the columns holding it.
+        rows: constraint name -> slice of the rows holding it.
+    """
+
+    cost: np.ndarray
+    col_lower: np.ndarray
+    col_upper: np.ndarray
+    row_lower: np.ndarray
+    row_upper: np.ndarray
+    a_start: np.ndarray
+    a_index: np.ndarray
+    a_value: np.ndarray
+    integrality: np.ndarray | None
+    columns: dict[str, slice]
+    rows: dict[str, slice]
+
+    @property
+    def num_col(self) -> int:
+        """Number of columns."""
+        return int(self.cost.size)
+
+    @property
+    def num_row(self) -> int:
+        """Number of rows."""
+        return int(self.row_lower.size)
+
+    @property
+    def num_nz(self) -> int:
+        """Number of non-zeros of A."""
+        return int(self.a_value.size)
+
+    def dense(self) -> np.ndarray:
+        """A as a dense array (tests and small problems only)."""
+        a = np.zeros((self.num_row, self.num_col))
+        for j in range(self.num_col):
+            lo, hi = self.a_start[j], self.a_start[j + 1]
+            a[self.a_index[lo:hi], j] = self.a_value[lo:hi]
+        return a
+
+
+@dataclass(frozen=True, kw_only=True, slots=True, eq=False)
+class EnergyProblem:
+    """A solver-neutral description of one of the problems of the paper.
+
+    Attributes:
+        maps: per-step model data.
+        kind: MILP, relaxed LP or scheduled LP.
+        formulation: hull or big-M form of Eq. (1).
+        initial_energy_j: E_b[0] [J].
+        target_energy_j: E_b,target [J].
+        min_energy_j: path lower bound on E_b[1..N] [J] (-inf: ignored, as in a TPBVP).
+        max_energy_j: path upper bound on E_b[1..N] [J] (+inf: ignored).
+        schedule: engine on/off per step (SCHEDULED only).
+        slack_penalty: k_eps [-] (Eq. 36).
+        big_m_w: M of Eq. (3) [W] (big-M form only; default sup |P_e| over the cycle).
+    """
+
+    maps: StepMaps
+    kind: Kind
+    formulation: Formulation = Formulation.HULL
+    initial_energy_j: float
+    target_energy_j: float
+    min_energy_j: float = -INF
+    max_energy_j: float = INF
+    schedule: np.ndarray | None = None
+    slack_penalty: float = DEFAULT_SLACK_PENALTY
+    big_m_w: float | None = None
+    _lp: list[LinearProgram] = field(default_factory=list, repr=False)
+
+    def __post_init__(self) -> None:
+        for name in ('initial_energy_j', 'target_energy_j'):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f'{name} = {getattr(self, name)!r} must be finite')
+        if self.min_energy_j > self.max_energy_j:
+            raise ValueError(
+                f'min_energy_j = {self.min_energy_j!r} exceeds '
+                f'max_energy_j = {self.max_energy_j!r}'
+            )
+        if not self.slack_penalty > 0.0:
+            raise ValueError(f'slack_penalty = {self.slack_penalty!r} must be positive')
+        if self.kind is Kind.SCHEDULED:
+            if self.schedule is None or np.shape(self.schedule) != (self.maps.steps,):
+                raise ValueError(
+                    f'a scheduled problem needs a schedule of {self.maps.steps} steps'
+                )
+            sched = np.asarray(self.schedule, dtype=bool) & self.maps.engine_available
+            object.__setattr__(self, 'schedule', sched)
+        elif self.schedule is not None:
+            raise ValueError(f'a {self.kind.value} problem takes no schedule')
+
+    @property
+    def has_path_bounds(self) -> bool:
+        """Whether E_min <= E_b <= E_max is enforced on the path (Eq. 20)."""
+        return math.isfinite(self.min_energy_j) or math.isfinite(self.max_energy_j)
+
+    def with_schedule(self, schedule: np.ndarray) -> EnergyProblem:
+        """The same problem with another engine schedule (SCHEDULED only)."""
+        return replace(self, schedule=np.asarray(schedule, dtype=bool), _lp=[])
+
+    def linear_program(self) -> LinearProgram:
+        """The problem as a sparse LP (built once, then cached)."""
+        if not self._lp:
+            self._lp.append(_build(self))
+        return self._lp[0]
+
+    def engine_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the b_e columns: the only ones a new schedule changes."""
+        avail = self.maps.engine_available.astype(float)
+        if self.kind is Kind.SCHEDULED:
+            fixed = np.asarray(self.schedule, dtype=float)
+            return fixed, fixed
+        return np.zeros_like(avail), avail
+
+
+def milp(maps: StepMaps, **kwargs: object) -> EnergyProblem:
+    """The MILP, Eqs. (23)-(29); keyword arguments as :class:`EnergyProblem`."""
+    return EnergyProblem(maps=maps, kind=Kind.MILP, **kwargs)  # type: ignore[arg-type]
+
+
+def relaxed(maps: StepMaps, **kwargs: object) -> EnergyProblem:
+    """The relaxed LP, Eq. (32); keyword arguments as :class:`EnergyProblem`."""
+    return EnergyProblem(maps=maps, kind=Kind.RELAXED, **kwargs)  # type: ignore[arg-type]
+
+
+def scheduled(maps: StepMaps, schedule: np.ndarray, **kwargs: object) -> EnergyProblem:
+    """The LP with a fixed engine schedule, Eq. (37); keyword arguments of EnergyProblem."""
+    return EnergyProblem(
+        maps=maps,
+        kind=Kind.SCHEDULED,
+        schedule=schedule,
+        **kwargs,  # type: ignore[arg-type]
+    )
+
+
+_BLOCKS = (
+    'fuel_power_w',
+    'engine_power_w',
+    'engine_on',
+    'engine_gearbox_w',
+    'motor_power_w',
+    'motor_gear_w',
+    'motor_electric_w',
+    'battery_power_w',
+    'internal_power_w',
+    'powertrain_power_w',
+    'final_drive_power_w',
+    'slack_power_w',
+    'battery_energy_j',
+    'terminal_slack_j',
+)
+
+
+class _Assembler:
+    """Collects rows as (coefficient array per column block) and emits CSC."""
+
+    def __init__(self, sizes: dict[str, int]) -> None:
+        self.start: dict[str, int] = {}
+        offset = 0
+        for name in _BLOCKS:
+            self.start[name] = offset
+            offset += sizes[name]
+        self.num_col = offset
+        self.sizes = sizes
+        self.i: list[np.ndarray] = []
+        self.j: list[np.ndarray] = []
+        self.v: list[np.ndarray] = []
+        self.lower: list[np.ndarray] = []
+        self.upper: list[np.ndarray] = []
+        self.rows: dict[str, slice] = {}
+        self.num_row = 0
+
+    def add(
+        self,
+        name: str,
+        n: int,
+        lower: float | np.ndarray,
+        upper: float | np.ndarray,
+        terms: list[tuple[str, float | np.ndarray, int]],
+    ) -> None:
+        """Add n rows lower <= sum coef * x[block][offset + r] <= upper, r = 0..n-1."""
+        rows = self.num_row + np.arange(n)
+        for block, coef, offset in terms:
+            values = np.broadcast_to(np.asarray(coef, dtype=float), (n,))
+            keep = values != 0.0
+            self.i.append(rows[keep])
+            self.j.append(self.start[block] + offset + np.arange(n)[keep])
+            self.v.append(values[keep])
+        self.lower.append(np.broadcast_to(np.asarray(lower, dtype=float), (n,)))
+        self.upper.append(np.broadcast_to(np.asarray(upper, dtype=float), (n,)))
+        self.rows[name] = slice(self.num_row, self.num_row + n)
+        self.num_row += n
+
+    def csc(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        i = np.concatenate(self.i)
+        j = np.concatenate(self.j)
+        v = np.concatenate(self.v)
+        order = np.lexsort((i, j))
+        counts = np.bincount(j, minlength=self.num_col)
+        start = np.concatenate(([0], np.cumsum(counts))).astype(np.int32)
+        return start, i[order].astype(np.int32), v[order]
+
+
+def _build(problem: EnergyProblem) -> LinearProgram:
+    """Assemble the sparse LP of a problem in one vectorised pass."""
+    m = problem.maps
+    n = m.steps
+    dt = m.time_step_s
+    sizes = {name: n for name in _BLOCKS}
+    sizes['battery_energy_j'] = n + 1
+    sizes['terminal_slack_j'] = 1
+    asm = _Assembler(sizes)
+    e = m.willans_efficiency
+    eta_gb = m.gearbox_efficiency
+    eta_gm = m.motor_gear_efficiency
+    eta_fd = m.final_drive_efficiency
+
+    # Engine, Eq. (1): hull, big-M (Eq. 3) or, for the big-M relaxed LP, Eqs. (30)-(31).
+    if problem.formulation is Formulation.HULL:
+        asm.add(
+            'willans',
+            n,
+            0.0,
+            0.0,
+            [
+                ('engine_power_w', 1.0, 0),
+                ('fuel_power_w', -e, 0),
+                ('engine_on', m.engine_drag_power_w, 0),
+            ],
+        )
+        asm.add(
+            'fuel_max',
+            n,
+            -INF,
+            0.0,
+            [('fuel_power_w', 1.0, 0), ('engine_on', -m.fuel_max_power_w, 0)],
+        )
+        asm.add(
+            'engine_max',
+            n,
+            -INF,
+            0.0,
+            [('engine_power_w', 1.0, 0), ('engine_on', -m.engine_max_power_w, 0)],
+        )
+    elif problem.kind is Kind.RELAXED:
+        asm.add(
+            'relaxed_engine',
+            n,
+            0.0,
+            0.0,
+            [('engine_power_w', 1.0, 0), ('engine_on', -m.engine_max_power_w, 0)],
+        )  # Eq. (30)
+        asm.add(
+            'relaxed_fuel',
+            n,
+            0.0,
+            0.0,
+            [('fuel_power_w', 1.0, 0), ('engine_on', -m.fuel_max_power_w, 0)],
+        )  # Eq. (31)
+    else:
+        big_m = problem.big_m_w
+        if big_m is None:
+            big_m = float(
+                np.max(np.maximum(m.engine_max_power_w, m.engine_drag_power_w), initial=0.0)
+            )
+            big_m = max(big_m, 1.0)
+        # Eq. (3)
+        asm.add(
+            'bigm_upper',
+            n,
+            -INF,
+            big_m - m.engine_drag_power_w,
+            [('engine_power_w', 1.0, 0), ('fuel_power_w', -e, 0), ('engine_on', big_m, 0)],
+        )
+        asm.add(
+            'bigm_lower',
+            n,
+            -big_m - m.engine_drag_power_w,
+            INF,
+            [('engine_power_w', 1.0, 0), ('fuel_power_w', -e, 0), ('engine_on', -big_m, 0)],
+        )
+        asm.add(
+            'bigm_on_upper', n, -INF, 0.0, [('engine_power_w', 1.0, 0), ('engine_on', -big_m, 0)]
+        )
+        asm.add(
+            'bigm_on_lower', n, 0.0, INF, [('engine_power_w', 1.0, 0), ('engine_on', big_m, 0)]
+        )
+
+    # Eq. (5): P_e,gb <= P_e / eta, P_e,gb <= eta P_e
+    asm.add(
+        'engine_gearbox_neg',
+        n,
+        -INF,
+        0.0,
+        [('engine_gearbox_w', 1.0, 0), ('engine_power_w', -1.0 / eta_gb, 0)],
+    )
+    asm.add(
+        'engine_gearbox_pos',
+        n,
+        -INF,
+        0.0,
+        [('engine_gearbox_w', 1.0, 0), ('engine_power_w', -eta_gb, 0)],
+    )
+    # Eq. (7): P_m,dc >= eta_g P_m, P_m,dc >= P_m / eta_m
+    asm.add(
+        'motor_generator',
+        n,
+        0.0,
+        INF,
+        [('motor_electric_w', 1.0, 0), ('motor_power_w', -m.generator_efficiency, 0)],
+    )
+    asm.add(
+        'motor_motor',
+        n,
+        0.0,
+        INF,
+        [('motor_electric_w', 1.0, 0), ('motor_power_w', -1.0 / m.motor_efficiency, 0)],
+    )
+    # Eq. (10): P_m,gb <= P_m / eta_gb,m, P_m,gb <= eta_gb,m P_m
+    asm.add(
+        'motor_gear_neg',
+        n,
+        -INF,
+        0.0,
+        [('motor_gear_w', 1.0, 0), ('motor_power_w', -1.0 / eta_gm, 0)],
+    )
+    asm.add(
+        'motor_gear_pos', n, -INF, 0.0, [('motor_gear_w', 1.0, 0), ('motor_power_w', -eta_gm, 0)]
+    )
+    # Eq. (11): P_b = P_m,dc + P_aux
+    asm.add(
+        'battery_terminal',
+        n,
+        m.auxiliary_power_w,
+        m.auxiliary_power_w,
+        [('battery_power_w', 1.0, 0), ('motor_electric_w', -1.0, 0)],
+    )
+    # Eq. (13): P_i >= eta_c P_b, P_i >= P_b / eta_d
+    asm.add(
+        'battery_charge',
+        n,
+        0.0,
+        INF,
+        [('internal_power_w', 1.0, 0), ('battery_power_w', -m.charge_efficiency, 0)],
+    )
+    asm.add(
+        'battery_discharge',
+        n,
+        0.0,
+        INF,
+        [('internal_power_w', 1.0, 0), ('battery_power_w', -1.0 / m.discharge_efficiency, 0)],
+    )
+    # Eq. (14)/(27): P_p = P_m,gb + P_e,gb
+    asm.add(
+        'power_sum',
+        n,
+        0.0,
+        0.0,
+        [('powertrain_power_w', 1.0, 0), ('motor_gear_w', -1.0, 0), ('engine_gearbox_w', -1.0, 0)],
+    )
+    # Eq. (16): P_p,fd <= P_p / eta_fd, P_p,fd <= eta_fd P_p
+    asm.add(
+        'final_drive_neg',
+        n,
+        -INF,
+        0.0,
+        [('final_drive_power_w', 1.0, 0), ('powertrain_power_w', -1.0 / eta_fd, 0)],
+    )
+    asm.add(
+        'final_drive_pos',
+        n,
+        -INF,
+        0.0,
+        [('final_drive_power_w', 1.0, 0), ('powertrain_power_w', -eta_fd, 0)],
+    )
+    # Eq. (18) with the slack of Eq. (35): P_p,fd + eps >= P_req
+    asm.add(
+        'request',
+        n,
+        m.power_request_w,
+        INF,
+        [('final_drive_power_w', 1.0, 0), ('slack_power_w', 1.0, 0)],
+    )
+    # Eq. (24): E_b[k+1] = E_b[k] - P_i[k] Ts
+    asm.add(
+        'battery_dynamics',
+        n,
+        0.0,
+        0.0,
+        [('battery_energy_j', 1.0, 1), ('battery_energy_j', -1.0, 0), ('internal_power_w', dt, 0)],
+    )
+    # Eq. (25): E_b[N] + eps_T = E_b,target
+    asm.add(
+        'terminal',
+        1,
+        problem.target_energy_j,
+        problem.target_energy_j,
+        [('battery_energy_j', 1.0, n), ('terminal_slack_j', 1.0, 0)],
+    )
+
+    lower = {name: np.full(size, -INF) for name, size in sizes.items()}
+    upper = {name: np.full(size, INF) for name, size in sizes.items()}
+    lower['fuel_power_w'][:] = 0.0
+    lower['engine_power_w'] = -m.engine_drag_power_w.copy()
+    upper['engine_power_w'] = m.engine_max_power_w.copy()  # Eq. (2)
+    lower['engine_on'], upper['engine_on'] = problem.engine_bounds()
+    lower['motor_power_w'] = m.motor_min_power_w.copy()  # Eq. (8)
+    upper['motor_power_w'] = m.motor_max_power_w.copy()
+    lower['slack_power_w'][:] = 0.0
+    upper['slack_power_w'][:] = INF if problem.kind is Kind.SCHEDULED else 0.0
+    lower['terminal_slack_j'][:] = 0.0
+    upper['terminal_slack_j'][:] = 0.0 if problem.kind is Kind.MILP else INF
+    lower['battery_energy_j'][1:] = problem.min_energy_j  # Eq. (20)
+    upper['battery_energy_j'][1:] = problem.max_energy_j
+    lower['battery_energy_j'][0] = upper['battery_energy_j'][0] = problem.initial_energy_j
+
+    cost = {name: np.zeros(size) for name, size in sizes.items()}
+    cost['fuel_power_w'][:] = dt  # Eq. (23)
+    cost['slack_power_w'][:] = problem.slack_penalty * dt  # Eq. (36)
+    cost['terminal_slack_j'][:] = problem.slack_penalty
+
+    integrality = None
+    if problem.kind is Kind.MILP:
+        integrality = np.zeros(asm.num_col, dtype=np.int32)
+        on = asm.start['engine_on']
+        integrality[on : on + n] = 1
+    start, index, value = asm.csc()
+    columns = {name: slice(asm.start[name], asm.start[name] + sizes[name]) for name in _BLOCKS}
+    return LinearProgram(
+        cost=np.concatenate([cost[name] for name in _BLOCKS]),
+        col_lower=np.concatenate([lower[name] for name in _BLOCKS]),
+        col_upper=np.concatenate([upper[name] for name in _BLOCKS]),
+        row_lower=np.concatenate(asm.lower),
+        row_upper=np.concatenate(asm.upper),
+        a_start=start,
+        a_index=index,
+        a_value=value,
+        integrality=integrality,
+        columns=columns,
+        rows=asm.rows,
+    )

@@ -1,0 +1,125 @@
+"""Results of the strategies (TB-LP, MILP, relaxed LP, DP, ECMS), one type for all."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from hev_ems.solution import SolveStatus
+
+SLACK_TOLERANCE_J = 1e-2
+"""Slack energy up to this much counts as zero (solver round-off) [J]."""
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class LpRecord:
+    """One LP solve inside an algorithm.
+
+    Attributes:
+        stage: 'relaxed', 'search' (threshold search), 'final' (the chosen schedule) or
+            'polish' (the whole horizon with the final schedule and the path bounds).
+        segment: (start, stop) step range of the MPBVP part the solve belongs to.
+        threshold: engine-on threshold b_th (paper rule) or battery-energy price lambda (price
+            rule); nan for relaxed and polish solves.
+        objective_j: objective J (Eq. 36) [J].
+        slack_j: total slack energy [J]; > 0 marks an infeasible schedule.
+        solve_time_s: wall time [s].
+        iterations: solver iterations.
+        cached: the schedule repeated an earlier one of the same part, so no LP was solved.
+    """
+
+    stage: str
+    segment: tuple[int, int]
+    threshold: float
+    objective_j: float
+    slack_j: float
+    solve_time_s: float
+    iterations: int
+    cached: bool = False
+
+    @property
+    def feasible(self) -> bool:
+        """Whether the solve met the request and the final energy without slack."""
+        return self.slack_j <= SLACK_TOLERANCE_J
+
+
+@dataclass(frozen=True, kw_only=True, slots=True, eq=False)
+class StrategyResult:
+    """Outcome of one strategy on one cycle.
+
+    Attributes:
+        method: 'tblp', 'milp', 'relaxed', 'dp' or 'ecms'.
+        status: OPTIMAL when the method finished as designed (for TB-LP: a feasible schedule),
+            else the reason.
+        objective_j: objective of the final problem as ``--write-model`` writes it [J].
+        values: trajectories by LP variable name (see :mod:`hev_ems.problems`).
+        time_step_s: Ts [s].
+        solve_time_s: wall time of the whole method [s].
+        lp_solves: LP (or MILP) solves.
+        records: every LP solve, in order.
+        segments: MPBVP parts (start, stop).
+        thresholds: the threshold chosen in each part.
+        mip_gap: relative MIP gap (MILP only).
+        dual_bound_j: MILP dual bound [J].
+        backend: solver backend name.
+    """
+
+    method: str
+    status: SolveStatus
+    objective_j: float
+    values: Mapping[str, np.ndarray]
+    time_step_s: float
+    solve_time_s: float
+    lp_solves: int
+    records: tuple[LpRecord, ...] = ()
+    segments: tuple[tuple[int, int], ...] = ()
+    thresholds: tuple[float, ...] = ()
+    mip_gap: float = math.nan
+    dual_bound_j: float = math.nan
+    backend: str = ''
+
+    @property
+    def ok(self) -> bool:
+        """Whether a feasible solution of the intended quality is available."""
+        return self.status is SolveStatus.OPTIMAL and bool(self.values)
+
+    @property
+    def has_solution(self) -> bool:
+        """Whether trajectories are available (possibly not optimal)."""
+        return bool(self.values)
+
+    @property
+    def fuel_j(self) -> float:
+        """Fuel energy sum P_f Ts [J]."""
+        if not self.values:
+            return math.nan
+        return float(np.sum(self.values['fuel_power_w']) * self.time_step_s)
+
+    @property
+    def slack_j(self) -> float:
+        """Total slack energy [J]."""
+        if not self.values:
+            return math.inf
+        return float(
+            np.sum(self.values['slack_power_w']) * self.time_step_s
+            + self.values['terminal_slack_j'][0]
+        )
+
+    @property
+    def engine_on(self) -> np.ndarray:
+        """Engine on/off per step (b_e >= 0.5)."""
+        return np.asarray(self.values['engine_on']) >= 0.5
+
+    @property
+    def engine_starts(self) -> int:
+        """Number of off-to-on transitions (the engine is off before the cycle)."""
+        on = self.engine_on.astype(int)
+        return int(np.sum(np.diff(np.concatenate(([0], on))) == 1))
+
+    @property
+    def final_energy_j(self) -> float:
+        """E_b[N] [J]."""
+        return float(self.values['battery_energy_j'][-1]) if self.values else math.nan

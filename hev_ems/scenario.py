@@ -1,0 +1,73 @@
+"""Battery boundary conditions as fractions of the usable capacity, validated in one place."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from hev_ems.errors import ConfigError
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class BatteryWindow:
+    """Start, target and path bounds of the battery energy, as fractions of the capacity.
+
+    Attributes:
+        start_frac: E_b,0 / capacity [-].
+        target_frac: E_b,target / capacity [-]; None: charge-sustaining (= start).
+        min_frac: E_b,min / capacity [-] (Eq. 20).
+        max_frac: E_b,max / capacity [-] (Eq. 20).
+    """
+
+    start_frac: float = 0.5
+    target_frac: float | None = None
+    min_frac: float = 0.0
+    max_frac: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ('start_frac', 'target_frac', 'min_frac', 'max_frac'):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if not (
+                isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value <= 1.0
+            ):
+                raise ConfigError(
+                    f'{_flag(name)} = {value!r} is outside [0, 1] (a fraction of the '
+                    'usable battery capacity)'
+                )
+        if self.min_frac >= self.max_frac:
+            raise ConfigError(
+                f'--eb-min = {self.min_frac:g} is not below --eb-max = {self.max_frac:g}'
+            )
+        for name in ('start_frac', 'target'):
+            value = self.start_frac if name == 'start_frac' else self.target
+            if not self.min_frac <= value <= self.max_frac:
+                raise ConfigError(
+                    f'{_flag(name)} = {value:g} is outside the bounds [--eb-min, --eb-max] = '
+                    f'[{self.min_frac:g}, {self.max_frac:g}]: the bounds cannot hold'
+                )
+
+    @property
+    def target(self) -> float:
+        """Target fraction (the start when charge-sustaining)."""
+        return self.start_frac if self.target_frac is None else self.target_frac
+
+    def energies_j(self, capacity_j: float) -> dict[str, float]:
+        """Keyword arguments for the solvers: initial, target, min and max energy [J]."""
+        return {
+            'initial_energy_j': self.start_frac * capacity_j,
+            'target_energy_j': self.target * capacity_j,
+            'min_energy_j': self.min_frac * capacity_j,
+            'max_energy_j': self.max_frac * capacity_j,
+        }
+
+
+def _flag(name: str) -> str:
+    return {
+        'start_frac': '--eb-start',
+        'target_frac': '--eb-target',
+        'target': '--eb-target',
+        'min_frac': '--eb-min',
+        'max_frac': '--eb-max',
+    }[name]

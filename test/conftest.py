@@ -1,0 +1,41 @@
+"""Shared fixtures: the default vehicle and per-step maps of the built-in cycles."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+# Every rclpy process of the tests stays on loopback and in its own domain.
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
+os.environ.setdefault('MPLBACKEND', 'Agg')
+
+from hev_ems.config import VehicleParams, load_vehicle  # noqa: E402
+from hev_ems.cycles import ece15, eudc, nedc  # noqa: E402
+from hev_ems.model import StepMaps, step_maps  # noqa: E402
+
+
+@pytest.fixture(scope='session')
+def vehicle() -> VehicleParams:
+    return load_vehicle()
+
+
+@pytest.fixture(scope='session')
+def nedc_maps(vehicle: VehicleParams) -> StepMaps:
+    return step_maps(vehicle, nedc())
+
+
+@pytest.fixture(scope='session')
+def ece_maps(vehicle: VehicleParams) -> StepMaps:
+    return step_maps(vehicle, ece15())
+
+
+@pytest.fixture(scope='session')
+def eudc_maps(vehicle: VehicleParams) -> StepMaps:
+    return step_maps(vehicle, eudc())
+
+
+@pytest.fixture(scope='session')
+def capacity(vehicle: VehicleParams) -> float:
+    return vehicle.battery.energy_capacity_j

@@ -1,0 +1,128 @@
+"""The hev-ems command line: outputs, documented JSON keys, and one-line errors for bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from hev_ems.cli import main
+from hev_ems.config import default_config_path
+
+JSON_KEYS = {'status', 'objective', 'fuel_g', 'fuel_l_per_100km', 'solve_time_s', 'lp_solves',
+             'engine_starts', 'eb_final_frac', 'mip_gap'}
+
+
+def run(capsys, *argv: str) -> tuple[int, str, str]:  # noqa: ANN001
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_solve_json_and_files(capsys, tmp_path: Path) -> None:  # noqa: ANN001
+    code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--json', '--out', str(tmp_path),
+                       '--write-model', str(tmp_path / 'm.lp'))
+    assert code == 0
+    data = json.loads(out)
+    assert set(data) >= JSON_KEYS
+    assert data['status'] == 'optimal'
+    assert data['fuel_g'] > 0 and data['eb_final_frac'] == pytest.approx(0.5, abs=1e-6)
+    for name in ('ece-15-tblp.csv', 'ece-15-tblp.png', 'ece-15-tblp.json', 'm.lp'):
+        assert (tmp_path / name).stat().st_size > 0
+    header = (tmp_path / 'ece-15-tblp.csv').read_text().splitlines()[0].split(',')
+    assert {'time_s', 'speed_m_s', 'gear', 'power_request_w', 'engine_power_w', 'motor_power_w',
+            'engine_on', 'fuel_power_w', 'battery_energy_j'} <= set(header)
+    assert len((tmp_path / 'ece-15-tblp.csv').read_text().splitlines()) == 196
+
+
+def test_objective_is_that_of_the_written_model(capsys, tmp_path: Path) -> None:  # noqa: ANN001
+    import highspy
+
+    for method in ('tblp', 'milp', 'relaxed'):
+        model = tmp_path / f'{method}.mps'
+        code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--method', method, '--json',
+                           '--no-files', '--write-model', str(model))
+        assert code == 0
+        h = highspy.Highs()
+        h.setOptionValue('output_flag', False)
+        h.readModel(str(model))
+        h.run()
+        assert h.getInfo().objective_function_value == pytest.approx(
+            json.loads(out)['objective'], rel=2e-4)
+
+
+def test_milp_summary_text(capsys) -> None:  # noqa: ANN001
+    code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--method', 'milp', '--no-files')
+    assert code == 0
+    assert 'MILP gap' in out and 'l/100 km' in out and 'engine starts' in out
+
+
+def write(path: Path, text: str) -> str:
+    path.write_text(text)
+    return str(path)
+
+
+def weak_vehicle(tmp_path: Path) -> str:
+    data = yaml.safe_load(default_config_path().read_text())
+    data['motor']['max_power_w'] = 500.0
+    data['chassis']['mass_kg'] = 30000.0
+    return write(tmp_path / 'weak.yaml', yaml.safe_dump(data))
+
+
+@pytest.mark.parametrize(
+    ('args', 'message'),
+    [
+        (['--cycle', 'wltp'], "unknown cycle 'wltp'"),
+        (['--cycle', '{tmp}/empty.csv'], 'is empty'),
+        (['--cycle', '{tmp}/nan.csv'], "holds 'nan'"),
+        (['--cycle', '{tmp}/neg.csv'], 'negative speed'),
+        (['--cycle', '{tmp}/garbage.csv'], 'no time column'),
+        (['--eb-start', '0.3', '--eb-min', '0.4'], '--eb-start = 0.3 is outside the bounds'),
+        (['--eb-target', '1.2'], '--eb-target = 1.2 is outside [0, 1]'),
+        (['--vehicle', '{weak}'], 'too weak for the cycle'),
+        (['--vehicle', '{tmp}/missing.yaml'], 'cannot read'),
+        (['--write-model', '{tmp}/model.txt'], 'must end in'),
+        (['--cycle', 'ece15', '--eb-start', '0.05', '--eb-target', '0.95'],
+         'the target or bounds cannot be met'),
+    ],
+)
+def test_bad_input_gives_one_line_error(capsys, tmp_path: Path, args, message) -> None:  # noqa: ANN001
+    write(tmp_path / 'empty.csv', '')
+    write(tmp_path / 'nan.csv', 'time_s,speed_m_s\n0,0\n1,nan\n')
+    write(tmp_path / 'neg.csv', 'time_s,speed_m_s\n0,0\n1,-1\n')
+    write(tmp_path / 'garbage.csv', '\x00\x01binary,stuff\n1,2\n3,4\n')
+    weak = weak_vehicle(tmp_path)
+    argv = [a.format(tmp=tmp_path, weak=weak) for a in args]
+    code, out, err = run(capsys, 'solve', '--no-files', *argv)
+    assert code == 2
+    assert err.startswith('hev-ems: error: ')
+    assert message in err
+    assert 'Traceback' not in err
+    assert len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize('how', ['module', 'script'])
+def test_console_script_runs(how: str) -> None:
+    script = Path(sys.executable).parent / 'hev-ems'
+    cmd = [sys.executable, '-m', 'hev_ems.cli'] if how == 'module' else [str(script)]
+    proc = subprocess.run([*cmd, 'solve', '--cycle', 'nosuch'],
+                          capture_output=True, text=True, check=False)
+    assert proc.returncode == 2
+    assert proc.stderr.startswith('hev-ems: error: unknown cycle')
+
+
+def test_scan_and_compare(capsys, tmp_path: Path) -> None:  # noqa: ANN001
+    code, out, err = run(capsys, 'scan', '--cycle', 'ece15', '--targets=-0.05,0,0.05',
+                         '--with-milp', '--out', str(tmp_path))
+    assert code == 0
+    assert 'TB-LP total' in out and (tmp_path / 'scan.png').stat().st_size > 0
+    assert 'scan [' in err  # the progress bar
+    code, out, _ = run(capsys, 'compare', '--cycle', 'ece15', '--json', '--out', str(tmp_path))
+    data = json.loads(out)
+    assert set(data['cases']) == {'inactive', 'active'}
+    for case in data['cases'].values():
+        assert case['methods']['tblp-price']['fuel_diff_pct'] >= -0.02

@@ -1,0 +1,152 @@
+"""The MILP and LPs: tiny problems with known optima, status mapping, relaxations, model files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hev_ems.algorithms.reference import solve_milp, solve_relaxed
+from hev_ems.backends.highs import HighsBackend
+from hev_ems.cycles import Cycle
+from hev_ems.model import required_input_w, simulate, step_maps, transmitted_w
+from hev_ems.problems import Formulation, Kind, milp, relaxed, scheduled
+from hev_ems.solution import SolveStatus
+
+
+def one_step(vehicle, speed: float = 15.0, gear: int = 4):  # noqa: ANN001, ANN201
+    cyc = Cycle(name='one', time_step_s=1.0, speed_m_s=np.array([speed, speed]),
+                gear=np.array([gear]), grade_rad=np.zeros(1))
+    return step_maps(vehicle, cyc)
+
+
+def test_one_step_charge_sustaining_has_hand_computed_optimum(vehicle) -> None:  # noqa: ANN001
+    """E_b[1] = E_b[0] forces P_i = 0: the motor generates exactly P_aux, the engine the rest."""
+    m = one_step(vehicle)
+    assert m.engine_available[0]
+    p_m = -m.auxiliary_power_w / m.generator_efficiency[0]
+    p_egb = required_input_w(m.power_request_w, m.final_drive_efficiency)[0] \
+        - transmitted_w(np.array([p_m]), m.motor_gear_efficiency)[0]
+    p_e = required_input_w(np.array([p_egb]), m.gearbox_efficiency)[0]
+    fuel_milp = (p_e + m.engine_drag_power_w[0]) / m.willans_efficiency[0]
+    fuel_relaxed = p_e * m.fuel_max_power_w[0] / m.engine_max_power_w[0]
+    hb = HighsBackend()
+    for form in Formulation:
+        sol = hb.solve(milp(m, initial_energy_j=1e6, target_energy_j=1e6, formulation=form))
+        assert sol.ok
+        assert sol.objective == pytest.approx(fuel_milp, rel=1e-7)
+        assert sol.values['motor_power_w'][0] == pytest.approx(p_m, rel=1e-6)
+        rlx = hb.solve(relaxed(m, initial_energy_j=1e6, target_energy_j=1e6, formulation=form))
+        assert rlx.objective == pytest.approx(fuel_relaxed, rel=1e-7)
+        assert rlx.values['engine_on'][0] == pytest.approx(p_e / m.engine_max_power_w[0], rel=1e-6)
+
+
+def test_unreachable_target_maps_to_infeasible(vehicle) -> None:  # noqa: ANN001
+    """Gear 0 throughout: the battery can only discharge, so a higher target is infeasible."""
+    m = one_step(vehicle, gear=0)
+    sol = HighsBackend().solve(milp(m, initial_energy_j=1e6, target_energy_j=2e6))
+    assert sol.status is SolveStatus.INFEASIBLE
+    assert not sol.has_solution
+    assert sol.slack_j(1.0) == np.inf
+    # The scheduled LP instead reports the shortfall as slack (Eq. 35 and the terminal slack).
+    s = HighsBackend().solve(scheduled(m, np.zeros(1, bool), initial_energy_j=1e6,
+                                       target_energy_j=2e6))
+    assert s.ok
+    assert s.values['terminal_slack_j'][0] > 0.99e6
+
+
+def test_lp_is_assembled_as_documented(ece_maps) -> None:  # noqa: ANN001
+    lp = relaxed(ece_maps, initial_energy_j=1e6, target_energy_j=1e6).linear_program()
+    n = ece_maps.steps
+    assert lp.columns['battery_energy_j'].stop - lp.columns['battery_energy_j'].start == n + 1
+    assert lp.num_nz == lp.a_start[-1] == lp.a_index.size
+    assert np.all(np.diff(lp.a_start) >= 0)
+    # Battery dynamics rows, Eq. (24): E[k+1] - E[k] + Ts P_i[k] = 0.
+    a = lp.dense()
+    rows = lp.rows['battery_dynamics']
+    e = lp.columns['battery_energy_j']
+    pi = lp.columns['internal_power_w']
+    block = a[rows]
+    np.testing.assert_array_equal(np.diag(block[:, e][:, 1:]), np.ones(n))
+    np.testing.assert_array_equal(np.diag(block[:, e][:, :-1]), -np.ones(n))
+    np.testing.assert_allclose(np.diag(block[:, pi]), ece_maps.time_step_s)
+    assert lp.integrality is None
+    assert milp(ece_maps, initial_energy_j=1e6, target_energy_j=1e6).linear_program() \
+        .integrality.sum() == n
+
+
+def test_relaxations_hold_with_equality_at_the_optimum(ece_maps, capacity) -> None:  # noqa: ANN001
+    """Eqs. (5), (7), (10), (13), (16): the inequalities are tight when minimising fuel."""
+    sol = HighsBackend().solve(milp(ece_maps, initial_energy_j=0.5 * capacity,
+                                    target_energy_j=0.5 * capacity))
+    assert sol.ok
+    v = sol.values
+    m = ece_maps
+    tol = dict(atol=1e-3, rtol=1e-7)
+    np.testing.assert_allclose(v['engine_gearbox_w'],
+                               transmitted_w(v['engine_power_w'], m.gearbox_efficiency), **tol)
+    np.testing.assert_allclose(v['motor_gear_w'],
+                               transmitted_w(v['motor_power_w'], m.motor_gear_efficiency), **tol)
+    traj = simulate(m, v['engine_on'] > 0.5, v['motor_power_w'], 0.5 * capacity,
+                    engine_power_w=v['engine_power_w'])
+    np.testing.assert_allclose(v['motor_electric_w'], traj.motor_electric_power_w, **tol)
+    np.testing.assert_allclose(v['internal_power_w'], traj.internal_battery_power_w, **tol)
+    # The exact model driven by the MILP's setpoints uses the same fuel and meets the request.
+    assert traj.fuel_energy_j(m.time_step_s) == pytest.approx(sol.objective, rel=1e-7)
+    assert np.all(traj.unmet_power_w < 1e-3)
+    np.testing.assert_allclose(traj.battery_energy_j, v['battery_energy_j'], atol=1e-2)
+
+
+def test_relaxed_bounds_milp_and_hull_equals_bigm(ece_maps, capacity) -> None:  # noqa: ANN001
+    bounds = dict(initial_energy_j=0.5 * capacity, target_energy_j=0.5 * capacity,
+                  min_energy_j=0.0, max_energy_j=capacity)
+    hb = HighsBackend(time_limit_s=60)
+    hull = solve_milp(ece_maps, hb, **bounds)
+    bigm = solve_milp(ece_maps, HighsBackend(time_limit_s=60), formulation=Formulation.BIG_M,
+                      **bounds)
+    lower = solve_relaxed(ece_maps, hb, **bounds)
+    assert hull.ok and bigm.ok and lower.ok
+    assert hull.objective_j == pytest.approx(bigm.objective_j, rel=2e-4)
+    assert lower.objective_j <= hull.objective_j * (1 + 1e-9)
+    # The hull's LP relaxation is the paper's relaxed LP (Eqs. 30-31): same optimum.
+    paper_rlx = solve_relaxed(ece_maps, hb, formulation=Formulation.BIG_M, **bounds)
+    assert paper_rlx.objective_j == pytest.approx(lower.objective_j, rel=1e-8)
+
+
+def test_milp_respects_path_bounds(nedc_maps, capacity) -> None:  # noqa: ANN001
+    res = solve_milp(nedc_maps.window(0, 400), HighsBackend(time_limit_s=60),
+                     initial_energy_j=0.5 * capacity, target_energy_j=0.5 * capacity,
+                     min_energy_j=0.45 * capacity, max_energy_j=0.55 * capacity)
+    assert res.ok
+    e = res.values['battery_energy_j']
+    assert e.min() >= 0.45 * capacity - 1e-3
+    assert e.max() <= 0.55 * capacity + 1e-3
+
+
+@pytest.mark.parametrize('suffix', ['.mps', '.lp'])
+def test_write_model_round_trip(tmp_path: Path, ece_maps, capacity, suffix: str) -> None:  # noqa: ANN001
+    import highspy
+
+    problem = milp(ece_maps, initial_energy_j=0.5 * capacity, target_energy_j=0.5 * capacity)
+    path = tmp_path / f'model{suffix}'
+    HighsBackend().write_model(problem, path)
+    h = highspy.Highs()
+    h.setOptionValue('output_flag', False)
+    h.readModel(str(path))
+    h.run()
+    ours = HighsBackend().solve(problem)
+    assert h.getInfo().objective_function_value == pytest.approx(ours.objective, rel=2e-4)
+
+
+def test_problem_validation(ece_maps) -> None:  # noqa: ANN001
+    with pytest.raises(ValueError, match='needs a schedule'):
+        scheduled(ece_maps, np.ones(3, bool), initial_energy_j=0.0, target_energy_j=0.0)
+    with pytest.raises(ValueError, match='exceeds'):
+        relaxed(ece_maps, initial_energy_j=0.0, target_energy_j=0.0, min_energy_j=2.0,
+                max_energy_j=1.0)
+    p = scheduled(ece_maps, np.ones(ece_maps.steps, bool), initial_energy_j=0.0,
+                  target_energy_j=0.0)
+    assert p.kind is Kind.SCHEDULED
+    # The schedule is masked by availability: the engine cannot run in gear 0.
+    assert not p.schedule[ece_maps.gear == 0].any()
