@@ -168,23 +168,54 @@ def step_maps(vehicle: VehicleParams, cycle: Cycle) -> StepMaps:
     Raises:
         CycleError: the cycle names a gear the gearbox does not have.
     """
+    gear = choose_gears(cycle, vehicle) if cycle.gear is None else cycle.gear
+    return maps_from_signals(
+        vehicle,
+        time_step_s=cycle.time_step_s,
+        speed_m_s=mean_speed_m_s(cycle),
+        gear=gear,
+        power_request_w=power_request_w(cycle, vehicle),
+        label=f'cycle {cycle.name!r}',
+    )
+
+
+def maps_from_signals(
+    vehicle: VehicleParams,
+    *,
+    time_step_s: float,
+    speed_m_s: np.ndarray,
+    gear: np.ndarray,
+    power_request_w: np.ndarray,
+    label: str = 'horizon',
+) -> StepMaps:
+    """Per-step maps from a step's mean speed, gear and power request at the wheels.
+
+    This is how the online supervisor builds its horizon: the vehicle bus sends the predicted
+    speed, gear and power request, and the shaft speeds follow from the drivetrain ratios.
+
+    Raises:
+        CycleError: a gear the gearbox does not have.
+    """
     gb = vehicle.gearbox
     eng = vehicle.engine
     mot = vehicle.motor
-    gear = choose_gears(cycle, vehicle) if cycle.gear is None else cycle.gear
-    if np.any(gear > len(gb.ratios)):
-        k = int(np.flatnonzero(gear > len(gb.ratios))[0])
+    v = np.asarray(speed_m_s, dtype=float)
+    gear = np.asarray(gear, dtype=np.int64)
+    if np.any(gear > len(gb.ratios)) or np.any(gear < 0):
+        k = int(np.flatnonzero((gear > len(gb.ratios)) | (gear < 0))[0])
         raise CycleError(
-            f'cycle {cycle.name!r} uses gear {gear[k]} at t = {k * cycle.time_step_s:g} s, but '
-            f'the gearbox has {len(gb.ratios)} gears'
+            f'{label} uses gear {gear[k]} at t = {k * time_step_s:g} s, but '
+            f'the gearbox has gears 1 to {len(gb.ratios)} (0: disengaged)'
         )
-    v = mean_speed_m_s(cycle)
-    out = gearbox_output_speed_rad_s(cycle, vehicle)
+    out = v / vehicle.chassis.wheel_radius_m * gb.final_drive_ratio
     ratios = np.concatenate(([0.0], np.asarray(gb.ratios)))
     w_e = out * ratios[gear]
     w_m = out * mot.gear_ratio
     available = (
-        (gear > 0) & (v > 1e-6) & (w_e >= eng.min_speed_rad_s) & (w_e <= eng.max_speed_rad_s)
+        (gear > 0)
+        & (v > SPEED_EPS_M_S)
+        & (w_e >= eng.min_speed_rad_s)
+        & (w_e <= eng.max_speed_rad_s)
     )
     e = np.interp(w_e, eng.speed_table_rad_s, eng.willans_efficiency)
     drag = np.where(
@@ -192,13 +223,13 @@ def step_maps(vehicle: VehicleParams, cycle: Cycle) -> StepMaps:
     )
     p_e_max = np.where(available, engine_max_power_w(vehicle, w_e), 0.0)
     torque_m = np.interp(w_m, mot.speed_table_rad_s, mot.max_torque_n_m)
+    # At standstill the motor speed is 0 and so is its power: nothing to drive.
     p_m_max = np.where(
         w_m <= mot.max_speed_rad_s, np.minimum(torque_m * w_m, mot.max_power_w), 0.0
     )
-    # At standstill the motor speed is 0 and so is its power: nothing to drive.
     return StepMaps(
-        time_step_s=cycle.time_step_s,
-        power_request_w=power_request_w(cycle, vehicle),
+        time_step_s=float(time_step_s),
+        power_request_w=np.asarray(power_request_w, dtype=float),
         speed_m_s=v,
         gear=gear,
         engine_speed_rad_s=w_e,

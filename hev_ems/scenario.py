@@ -4,8 +4,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TypedDict
 
 from hev_ems.errors import ConfigError
+
+
+class EnergyBounds(TypedDict):
+    """Battery boundary conditions as the solvers take them [J]."""
+
+    initial_energy_j: float
+    target_energy_j: float
+    min_energy_j: float
+    max_energy_j: float
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -53,7 +63,7 @@ class BatteryWindow:
         """Target fraction (the start when charge-sustaining)."""
         return self.start_frac if self.target_frac is None else self.target_frac
 
-    def energies_j(self, capacity_j: float) -> dict[str, float]:
+    def energies_j(self, capacity_j: float) -> EnergyBounds:
         """Keyword arguments for the solvers: initial, target, min and max energy [J]."""
         return {
             'initial_energy_j': self.start_frac * capacity_j,

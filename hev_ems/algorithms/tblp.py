@@ -102,15 +102,17 @@ class _Run:
     tables: dict[EngineMode, Candidates] | None = None
     root: StepMaps | None = None
     search: _Search | None = None
+    clock: Callable[[], float] = time.perf_counter
 
     def check_deadline(self) -> None:
-        if self.deadline is not None and time.perf_counter() >= self.deadline:
+        if self.deadline is not None and self.clock() >= self.deadline:
             raise BudgetExhaustedError
 
     def solve(
         self, problem: EnergyProblem, stage: str, segment: tuple[int, int], threshold: float
     ) -> tuple[LpSolution, LpRecord]:
         self.check_deadline()
+        started = self.clock()
         sol = self.backend.solve(problem)
         rec = LpRecord(
             stage=stage,
@@ -118,7 +120,7 @@ class _Run:
             threshold=threshold,
             objective_j=sol.objective,
             slack_j=sol.slack_j(problem.maps.time_step_s),
-            solve_time_s=sol.solve_time_s,
+            solve_time_s=self.clock() - started,
             iterations=sol.iterations,
         )
         self.records.append(rec)
@@ -227,24 +229,32 @@ def _price_rule(
     def feasible(price: float) -> bool:
         return search.evaluate(advantage(price) < 0.0, price)
 
+    # The bracket ends lie on the fixed grid PRICE_STEP**k, so any start (a warm-start hint or
+    # the relaxed LP's price) finds the same bracket and the same schedule when feasibility is
+    # monotone in the price: a warm start saves LPs, it does not change the plan.
+    grid = math.log(PRICE_STEP)
+    lowest = math.ceil(math.log(MIN_PRICE) / grid)
+    highest = math.floor(math.log(max_price) / grid)
+    k = min(max(math.floor(math.log(max(start, MIN_PRICE)) / grid), lowest), highest)
     low, high = math.nan, math.nan
-    price = float(np.clip(start, MIN_PRICE, max_price))
-    if feasible(price):
-        high = price
-        while price > MIN_PRICE:
-            price /= PRICE_STEP
-            if not feasible(price):
-                low = price
+    if feasible(PRICE_STEP**k):
+        high = PRICE_STEP**k
+        while k > lowest:
+            k -= 1
+            if not feasible(PRICE_STEP**k):
+                low = PRICE_STEP**k
                 break
-            high = price
+            high = PRICE_STEP**k
     else:
-        low = price
-        while price < max_price:
-            price = min(price * PRICE_STEP, max_price)
-            if feasible(price):
-                high = price
+        low = PRICE_STEP**k
+        while k < highest:
+            k += 1
+            if feasible(PRICE_STEP**k):
+                high = PRICE_STEP**k
                 break
-            low = price
+            low = PRICE_STEP**k
+        if math.isnan(high) and feasible(max_price):
+            high = max_price
     if math.isfinite(low) and math.isfinite(high):
         while high - low > tol * high:
             mid = 0.5 * (low + high)
@@ -363,6 +373,7 @@ def tblp(
     options: TblpOptions | None = None,
     deadline: float | None = None,
     price_hint: float | None = None,
+    clock: Callable[[], float] = time.perf_counter,
 ) -> StrategyResult:
     """Run TB-LP (relaxed LP, TPBVP, MPBVP, polish) on a cycle.
 
@@ -374,12 +385,13 @@ def tblp(
         min_energy_j: path lower bound (Eq. 20) [J].
         max_energy_j: path upper bound (Eq. 20) [J].
         options: TB-LP parameters.
-        deadline: ``time.perf_counter()`` value after which no new LP is started (anytime use).
+        deadline: ``clock()`` value after which no new LP is started (anytime use).
             Then the best complete plan found so far is returned with status TIME_LIMIT: the
             polished or concatenated MPBVP plan if every part finished, else the whole-horizon
             TPBVP plan (which may violate the path bounds), else the best feasible schedule of
             the whole-horizon search; with none of these the result has no values.
         price_hint: battery-energy price to start the price rule's search from (warm start).
+        clock: the clock ``deadline`` refers to.
 
     Returns:
         The result; ``status`` is OPTIMAL when every part found a feasible schedule,
@@ -387,7 +399,8 @@ def tblp(
     """
     opts = options if options is not None else TblpOptions()
     started = time.perf_counter()
-    run = _Run(backend=backend, options=opts, deadline=deadline, price_hint=price_hint)
+    run = _Run(backend=backend, options=opts, deadline=deadline, price_hint=price_hint,
+               clock=clock)
     scale = max(
         abs(min_energy_j) if math.isfinite(min_energy_j) else 0.0,
         abs(max_energy_j) if math.isfinite(max_energy_j) else 0.0,

@@ -17,7 +17,7 @@ from hev_ems.cycles import Cycle, load_cycle
 from hev_ems.errors import ConfigError
 from hev_ems.model import StepMaps, check_drivable, step_maps
 from hev_ems.problems import DEFAULT_SLACK_PENALTY, Formulation
-from hev_ems.scenario import BatteryWindow
+from hev_ems.scenario import BatteryWindow, EnergyBounds
 
 DEFAULT_OUT = Path('hev-ems-output')
 
@@ -150,7 +150,7 @@ class Inputs:
     window: BatteryWindow
 
     @property
-    def bounds(self) -> dict[str, float]:
+    def bounds(self) -> EnergyBounds:
         """Solver keyword arguments of the battery window [J]."""
         return self.window.energies_j(self.vehicle.battery.energy_capacity_j)
 

@@ -1,0 +1,20 @@
+# Parameters of the hev_ems_supervisor node (ros2 run hev_ems hev_ems_supervisor
+# --ros-args --params-file config/supervisor.yaml). These are also the node's defaults.
+# All can be changed at run time (ros2 param set); bad values are refused with a reason.
+hev_ems_supervisor:
+  ros__parameters:
+    horizon_steps: 120          # H: steps planned ahead; a longer received horizon is cut
+    time_step_s: 1.0            # Ts of the horizons [s]
+    threshold_tol: 0.001        # TB-LP bisection tolerance (relative price bracket)
+    threshold_rule: price       # price | paper (Algorithm 1 of the paper)
+    time_budget_s: 0.1          # wall time allowed per step [s]
+    min_energy_frac: 0.2        # E_b,min / capacity
+    max_energy_frac: 0.8        # E_b,max / capacity
+    target_mode: fixed          # fixed | reference
+    target_frac: 0.5            # E_b,target / capacity (the reference in reference mode)
+    reference_time_constant_s: 600.0  # tau of the reference mode [s]
+    k_eps: 100.0                # slack penalty k_eps, Eq. (36) [J/J]
+    backend: fast               # fast | highs
+    strategy: tblp              # tblp | ecms
+    vehicle_config: ''          # vehicle YAML ('' = the package's config/vehicle.yaml)
+    max_input_age_s: 2.0        # inputs older than this (ROS clock) are stale [s]

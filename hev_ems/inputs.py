@@ -1,0 +1,153 @@
+"""Validation and assembly of the supervisor's inputs (pure core; the ROS node feeds it).
+
+The rule for when a control step runs:
+
+1. Each of the four inputs (velocity, gear and power-request horizons, battery state) is
+   validated on arrival. Malformed values (empty arrays, NaN, inf, negative speeds, gears
+   outside 0..n_gears, a NaN or out-of-range battery percentage) are rejected and counted.
+2. A valid input replaces the pending one of its kind (a newer one supersedes an older one that
+   was never used; that is counted too).
+3. A step runs as soon as all four kinds have a pending input, the three horizons have the same
+   length, and none is stale: older than ``max_input_age_s`` on the ROS clock (horizons by
+   arrival time, the battery state by its header stamp, or arrival if the stamp is zero).
+   Stale pieces are dropped (counted) and the step waits for fresh ones; horizons of unequal
+   lengths are all dropped (counted) and the step waits for a consistent set.
+4. The pieces used by a step are consumed: the next step needs four new inputs.
+
+Until the ROS clock runs (with ``use_sim_time`` it reads zero until the first /clock message),
+ages are not checked.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hev_ems.supervisor import Horizon
+
+
+class Kind(enum.Enum):
+    """The four inputs."""
+
+    VELOCITY = 'velocity'
+    GEAR = 'gear'
+    POWER_REQUEST = 'power_request'
+    BATTERY = 'battery_state'
+
+
+@dataclass
+class _Pending:
+    value: object
+    time_s: float
+
+
+@dataclass
+class InputAssembler:
+    """Collects validated inputs and emits complete, consistent horizons.
+
+    Attributes:
+        gear_count: number of gears of the gearbox (valid gears are 0..gear_count).
+        capacity_j: battery capacity; energy = percentage x capacity [J].
+        max_input_age_s: inputs older than this are stale [s].
+        rejected: counts of rejected inputs by reason ('<kind>: <reason>').
+        accepted: counts of accepted inputs by kind.
+    """
+
+    gear_count: int
+    capacity_j: float
+    max_input_age_s: float = 2.0
+    rejected: Counter[str] = field(default_factory=Counter)
+    accepted: Counter[str] = field(default_factory=Counter)
+    superseded: Counter[str] = field(default_factory=Counter)
+    _pending: dict[Kind, _Pending] = field(default_factory=dict)
+
+    def reject(self, kind: Kind, reason: str, detail: str = '') -> str:
+        """Count a rejection under '<kind>: <reason>'; returns the message with the detail."""
+        self.rejected[f'{kind.value}: {reason}'] += 1
+        return f'{kind.value}: {reason}' + (f' ({detail})' if detail else '')
+
+    def _store(self, kind: Kind, value: object, time_s: float) -> None:
+        if kind in self._pending:
+            self.superseded[kind.value] += 1
+        self._pending[kind] = _Pending(value, time_s)
+        self.accepted[kind.value] += 1
+
+    def offer_horizon(self, kind: Kind, values: object, now_s: float) -> str | None:
+        """Validate and store a horizon array; returns the rejection reason, if any."""
+        try:
+            arr = np.asarray(values, dtype=float)
+        except (TypeError, ValueError):
+            return self.reject(kind, 'not an array of numbers')
+        if arr.ndim != 1 or arr.size == 0:
+            return self.reject(kind, 'empty array')
+        if np.isnan(arr).any():
+            return self.reject(kind, 'NaN', f'index {int(np.flatnonzero(np.isnan(arr))[0])}')
+        if np.isinf(arr).any():
+            return self.reject(kind, 'inf', f'index {int(np.flatnonzero(np.isinf(arr))[0])}')
+        if kind is Kind.VELOCITY and (arr < 0.0).any():
+            k = int(np.flatnonzero(arr < 0.0)[0])
+            return self.reject(kind, 'negative speed', f'{arr[k]:g} m/s at index {k}')
+        if kind is Kind.GEAR:
+            bad = (arr < 0) | (arr > self.gear_count) | (arr != np.round(arr))
+            if bad.any():
+                k = int(np.flatnonzero(bad)[0])
+                return self.reject(
+                    kind, 'unknown gear', f'{arr[k]:g} at index {k}; valid 0..{self.gear_count}'
+                )
+            arr = arr.astype(np.int64)
+        self._store(kind, arr, now_s)
+        return None
+
+    def offer_battery(self, percentage: float, stamp_s: float, now_s: float) -> str | None:
+        """Validate and store a battery state (fraction of the capacity in [0, 1])."""
+        if not isinstance(percentage, (int, float)) or math.isnan(percentage):
+            return self.reject(Kind.BATTERY, 'percentage is NaN', 'unmeasured')
+        if math.isinf(percentage) or not -0.5 <= percentage <= 1.5:
+            return self.reject(Kind.BATTERY, 'percentage out of range',
+                               f'{percentage!r} outside [-0.5, 1.5]')
+        stamp = stamp_s if stamp_s > 0.0 else now_s
+        self._store(Kind.BATTERY, float(percentage) * self.capacity_j, stamp)
+        return None
+
+    def pending(self) -> set[Kind]:
+        """The kinds that have an input waiting."""
+        return set(self._pending)
+
+    def ready(self, now_s: float) -> tuple[Horizon | None, list[str]]:
+        """A complete horizon if the rule allows a step now, and the reasons for drops."""
+        notes: list[str] = []
+        if now_s > 0.0:
+            for kind, item in list(self._pending.items()):
+                age = now_s - item.time_s
+                if age > self.max_input_age_s:
+                    del self._pending[kind]
+                    notes.append(self.reject(kind, 'stale', f'{age:.3g} s old, limit '
+                                                           f'{self.max_input_age_s:g} s'))
+        if len(self._pending) < len(Kind):
+            return None, notes
+        lengths = {k: np.size(np.asarray(self._pending[k].value)) for k in
+                   (Kind.VELOCITY, Kind.GEAR, Kind.POWER_REQUEST)}
+        if len(set(lengths.values())) > 1:
+            for kind in lengths:
+                del self._pending[kind]
+            described = ', '.join(f'{k.value} {n}' for k, n in lengths.items())
+            notes.append(self.reject(Kind.VELOCITY, 'unequal horizon lengths', described))
+            return None, notes
+        items = self._pending
+        self._pending = {}
+        return Horizon(
+            speed_m_s=np.asarray(items[Kind.VELOCITY].value),
+            gear=np.asarray(items[Kind.GEAR].value),
+            power_request_w=np.asarray(items[Kind.POWER_REQUEST].value),
+            battery_energy_j=float(items[Kind.BATTERY].value),  # type: ignore[arg-type]
+        ), notes
+
+    def input_age_s(self, now_s: float) -> float:
+        """Age of the oldest pending input [s] (0 when none or the clock does not run)."""
+        if now_s <= 0.0 or not self._pending:
+            return 0.0
+        return max(now_s - p.time_s for p in self._pending.values())

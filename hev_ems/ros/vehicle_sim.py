@@ -1,0 +1,210 @@
+"""ROS 2 node ``hev_ems_vehicle_sim``: the simulated vehicle bus around :class:`BusSimulator`.
+
+Publishes ``/clock``, the three horizons and ``battery_state`` for each step, and applies the
+supervisor's ``engine_on`` / ``motor_power`` to the plant. Lock-step (default): simulated time
+advances only when the supervisor has answered the current step (its ``/diagnostics`` carries the
+battery stamp it planned with) or after ``step_timeout_s`` (a missed deadline: the previous
+setpoints are held). So a whole cycle runs as fast as the supervisor allows and gives the same
+result every run. Without lock-step the bus runs in (scaled) real time and never waits.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from hev_ems.ros import env
+
+env.configure()
+
+import rclpy  # noqa: E402
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+
+from hev_ems import messages as msgs  # noqa: E402
+from hev_ems.config import load_vehicle  # noqa: E402
+from hev_ems.cycles import load_cycle  # noqa: E402
+from hev_ems.errors import HevEmsError  # noqa: E402
+from hev_ems.ros.convert import message_class, to_plain, to_ros  # noqa: E402
+from hev_ems.simulation import BusSimulator, PreviewParams  # noqa: E402
+
+QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+Tap = Callable[[str, dict[str, Any], int], None]
+"""Called with (topic, plain message, log time [ns on the simulated clock]) for every message
+the bus publishes or receives; the recorder uses it."""
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class SimSummary:
+    """Totals of a run."""
+
+    steps: int
+    fuel_j: float
+    final_energy_j: float
+    final_energy_frac: float
+    unmet_energy_j: float
+    missed_deadlines: int
+    wall_time_s: float
+
+
+class VehicleSimNode(Node):
+    """The bus; ``run()`` drives the whole cycle (call it while an executor spins the node)."""
+
+    def __init__(self, tap: Tap | None = None, **kwargs: Any) -> None:
+        super().__init__('hev_ems_vehicle_sim', **kwargs)
+        p = {
+            'cycle': 'nedc', 'vehicle_config': '', 'initial_energy_frac': 0.5,
+            'preview_steps': 300, 'preview_noise': 0.0, 'seed': 0, 'lockstep': True,
+            'step_timeout_s': 5.0, 'startup_timeout_s': 60.0, 'real_time_factor': 1.0,
+            'result_file': '',
+        }
+        for name, value in p.items():
+            self.declare_parameter(name, value)
+        v = {name: self.get_parameter(name).value for name in p}
+        vehicle = load_vehicle(str(v['vehicle_config']) or None)
+        self.bus = BusSimulator(
+            vehicle=vehicle,
+            cycle=load_cycle(str(v['cycle'])),
+            initial_energy_j=float(v['initial_energy_frac']) * vehicle.battery.energy_capacity_j,
+            preview=PreviewParams(steps=int(v['preview_steps']), noise=float(v['preview_noise']),
+                                  seed=int(v['seed'])),
+        )
+        self.values = v
+        self.tap = tap
+        self._cv = threading.Condition()
+        self._answered_stamp = ''
+        self._engine_on = False
+        self._motor_power_w = 0.0
+        self._log_time_ns = 0
+        self._pubs = {t: self.create_publisher(message_class(msgs.TOPIC_TYPES[t]), t, QOS)
+                      for t in msgs.INPUT_TOPICS}
+        self._subs = [self.create_subscription(message_class(msgs.TOPIC_TYPES[t]), t,
+                                               self._output_callback(t), QOS)
+                      for t in msgs.OUTPUT_TOPICS]
+
+    def _output_callback(self, topic: str) -> Callable[[Any], None]:
+        return lambda message: self._on_output(topic, message)
+
+    def _publish(self, topic: str, plain: dict[str, Any]) -> None:
+        if self.tap is not None:
+            self.tap(topic, plain, self._log_time_ns)
+        self._pubs[topic].publish(to_ros(plain, msgs.TOPIC_TYPES[topic]))
+
+    def _on_output(self, topic: str, message: Any) -> None:
+        plain = to_plain(message)
+        with self._cv:
+            if self.tap is not None:
+                self._log_time_ns += 1  # keeps the recorded order of the outputs
+                self.tap(topic, plain, self._log_time_ns)
+            if topic == 'engine_on':
+                self._engine_on = bool(plain['data'])
+            elif topic == 'motor_power':
+                self._motor_power_w = float(plain['data'])
+            elif topic == '/diagnostics':
+                stamp = msgs.diagnostic_values(plain).get('input_stamp', '')
+                if stamp:
+                    self._answered_stamp = stamp
+            self._cv.notify_all()
+
+    def _answer_check(self, stamp: str) -> Callable[[], bool]:
+        return lambda: self._answered_stamp == stamp
+
+    def wait_for_supervisor(self, timeout_s: float) -> bool:
+        """Wait until the supervisor subscribes to every input and publishes every output."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            ins = all(pub.get_subscription_count() > 0 for t, pub in self._pubs.items()
+                      if t != '/clock')
+            outs = all(sub.get_publisher_count() > 0 for sub in self._subs)
+            if ins and outs:
+                return True
+            time.sleep(0.02)
+        return False
+
+    def run(self, progress: Callable[[int, int], None] | None = None) -> SimSummary:
+        """Drive the whole cycle; returns the totals."""
+        started = time.perf_counter()
+        bus = self.bus
+        cap = bus.vehicle.battery.energy_capacity_j
+        timeout = float(self.values['step_timeout_s'])
+        lockstep = bool(self.values['lockstep'])
+        period = bus.maps.time_step_s / max(float(self.values['real_time_factor']), 1e-6)
+        missed = 0
+        while not bus.done:
+            t = bus.time_s
+            stamp = f'{msgs.seconds_of(msgs.time_of(t)):.9f}'
+            with self._cv:
+                self._log_time_ns = round(t * 1e9)
+                h = bus.horizon()
+                self._publish('/clock', msgs.clock(t))
+                self._publish('horizon/velocity', msgs.float_array(h.speed_m_s, 'speed_m_s'))
+                self._publish('horizon/gear', msgs.int_array(h.gear, 'gear'))
+                self._publish('horizon/power_request',
+                              msgs.float_array(h.power_request_w, 'power_request_w'))
+                self._publish('battery_state', msgs.battery_state(bus.battery_fraction(), t, cap))
+                if lockstep:
+                    answered = self._cv.wait_for(self._answer_check(stamp), timeout=timeout)
+                else:
+                    self._cv.wait(timeout=period)
+                    answered = self._answered_stamp == stamp
+                missed += not answered
+                engine_on, motor = self._engine_on, self._motor_power_w
+            bus.apply(engine_on, motor)
+            if progress is not None:
+                progress(bus.step, bus.maps.steps)
+        summary = SimSummary(
+            steps=bus.step, fuel_j=bus.fuel_j, final_energy_j=bus.energy_j,
+            final_energy_frac=bus.energy_j / cap, unmet_energy_j=bus.unmet_energy_j,
+            missed_deadlines=missed, wall_time_s=time.perf_counter() - started,
+        )
+        if self.values['result_file']:
+            Path(str(self.values['result_file'])).write_text(
+                json.dumps(asdict(summary), indent=2) + '\n', encoding='utf-8')
+        return summary
+
+
+def spin_in_background(node: Node) -> tuple[SingleThreadedExecutor, threading.Thread]:
+    """Spin a node on its own executor thread."""
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, name='bus-executor', daemon=True)
+    thread.start()
+    return executor, thread
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console script ``hev_ems_vehicle_sim``: drive the cycle once, print the totals."""
+    rclpy.init(args=list(argv) if argv is not None else sys.argv)
+    try:
+        node = VehicleSimNode()
+    except HevEmsError as err:
+        print(f'hev_ems_vehicle_sim: error: {err}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor, thread = spin_in_background(node)
+    try:
+        if not node.wait_for_supervisor(float(node.values['startup_timeout_s'])):
+            print('hev_ems_vehicle_sim: error: no supervisor answered within '
+                  f'{node.values["startup_timeout_s"]} s (is hev_ems_supervisor running in '
+                  'this ROS_DOMAIN_ID?)', file=sys.stderr)
+            return 2
+        s = node.run()
+        print(json.dumps(asdict(s), indent=2))
+        return 0 if s.missed_deadlines == 0 and s.unmet_energy_j < 1.0 else 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 130
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,157 @@
+"""The simulated vehicle bus (pure core): preview horizons, the plant, and the run's totals.
+
+The plant is the exact piecewise-affine model (:func:`hev_ems.model.simulate`): the motor
+follows its setpoint within its limits, the engine (when the supervisor turns it on) supplies the
+rest of the request within its limits, the brakes absorb any surplus, and what neither can
+deliver is counted as unmet demand. Fuel and battery energy integrate with the model's losses.
+
+Preview: perfect (the cycle itself), or noisy: the prediction j steps ahead of speed and power
+request is multiplied by (1 + sigma sqrt(j / H) e_j), e_j standard normal, drawn from a generator
+seeded by (seed, step), so a run is reproducible; the first step (j = 0) is always exact.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hev_ems.config import VehicleParams
+from hev_ems.cycles import Cycle
+from hev_ems.errors import ConfigError
+from hev_ems.model import StepMaps, simulate, step_maps
+from hev_ems.supervisor import Horizon
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class PreviewParams:
+    """How the bus predicts the horizon.
+
+    Attributes:
+        steps: preview length H [-].
+        noise: relative noise sigma at the far end of the preview [-] (0: perfect preview).
+        seed: seed of the noise.
+    """
+
+    steps: int = 300
+    noise: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.steps, int) and 1 <= self.steps <= 3600):
+            raise ConfigError(f'preview steps = {self.steps!r} is outside [1, 3600]')
+        if not (math.isfinite(self.noise) and 0.0 <= self.noise <= 1.0):
+            raise ConfigError(f'preview noise = {self.noise!r} is outside [0, 1]')
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class StepRecord:
+    """What the plant did in one step."""
+
+    engine_on: bool
+    motor_power_w: float
+    engine_power_w: float
+    fuel_power_w: float
+    battery_energy_j: float
+    unmet_power_w: float
+    brake_power_w: float
+
+
+@dataclass
+class BusSimulator:
+    """Plays a cycle: horizons out, setpoints in, plant forward.
+
+    Attributes:
+        vehicle: the vehicle model.
+        cycle: the cycle driven.
+        initial_energy_j: battery energy at the start [J].
+        preview: preview parameters.
+    """
+
+    vehicle: VehicleParams
+    cycle: Cycle
+    initial_energy_j: float
+    preview: PreviewParams = field(default_factory=PreviewParams)
+    maps: StepMaps = field(init=False)
+    energy_j: float = field(init=False)
+    step: int = field(init=False, default=0)
+    records: list[StepRecord] = field(init=False, default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.maps = step_maps(self.vehicle, self.cycle)
+        self.energy_j = float(self.initial_energy_j)
+
+    @property
+    def done(self) -> bool:
+        """Whether every step of the cycle has been driven."""
+        return self.step >= self.maps.steps
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time at the start of the current step [s]."""
+        return self.step * self.maps.time_step_s
+
+    def horizon(self) -> Horizon:
+        """The preview from the current step (shorter near the end of the cycle)."""
+        k = self.step
+        stop = min(k + self.preview.steps, self.maps.steps)
+        speed = self.maps.speed_m_s[k:stop].copy()
+        power = self.maps.power_request_w[k:stop].copy()
+        if self.preview.noise > 0.0:
+            rng = np.random.default_rng([self.preview.seed, k])
+            j = np.arange(stop - k)
+            scale = self.preview.noise * np.sqrt(j / self.preview.steps)
+            speed = np.maximum(speed * (1.0 + scale * rng.standard_normal(j.size)), 0.0)
+            power = power * (1.0 + scale * rng.standard_normal(j.size))
+        return Horizon(
+            speed_m_s=speed,
+            gear=self.maps.gear[k:stop].copy(),
+            power_request_w=power,
+            battery_energy_j=self.energy_j,
+        )
+
+    def battery_fraction(self) -> float:
+        """Battery energy as a fraction of the capacity (BatteryState.percentage)."""
+        return self.energy_j / self.vehicle.battery.energy_capacity_j
+
+    def apply(self, engine_on: bool, motor_power_w: float) -> StepRecord:
+        """Drive the current step with these setpoints and advance."""
+        k = self.step
+        traj = simulate(self.maps.window(k, k + 1), np.array([engine_on]),
+                        np.array([motor_power_w]), self.energy_j)
+        self.energy_j = float(traj.battery_energy_j[-1])
+        rec = StepRecord(
+            engine_on=bool(traj.engine_on[0]),
+            motor_power_w=float(traj.motor_power_w[0]),
+            engine_power_w=float(traj.engine_power_w[0]),
+            fuel_power_w=float(traj.fuel_power_w[0]),
+            battery_energy_j=self.energy_j,
+            unmet_power_w=float(traj.unmet_power_w[0]),
+            brake_power_w=float(traj.brake_power_w[0]),
+        )
+        self.records.append(rec)
+        self.step += 1
+        return rec
+
+    @property
+    def fuel_j(self) -> float:
+        """Fuel energy so far [J]."""
+        return float(sum(r.fuel_power_w for r in self.records) * self.maps.time_step_s)
+
+    @property
+    def unmet_energy_j(self) -> float:
+        """Energy of the request that was not delivered [J]."""
+        return float(sum(r.unmet_power_w for r in self.records) * self.maps.time_step_s)
+
+    def trajectory(self) -> dict[str, np.ndarray]:
+        """The run so far as arrays (battery energy has one more value: the start)."""
+        return {
+            'engine_on': np.array([r.engine_on for r in self.records], dtype=bool),
+            'motor_power_w': np.array([r.motor_power_w for r in self.records]),
+            'engine_power_w': np.array([r.engine_power_w for r in self.records]),
+            'fuel_power_w': np.array([r.fuel_power_w for r in self.records]),
+            'unmet_power_w': np.array([r.unmet_power_w for r in self.records]),
+            'battery_energy_j': np.array(
+                [self.initial_energy_j] + [r.battery_energy_j for r in self.records]),
+        }

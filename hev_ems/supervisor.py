@@ -1,0 +1,452 @@
+"""Receding-horizon TB-LP supervisor (pure core, no ROS).
+
+At every control step the supervisor receives the predicted horizon (speed, gear and power
+request at the wheels, H samples at Ts) and the measured battery energy, runs TB-LP over the
+horizon within a time budget, and returns the first step's engine on/off and motor power
+setpoints, the planned trajectories and diagnostics.
+
+Time budget
+    Enforced here, not by trusting the solver: TB-LP gets a deadline and starts no LP once the
+    remaining time is below the longest LP seen so far in this run; it is anytime and returns
+    the best feasible plan found by then. Without any feasible plan, the fallbacks are, in this
+    order: the previous plan shifted by one step (if it still covers the horizon's first step);
+    then the rule "engine on whenever the motor alone cannot meet the request". Either way the
+    setpoints are clipped to the actuator limits of the current step.
+
+Soft bounds
+    A measured battery energy outside [E_min, E_max] relaxes the violated path bound for that
+    solve: above E_max to the measurement (the LP may always dissipate energy, Eq. 13), below
+    E_min to the measurement minus what the auxiliaries alone draw over the horizon (standing in
+    gear 0, nothing can charge). So the plan moves out no further than it must, and the
+    final-energy target pulls it back; a final target the horizon cannot reach is met as closely
+    as possible, the shortfall priced with the terminal slack weight k_eps (Eq. 36, J of
+    objective per J of shortfall). Both are reported in the diagnostics.
+
+Terminal target
+    ``fixed``: E_b,target = target_frac x capacity at the end of every horizon.
+    ``reference``: the target follows a reference: E_ref + (E_meas - E_ref) exp(-H Ts / tau),
+    i.e. the plan closes the gap to the reference E_ref = target_frac x capacity with the time
+    constant ``reference_time_constant_s``.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from hev_ems.algorithms.tblp import TblpOptions, ThresholdRule, tblp
+from hev_ems.backends import Backend, BackendName, make_backend
+from hev_ems.config import VehicleParams
+from hev_ems.errors import ConfigError, HevEmsError
+from hev_ems.model import (
+    StepMaps,
+    maps_from_signals,
+    required_input_w,
+    simulate,
+    transmitted_w,
+)
+from hev_ems.problems import DEFAULT_SLACK_PENALTY
+from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult
+from hev_ems.solution import SolveStatus
+
+
+class TargetMode(enum.Enum):
+    """How the horizon's final battery energy is chosen."""
+
+    FIXED = 'fixed'
+    REFERENCE = 'reference'
+
+
+class Fallback(enum.Enum):
+    """Where the setpoints came from."""
+
+    NONE = 'none'
+    SHIFTED_PLAN = 'shifted_plan'
+    RULE = 'rule'
+
+
+MAX_HORIZON_STEPS = 3600
+STRATEGIES = ('tblp', 'ecms')
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class SupervisorParams:
+    """Parameters of the receding-horizon supervisor (the node maps ROS parameters onto these).
+
+    Attributes:
+        horizon_steps: H, steps planned ahead (a longer received horizon is cut to H) [-].
+        time_step_s: Ts of the horizon [s].
+        threshold_tol: TB-LP bisection tolerance [-].
+        threshold_rule: 'price' or 'paper'.
+        time_budget_s: wall time allowed per step [s].
+        min_energy_frac: E_b,min as a fraction of the capacity [-].
+        max_energy_frac: E_b,max as a fraction of the capacity [-].
+        target_mode: 'fixed' or 'reference'.
+        target_frac: target (fixed) or reference (reference mode) fraction [-].
+        reference_time_constant_s: tau of the reference mode [s].
+        k_eps: slack penalty of Eq. (36) [-].
+        backend: 'fast' or 'highs'.
+        strategy: 'tblp' (receding-horizon TB-LP) or 'ecms' (causal ECMS with a PI-adapted
+            equivalence factor, for comparison; uses the first step of the horizon only).
+    """
+
+    horizon_steps: int = 120
+    time_step_s: float = 1.0
+    threshold_tol: float = 1e-3
+    threshold_rule: str = 'price'
+    time_budget_s: float = 0.1
+    min_energy_frac: float = 0.2
+    max_energy_frac: float = 0.8
+    target_mode: str = 'fixed'
+    target_frac: float = 0.5
+    reference_time_constant_s: float = 600.0
+    k_eps: float = DEFAULT_SLACK_PENALTY
+    backend: str = 'fast'
+    strategy: str = 'tblp'
+
+    def __post_init__(self) -> None:
+        def check(name: str, ok: bool, allowed: str) -> None:
+            if not ok:
+                raise ConfigError(f'{name} = {getattr(self, name)!r} is outside {allowed}')
+
+        check('horizon_steps', isinstance(self.horizon_steps, int)
+              and 1 <= self.horizon_steps <= MAX_HORIZON_STEPS, f'[1, {MAX_HORIZON_STEPS}]')
+        check('time_step_s', _finite(self.time_step_s) and 0.01 <= self.time_step_s <= 60.0,
+              '[0.01, 60] s')
+        check('threshold_tol', _finite(self.threshold_tol) and 0.0 < self.threshold_tol < 1.0,
+              '(0, 1)')
+        check('threshold_rule', self.threshold_rule in [r.value for r in ThresholdRule],
+              str([r.value for r in ThresholdRule]))
+        check('time_budget_s', _finite(self.time_budget_s) and 0.001 <= self.time_budget_s
+              <= 60.0, '[0.001, 60] s')
+        check('min_energy_frac', _finite(self.min_energy_frac)
+              and 0.0 <= self.min_energy_frac < 1.0, '[0, 1)')
+        check('max_energy_frac', _finite(self.max_energy_frac)
+              and self.min_energy_frac < self.max_energy_frac <= 1.0,
+              f'({self.min_energy_frac}, 1] (above min_energy_frac)')
+        check('target_mode', self.target_mode in [m.value for m in TargetMode],
+              str([m.value for m in TargetMode]))
+        check('target_frac', _finite(self.target_frac)
+              and self.min_energy_frac <= self.target_frac <= self.max_energy_frac,
+              f'[min_energy_frac, max_energy_frac] = [{self.min_energy_frac}, '
+              f'{self.max_energy_frac}]')
+        check('reference_time_constant_s', _finite(self.reference_time_constant_s)
+              and self.reference_time_constant_s > 0.0, '(0, inf) s')
+        check('k_eps', _finite(self.k_eps) and 1.0 <= self.k_eps <= 1e6, '[1, 1e6]')
+        check('backend', self.backend in [b.value for b in BackendName],
+              str([b.value for b in BackendName]))
+        check('strategy', self.strategy in STRATEGIES, str(list(STRATEGIES)))
+
+    def with_changes(self, **changes: object) -> SupervisorParams:
+        """A validated copy with some fields changed.
+
+        Raises:
+            ConfigError: a field is unknown or a value out of range.
+        """
+        unknown = sorted(set(changes) - set(self.__dataclass_fields__))  # type: ignore[attr-defined]
+        if unknown:
+            raise ConfigError(f'unknown supervisor parameter(s) {unknown}')
+        return replace(self, **changes)  # type: ignore[arg-type]
+
+
+def _finite(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+@dataclass(frozen=True, kw_only=True, slots=True, eq=False)
+class Horizon:
+    """One control step's inputs.
+
+    Attributes:
+        speed_m_s: predicted speed of each step [m/s] (H values).
+        gear: predicted gear of each step (0: disengaged) [-].
+        power_request_w: predicted power request at the wheels [W].
+        battery_energy_j: measured battery energy [J].
+    """
+
+    speed_m_s: np.ndarray
+    gear: np.ndarray
+    power_request_w: np.ndarray
+    battery_energy_j: float
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class Diagnostics:
+    """What one step did.
+
+    Attributes:
+        status: 'ok', 'time_limit' (budget cut the search short), 'infeasible' (plan needs
+            slack), 'fallback'.
+        solve_time_s: wall time of the step [s].
+        time_budget_s: the budget [s].
+        deadline_missed: solve_time_s > time_budget_s.
+        lp_solves: LPs solved.
+        threshold: TB-LP's threshold of the first MPBVP part (price or b_th).
+        fallback: 'none', 'shifted_plan' or 'rule'.
+        bound_violation_j: how far the measured energy lies outside [E_min, E_max] [J]
+            (negative below, positive above, 0 inside).
+        target_shortfall_j: how far the plan ends below its target [J].
+        horizon_steps: steps actually planned.
+        error: the reason of a failed solve ('' if none).
+    """
+
+    status: str
+    solve_time_s: float
+    time_budget_s: float
+    deadline_missed: bool
+    lp_solves: int
+    threshold: float
+    fallback: str
+    bound_violation_j: float
+    target_shortfall_j: float
+    horizon_steps: int
+    error: str = ''
+
+
+@dataclass(frozen=True, kw_only=True, slots=True, eq=False)
+class StepOutput:
+    """Setpoints of the first step, the plan, and diagnostics.
+
+    Attributes:
+        engine_on: engine on/off for the first step.
+        motor_power_w: motor mechanical power for the first step [W].
+        planned_engine_on: engine schedule over the horizon.
+        planned_motor_power_w: motor power over the horizon [W].
+        planned_battery_energy_j: battery energy over the horizon, H+1 values [J].
+        diagnostics: what the step did.
+    """
+
+    engine_on: bool
+    motor_power_w: float
+    planned_engine_on: np.ndarray
+    planned_motor_power_w: np.ndarray
+    planned_battery_energy_j: np.ndarray
+    diagnostics: Diagnostics
+
+
+Solver = Callable[..., StrategyResult]
+"""Signature of :func:`hev_ems.algorithms.tblp.tblp`; injectable for tests."""
+
+
+@dataclass
+class _Plan:
+    engine_on: np.ndarray
+    motor_power_w: np.ndarray
+    battery_energy_j: np.ndarray
+
+
+@dataclass
+class Supervisor:
+    """Receding-horizon TB-LP.
+
+    Attributes:
+        vehicle: the vehicle model.
+        params: supervisor parameters.
+        solver: TB-LP (or a stand-in with the same signature, for tests).
+        clock: wall clock used for the budget (``time.perf_counter``).
+    """
+
+    vehicle: VehicleParams
+    params: SupervisorParams = field(default_factory=SupervisorParams)
+    solver: Solver = tblp
+    clock: Callable[[], float] = time.perf_counter
+    _backend: Backend | None = field(default=None, repr=False)
+    _previous: _Plan | None = field(default=None, repr=False)
+    _price_hint: float | None = field(default=None, repr=False)
+    _longest_lp_s: float = field(default=0.0, repr=False)
+
+    def reset(self) -> None:
+        """Forget the warm-start state (previous plan and threshold)."""
+        self._previous = None
+        self._price_hint = None
+
+    def set_params(self, params: SupervisorParams) -> None:
+        """Apply new parameters from the next step on."""
+        if params.backend != self.params.backend:
+            self._backend = None
+        if params.threshold_rule != self.params.threshold_rule:
+            self._price_hint = None
+        self.params = params
+
+    @property
+    def backend(self) -> Backend:
+        """The LP backend (created on first use)."""
+        if self._backend is None:
+            self._backend = make_backend(self.params.backend)
+        return self._backend
+
+    def maps(self, horizon: Horizon) -> StepMaps:
+        """Per-step model data of a horizon (cut to ``horizon_steps``)."""
+        h = min(self.params.horizon_steps, int(np.size(horizon.speed_m_s)))
+        return maps_from_signals(
+            self.vehicle,
+            time_step_s=self.params.time_step_s,
+            speed_m_s=np.asarray(horizon.speed_m_s, dtype=float)[:h],
+            gear=np.asarray(horizon.gear)[:h],
+            power_request_w=np.asarray(horizon.power_request_w, dtype=float)[:h],
+        )
+
+    def target_energy_j(self, measured_j: float, steps: int) -> float:
+        """The horizon's final battery energy [J]."""
+        p = self.params
+        cap = self.vehicle.battery.energy_capacity_j
+        ref = p.target_frac * cap
+        if p.target_mode == TargetMode.FIXED.value:
+            return ref
+        decay = math.exp(-steps * p.time_step_s / p.reference_time_constant_s)
+        low, high = p.min_energy_frac * cap, p.max_energy_frac * cap
+        return float(np.clip(ref + (measured_j - ref) * decay, low, high))
+
+    def step(self, horizon: Horizon) -> StepOutput:
+        """Plan over the horizon and return the first step's setpoints.
+
+        Never raises on a bad plan: solver failures become fallbacks, reported in the
+        diagnostics. Raises only for inputs that cannot describe a horizon.
+
+        Raises:
+            HevEmsError: empty or inconsistent horizon arrays, non-finite values, unknown gears.
+        """
+        started = self.clock()
+        p = self.params
+        maps = self.maps(horizon)
+        n = maps.steps
+        if n < 1:
+            raise HevEmsError('the horizon is empty')
+        cap = self.vehicle.battery.energy_capacity_j
+        e0 = float(horizon.battery_energy_j)
+        low, high = p.min_energy_frac * cap, p.max_energy_frac * cap
+        violation = e0 - low if e0 < low else (e0 - high if e0 > high else 0.0)
+        target = self.target_energy_j(e0, n)
+        aux = self.vehicle.battery.auxiliary_power_w
+        drain = aux / maps.discharge_efficiency * n * p.time_step_s
+        path_low = min(low, e0 - drain) if e0 < low else low
+        path_high = max(high, e0)
+        options = TblpOptions(
+            threshold_tol=p.threshold_tol,
+            rule=ThresholdRule(p.threshold_rule),
+            slack_penalty=p.k_eps,
+        )
+        # Leave room for one more LP: the deadline is when the last one may start.
+        deadline = started + p.time_budget_s - self._longest_lp_s
+        result: StrategyResult | None = None
+        error = ''
+        try:
+            result = self.solver(
+                maps,
+                self.backend,
+                initial_energy_j=e0,
+                target_energy_j=target,
+                min_energy_j=path_low,
+                max_energy_j=path_high,
+                options=options,
+                deadline=deadline,
+                price_hint=self._price_hint,
+                clock=self.clock,
+            )
+        except HevEmsError as err:
+            error = str(err)
+        if result is not None and result.records:
+            # A decaying peak: one slow outlier does not shrink every later budget for good.
+            longest = max(r.solve_time_s for r in result.records)
+            self._longest_lp_s = max(0.95 * self._longest_lp_s, longest)
+        plan: _Plan | None = None
+        status = 'fallback'
+        fallback = Fallback.NONE
+        shortfall = 0.0
+        lp_solves = 0 if result is None else result.lp_solves
+        threshold = math.nan
+        if result is not None and result.has_solution:
+            v = result.values
+            shortfall = float(v['terminal_slack_j'][0])
+            request_slack = float(np.sum(v['slack_power_w']) * maps.time_step_s)
+            if request_slack <= SLACK_TOLERANCE_J:
+                plan = _Plan(
+                    engine_on=np.asarray(v['engine_on']) >= 0.5,
+                    motor_power_w=np.asarray(v['motor_power_w'], dtype=float),
+                    battery_energy_j=np.asarray(v['battery_energy_j'], dtype=float),
+                )
+                status = {
+                    SolveStatus.OPTIMAL: 'ok',
+                    SolveStatus.TIME_LIMIT: 'time_limit',
+                }.get(result.status, 'infeasible')
+                if shortfall > SLACK_TOLERANCE_J and status == 'ok':
+                    status = 'infeasible'
+                if result.thresholds:
+                    threshold = float(result.thresholds[0])
+                    if p.threshold_rule == ThresholdRule.PRICE.value and threshold > 0.0:
+                        self._price_hint = threshold
+            else:
+                error = f'the plan leaves {request_slack:.0f} J of the request unmet'
+        elif result is not None and not error:
+            error = f'no plan within the budget ({result.status.value})'
+        if plan is None:
+            plan, fallback = self._fallback(maps, e0)
+        self._previous = plan
+        engine_on, motor = _clip_first(maps, plan)
+        elapsed = self.clock() - started
+        return StepOutput(
+            engine_on=engine_on,
+            motor_power_w=motor,
+            planned_engine_on=plan.engine_on.copy(),
+            planned_motor_power_w=plan.motor_power_w.copy(),
+            planned_battery_energy_j=plan.battery_energy_j.copy(),
+            diagnostics=Diagnostics(
+                status=status,
+                solve_time_s=elapsed,
+                time_budget_s=p.time_budget_s,
+                deadline_missed=elapsed > p.time_budget_s,
+                lp_solves=lp_solves,
+                threshold=threshold,
+                fallback=fallback.value,
+                bound_violation_j=violation,
+                target_shortfall_j=shortfall,
+                horizon_steps=n,
+                error=error,
+            ),
+        )
+
+    def _fallback(self, maps: StepMaps, e0: float) -> tuple[_Plan, Fallback]:
+        prev = self._previous
+        if prev is not None and prev.engine_on.size >= 2:
+            shifted = _Plan(
+                engine_on=prev.engine_on[1:],
+                motor_power_w=prev.motor_power_w[1:],
+                battery_energy_j=prev.battery_energy_j[1:],
+            )
+            on, motor = _clip_first(maps, shifted)
+            first = simulate(maps.window(0, 1), np.array([on]), np.array([motor]), e0)
+            if first.unmet_power_w[0] <= 1e-6 * max(1.0, abs(maps.power_request_w[0])):
+                return shifted, Fallback.SHIFTED_PLAN
+        return rule_plan(maps, e0), Fallback.RULE
+
+
+def rule_plan(maps: StepMaps, initial_energy_j: float) -> _Plan:
+    """The last fallback: engine on whenever the motor alone cannot meet the request.
+
+    The motor then covers what the engine (at full load) leaves, or the whole request when it
+    can; braking requests are regenerated within the motor's limit.
+    """
+    need_pp = required_input_w(maps.power_request_w, maps.final_drive_efficiency)
+    motor_alone = required_input_w(need_pp, maps.motor_gear_efficiency)
+    on = (motor_alone > maps.motor_max_power_w) & maps.engine_available
+    engine_gb = transmitted_w(maps.engine_max_power_w, maps.gearbox_efficiency)
+    motor_need = np.where(on, required_input_w(need_pp - engine_gb, maps.motor_gear_efficiency),
+                          motor_alone)
+    motor = np.clip(np.where(on, np.maximum(motor_need, 0.0), motor_need),
+                    maps.motor_min_power_w, maps.motor_max_power_w)
+    traj = simulate(maps, on, motor, initial_energy_j)
+    return _Plan(engine_on=on, motor_power_w=traj.motor_power_w,
+                 battery_energy_j=traj.battery_energy_j)
+
+
+def _clip_first(maps: StepMaps, plan: _Plan) -> tuple[bool, float]:
+    """First-step setpoints within the current step's actuator limits."""
+    on = bool(plan.engine_on[0]) and bool(maps.engine_available[0])
+    motor = float(np.clip(plan.motor_power_w[0], maps.motor_min_power_w[0],
+                          maps.motor_max_power_w[0]))
+    return on, motor
