@@ -17,12 +17,17 @@ the breakpoint arrangement. :func:`candidates` enumerates all of them for every 
 Engine breakpoints: off {0}; on {-P_e,0, 0, P_e,max} with P_f = (P_e + P_e,0)/e (Eq. 1); relaxed
 {0, P_e,max} on the line P_f = P_e P_f,max / P_e,max (Eqs. 30-31). Motor breakpoints:
 {P_m,min, P_m0, 0, P_m,max} with P_m0 = -P_aux / eta_g where the battery power changes sign.
+
+:func:`price_envelope` turns a table of candidates into every step's lower envelope over the
+price, which is what the fast backend (:mod:`hev_ems.backends.fast`) solves with.
 """
 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -47,6 +52,8 @@ class EngineMode(enum.IntEnum):
 class Candidates:
     """Candidate vertices of every step's LP, shape (N, C); invalid ones have inf cost.
 
+    C <= 26: candidates that no step of the cycle can use are left out.
+
     Attributes:
         engine_power_w, motor_power_w, slack_power_w: the decision variables [W].
         fuel_power_w: P_f at the candidate [W].
@@ -63,26 +70,36 @@ class Candidates:
     cost_w: np.ndarray
 
 
+_FIELD_NAMES = tuple(f.name for f in fields(Candidates))
+
+CACHE_SIZE = 6
+"""How many (maps, mode, k_eps) candidate tables :func:`candidates` keeps (two cycles' worth)."""
+
+# Keyed on the identity of the root maps; the entry holds a strong reference to them, so an id
+# cannot be reused while its entry lives.
+_CACHE: OrderedDict[tuple[int, EngineMode, float], tuple[StepMaps, Candidates]] = OrderedDict()
+_CACHE_LOCK = threading.Lock()
+
+
 def _engine_breakpoints(
     maps: StepMaps, mode: EngineMode
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Engine breakpoints (N, 3), their validity, and the engine's range (N,) x 2."""
+    """Engine breakpoints (3, N), their validity, and the engine's range (N,) x 2."""
     n = maps.steps
     zeros = np.zeros(n)
     p_max = maps.engine_max_power_w
     drag = maps.engine_drag_power_w
     avail = maps.engine_available
+    always = np.ones(n, dtype=bool)
+    never = np.zeros(n, dtype=bool)
     if mode is EngineMode.OFF:
-        points = np.stack([zeros, zeros, zeros], axis=1)
-        valid = np.zeros((n, 3), dtype=bool)
-        valid[:, 1] = True
-        return points, valid, zeros, zeros
+        return np.stack([zeros, zeros, zeros]), np.stack([never, always, never]), zeros, zeros
     if mode is EngineMode.ON:
-        points = np.stack([-drag, zeros, p_max], axis=1)
-        valid = np.stack([avail, np.ones(n, dtype=bool), avail], axis=1)
+        points = np.stack([-drag, zeros, p_max])
+        valid = np.stack([avail, always, avail])
         return points, valid, np.where(avail, -drag, 0.0), np.where(avail, p_max, 0.0)
-    points = np.stack([zeros, zeros, p_max], axis=1)
-    valid = np.stack([np.zeros(n, dtype=bool), np.ones(n, dtype=bool), avail], axis=1)
+    points = np.stack([zeros, zeros, p_max])
+    valid = np.stack([never, always, avail])
     return points, valid, zeros, np.where(avail, p_max, 0.0)
 
 
@@ -111,22 +128,53 @@ def fuel_power_w(maps: StepMaps, engine_power_w: np.ndarray, mode: EngineMode) -
 
 def internal_power_of_motor_w(maps: StepMaps, motor_power_w: np.ndarray) -> np.ndarray:
     """P_i as a function of P_m with Eqs. (7), (11), (13) tight [W]; steps along axis 0."""
-    p = np.asarray(motor_power_w, dtype=float)
-    if p.ndim == 1:
-        return internal_battery_power_w(
-            maps, motor_electric_power_w(maps, p) + maps.auxiliary_power_w
-        )
-    cols = [
-        internal_battery_power_w(
-            maps, motor_electric_power_w(maps, p[:, j]) + maps.auxiliary_power_w
-        )
-        for j in range(p.shape[1])
-    ]
-    return np.stack(cols, axis=1)
+    # The model's maps are (N,): put the steps on the last axis so that they broadcast.
+    p = np.asarray(motor_power_w, dtype=float).T
+    return internal_battery_power_w(
+        maps, motor_electric_power_w(maps, p) + maps.auxiliary_power_w
+    ).T
 
 
 def candidates(maps: StepMaps, mode: EngineMode, slack_penalty: float) -> Candidates:
-    """Enumerate the candidate vertices of every step's LP for one engine mode."""
+    """Enumerate the candidate vertices of every step's LP for one engine mode.
+
+    The tables of a cycle are computed once per (maps, mode, k_eps) and kept in a small cache
+    shared by the fast backend and TB-LP's price rule; a window of the maps
+    (:meth:`~hev_ems.model.StepMaps.window`) gets a slice of its root's tables. The arrays are
+    read-only.
+    """
+    root, offset = maps.origin if maps.origin is not None else (maps, 0)
+    key = (id(root), EngineMode(mode), float(slack_penalty))
+    with _CACHE_LOCK:
+        entry = _CACHE.get(key)
+        if entry is not None and entry[0] is root:
+            _CACHE.move_to_end(key)
+            table = entry[1]
+        else:
+            table = None
+    if table is None:
+        table = _compute_candidates(root, EngineMode(mode), float(slack_penalty))
+        for name in _FIELD_NAMES:
+            getattr(table, name).flags.writeable = False
+        with _CACHE_LOCK:
+            _CACHE[key] = (root, table)
+            _CACHE.move_to_end(key)
+            while len(_CACHE) > CACHE_SIZE:
+                _CACHE.popitem(last=False)
+    if root is maps:
+        return table
+    rows = slice(offset, offset + maps.steps)
+    return Candidates(**{name: getattr(table, name)[rows] for name in _FIELD_NAMES})
+
+
+def clear_cache() -> None:
+    """Forget every cached candidate table (benchmarks measure cold starts with it)."""
+    with _CACHE_LOCK:
+        _CACHE.clear()
+
+
+def _compute_candidates(maps: StepMaps, mode: EngineMode, slack_penalty: float) -> Candidates:
+    """All candidates of all steps, built as (C, N) arrays (steps last, so maps broadcast)."""
     n = maps.steps
     eta_gb = maps.gearbox_efficiency
     eta_gm = maps.motor_gear_efficiency
@@ -135,55 +183,50 @@ def candidates(maps: StepMaps, mode: EngineMode, slack_penalty: float) -> Candid
     m_min = maps.motor_min_power_w
     m_max = maps.motor_max_power_w
     m0 = np.clip(-maps.auxiliary_power_w / maps.generator_efficiency, m_min, 0.0)
-    m_pts = np.stack([m_min, m0, np.zeros(n), m_max], axis=1)
+    m_pts = np.stack([m_min, m0, np.zeros(n), m_max])
     req = maps.power_request_w
     demand0 = required_input_w(req, eta_fd)  # P_p that meets the request exactly (Eq. 16)
-
-    pe_list: list[np.ndarray] = []
-    pm_list: list[np.ndarray] = []
-    ok_list: list[np.ndarray] = []
-    eps_list: list[np.ndarray] = []
-    # (A) pairs of breakpoints, slack = what they leave unmet
     he = transmitted_w(e_pts, eta_gb)
     hm = transmitted_w(m_pts, eta_gm)
-    for i in range(3):
-        for j in range(4):
-            pe_list.append(e_pts[:, i])
-            pm_list.append(m_pts[:, j])
-            ok_list.append(e_valid[:, i])
-            supplied = transmitted_w(he[:, i] + hm[:, j], eta_fd)
-            eps_list.append(np.maximum(req - supplied, 0.0))
+    # (A) pairs of breakpoints (engine-major), slack = what they leave unmet
+    supplied = transmitted_w(he[:, None, :] + hm[None, :, :], eta_fd).reshape(12, n)
+    pe_list = [np.repeat(e_pts, 4, axis=0)]
+    pm_list = [np.tile(m_pts, (3, 1))]
+    ok_list = [np.repeat(e_valid, 4, axis=0)]
+    eps_list = [np.maximum(req - supplied, 0.0)]
     # (B) one actuator at a breakpoint, the other closing the balance at P_p = target
     for target, eps, usable in (
         (demand0, np.zeros(n), np.ones(n, dtype=bool)),
         (np.zeros(n), np.maximum(req, 0.0), req > 0.0),
     ):
-        for i in range(3):
-            pm = required_input_w(target - he[:, i], eta_gm)
-            pe_list.append(e_pts[:, i])
-            pm_list.append(pm)
-            ok_list.append(e_valid[:, i] & usable & (pm >= m_min - 1e-9) & (pm <= m_max + 1e-9))
-            eps_list.append(eps)
-        for j in range(4):
-            pe = required_input_w(target - hm[:, j], eta_gb)
-            pe_list.append(pe)
-            pm_list.append(m_pts[:, j])
-            ok_list.append(usable & (pe >= e_lo - 1e-9) & (pe <= e_hi + 1e-9))
-            eps_list.append(eps)
-    pe_all = np.stack(pe_list, axis=1)
-    pm_all = np.clip(np.stack(pm_list, axis=1), m_min[:, None], m_max[:, None])
-    pe_all = np.clip(pe_all, e_lo[:, None], e_hi[:, None])
-    ok = np.stack(ok_list, axis=1)
-    eps_all = np.stack(eps_list, axis=1)
-    fuel = fuel_power_w(maps, pe_all, mode)
-    p_i = internal_power_of_motor_w(maps, pm_all)
-    cost = np.where(ok, fuel + slack_penalty * eps_all, np.inf)
+        pm = required_input_w(target - he, eta_gm)
+        pe = required_input_w(target - hm, eta_gb)
+        pe_list += [e_pts, pe]
+        pm_list += [pm, m_pts]
+        ok_list += [
+            e_valid & usable & (pm >= m_min - 1e-9) & (pm <= m_max + 1e-9),
+            usable & (pe >= e_lo - 1e-9) & (pe <= e_hi + 1e-9),
+        ]
+        eps_list.append(np.broadcast_to(eps, (7, n)))
+    pm_all = np.clip(np.concatenate(pm_list), m_min, m_max)
+    pe_all = np.clip(np.concatenate(pe_list), e_lo, e_hi)
+    ok = np.concatenate(ok_list)
+    eps_all = np.concatenate(eps_list)
+    # Drop the candidates that no step can use (e.g. engine breakpoints with the engine off).
+    keep = np.asarray(ok.any(axis=1))
+    keep[0] |= not keep.any()
+    if not keep.all():
+        pe_all, pm_all, ok, eps_all = pe_all[keep], pm_all[keep], ok[keep], eps_all[keep]
+    pe_t = np.ascontiguousarray(pe_all.T)
+    eps_t = np.ascontiguousarray(eps_all.T)
+    fuel = fuel_power_w(maps, pe_t, mode)
+    cost = np.where(ok.T, fuel + slack_penalty * eps_t, np.inf)
     return Candidates(
-        engine_power_w=pe_all,
-        motor_power_w=pm_all,
-        slack_power_w=eps_all,
+        engine_power_w=pe_t,
+        motor_power_w=np.ascontiguousarray(pm_all.T),
+        slack_power_w=eps_t,
         fuel_power_w=fuel,
-        internal_power_w=p_i,
+        internal_power_w=np.ascontiguousarray(internal_power_of_motor_w(maps, pm_all.T)),
         cost_w=cost,
     )
 
@@ -212,3 +255,89 @@ def pick(cands: Candidates, index: np.ndarray) -> dict[str, np.ndarray]:
         'internal_power_w': cands.internal_power_w[rows, index],
         'cost_w': cands.cost_w[rows, index],
     }
+
+
+@dataclass(frozen=True, kw_only=True, slots=True, eq=False)
+class PriceEnvelope:
+    """Lower envelope of every step's candidate costs c + lambda P_i over lambda in [0, max].
+
+    Step s runs vertex ``vertex[s, k]`` (a candidate index) for lambda between
+    ``event_price[s, k]`` and ``event_price[s, k + 1]``; vertex 0 is optimal just above
+    lambda = 0, and P_i decreases along the vertices. Columns past ``count`` repeat the last
+    vertex with an infinite price, so that every column can be gathered.
+
+    Attributes:
+        vertex: candidate index of each vertex, (N, W).
+        event_price: lambda at which the step switches to the vertex, (N, W); inf in column 0
+            and past ``count``.
+        count: number of vertices, (N,); 0 where the step has no admissible candidate.
+    """
+
+    vertex: np.ndarray
+    event_price: np.ndarray
+    count: np.ndarray
+
+
+def price_envelope(
+    cost_w: np.ndarray, internal_power_w: np.ndarray, max_price: float
+) -> PriceEnvelope:
+    """Lower envelope of c + lambda P_i over lambda in [0, max_price] for every step.
+
+    A vectorised gift-wrapping walk along the lower convex hull of the points (P_i, c): start
+    at the cheapest candidate at lambda = 0 (ties: the lowest P_i), then repeatedly move to
+    the candidate of lower P_i that the rising price makes optimal first (ties: the lowest P_i,
+    which skips collinear points), until that price reaches ``max_price``. Each move is one
+    pass over the (N, C) table, and hulls have a handful of vertices, so this costs a few
+    passes instead of the C^2 pairwise comparison.
+
+    Args:
+        cost_w: c per candidate, inf where inadmissible, (N, C) [W].
+        internal_power_w: P_i per candidate, (N, C) [W].
+        max_price: largest lambda of interest (k_eps) [-].
+
+    Returns:
+        The vertices of every step's envelope in the order the price visits them.
+    """
+    a = np.asarray(cost_w, dtype=float)
+    b = np.asarray(internal_power_w, dtype=float)
+    finite = np.isfinite(a)
+    used = finite.any(axis=0)
+    if not used.all():  # columns no step can use (e.g. engine points with the engine off)
+        columns = np.flatnonzero(used)
+        a, b, finite = a[:, columns], b[:, columns], finite[:, columns]
+    else:
+        columns = None
+    n = a.shape[0]
+    rows = np.arange(n)
+    live = finite.any(axis=1)
+    if a.shape[1] == 0:
+        current = np.zeros(n, dtype=np.int64)
+    else:
+        best = np.min(a, axis=1, keepdims=True)
+        current = np.argmin(np.where(finite & (a == best), b, np.inf), axis=1)
+    vertices = [current]
+    prices = [np.full(n, np.inf)]
+    price = np.zeros(n)
+    with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
+        while live.any():
+            a_c = a[rows, current][:, None]
+            b_c = b[rows, current][:, None]
+            below = finite & (b < b_c)
+            ratio = np.where(below, (a - a_c) / (b_c - b), np.inf)  # price at which they tie
+            step_price = np.min(ratio, axis=1)
+            live &= step_price < max_price
+            if not live.any():
+                break
+            tied = below & (ratio == step_price[:, None])
+            following = np.argmin(np.where(tied, b, np.inf), axis=1)
+            # Rounding may order two nearly collinear moves the wrong way; keep prices monotone.
+            price = np.where(live, np.maximum(step_price, price), price)
+            current = np.where(live, following, current)
+            vertices.append(current)
+            prices.append(np.where(live, price, np.inf))
+    vertex = np.stack(vertices, axis=1)
+    if columns is not None:
+        vertex = columns[vertex] if columns.size else np.zeros_like(vertex)
+    event_price = np.stack(prices, axis=1)
+    count = np.where(finite.any(axis=1), 1 + np.isfinite(event_price).sum(axis=1), 0)
+    return PriceEnvelope(vertex=vertex, event_price=event_price, count=count)

@@ -4,13 +4,15 @@ These LPs have one state, the battery energy, constrained only at both ends (pat
 handled by splitting, :mod:`hev_ems.segments`). Pricing the final-energy condition with a
 multiplier lambda separates them into N small LPs whose optima lie on a few candidate vertices
 (:mod:`hev_ems.stepopt`). For each step the lower envelope of the candidates' costs
-c + lambda P_i over lambda in [0, k_eps] is computed once per engine mode; the total battery use
-S(lambda) is then a decreasing step function whose jumps are the envelopes' breakpoints. Sorting
-all breakpoints gives the exact lambda* where S crosses the required use, and mixing the one step
-that switches there meets the final energy exactly. By LP duality this is the LP optimum (the
-same as HiGHS's, up to degenerate ties), not an approximation. Where even lambda = k_eps leaves the
-target unreached the terminal slack absorbs the rest; where lambda = 0 leaves energy unused, it is
-dissipated (Eq. 13 is an inequality), as the LP allows.
+c + lambda P_i over lambda in [0, k_eps] is computed once per cycle and engine mode (a few
+vectorised gift-wrapping passes, :func:`~hev_ems.stepopt.price_envelope`; a mode's tables are
+built when a problem first needs it); the total battery use S(lambda) is then a decreasing step
+function whose jumps are the envelopes' breakpoints. Sorting all breakpoints gives the exact
+lambda* where S crosses the required use, and mixing the one step that switches there meets the
+final energy exactly. By LP duality this is the LP optimum (the same as HiGHS's, up to degenerate
+ties), not an approximation. Where even lambda = k_eps leaves the target unreached the terminal
+slack absorbs the rest; where lambda = 0 leaves energy unused, it is dissipated (Eq. 13 is an
+inequality), as the LP allows.
 """
 
 from __future__ import annotations
@@ -26,79 +28,153 @@ from hev_ems.model import StepMaps, internal_battery_power_w, motor_electric_pow
 from hev_ems.problems import EnergyProblem, Kind
 from hev_ems.segments import split_at_violations
 from hev_ems.solution import LpSolution, SolveStatus
-from hev_ems.stepopt import Candidates, EngineMode, candidates
+from hev_ems.stepopt import EngineMode, candidates, price_envelope
 
 PATH_TOLERANCE_J = 1e-6
 """Violations of the path bounds up to this size are accepted [J]."""
 
 
+LP_FIELDS = (
+    'fuel_power_w',
+    'engine_power_w',
+    'engine_on',
+    'engine_gearbox_w',
+    'motor_power_w',
+    'motor_gear_w',
+    'motor_electric_w',
+    'battery_power_w',
+    'internal_power_w',
+    'powertrain_power_w',
+    'final_drive_power_w',
+    'slack_power_w',
+)
+"""The per-step LP variables, in the order of the tables' first axis."""
+
+_INTERNAL = LP_FIELDS.index('internal_power_w')
+
+
 @dataclass(frozen=True, kw_only=True, slots=True, eq=False)
-class _Envelope:
-    """Lower envelope of one mode's candidates over lambda in [0, k_eps], for every step.
+class _ModeTable:
+    """Per-step envelopes with every LP variable at their vertices, for one mode or stacked.
+
+    For one mode the arrays are (N, W); stacked, a mode axis of size 3 comes first (after the
+    field axis of ``values``), so one fancy index ``[modes, rows]`` selects each step's mode.
 
     Attributes:
-        cands: the candidates, (N, C).
         feasible: whether the step has any operating point, (N,) (the relaxed LP allows no
             request slack, Eq. 32).
-        base: candidate optimal just above lambda = 0, (N,).
-        event_price: lambda at which the step switches to ``event_cand``, (N, C), inf if unused.
-        event_cand: candidate index after each switch, (N, C).
-        event_prev: candidate index before each switch, (N, C).
+        event_price: lambda at which the step moves to each vertex, (N, W), inf if never.
+        event_use: change of P_i at that move, (N, W) [W] (< 0; 0 where no move).
+        values: :data:`LP_FIELDS` at each vertex with the relaxations tight, (F, N, W).
     """
 
-    cands: Candidates
     feasible: np.ndarray
-    base: np.ndarray
     event_price: np.ndarray
-    event_cand: np.ndarray
-    event_prev: np.ndarray
+    event_use: np.ndarray
+    values: np.ndarray
+
+    @property
+    def width(self) -> int:
+        """Number of vertex columns W."""
+        return int(self.event_price.shape[-1])
 
 
-def _envelope(cands: Candidates, max_price: float, allow_slack: bool) -> _Envelope:
-    a = cands.cost_w if allow_slack else np.where(cands.slack_power_w > 0.0, np.inf, cands.cost_w)
-    b = cands.internal_power_w
-    n, c = a.shape
-    finite = np.isfinite(a)
-    a_c = a[:, :, None]
-    a_d = a[:, None, :]
-    b_c = b[:, :, None]
-    b_d = b[:, None, :]
-    with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
-        ratio = (a_d - a_c) / (b_c - b_d)  # c beats d for lambda <= ratio if b_c > b_d
-    fin_d = finite[:, None, :]
-    upper = np.where((b_d < b_c) & fin_d, ratio, np.inf).min(axis=2)
-    lower = np.where((b_d > b_c) & fin_d, ratio, -np.inf).max(axis=2)
-    idx = np.arange(c)
-    same = (b_d == b_c) & fin_d & ~np.eye(c, dtype=bool)[None, :, :]
-    beaten = same & ((a_d < a_c) | ((a_d == a_c) & (idx[None, None, :] < idx[None, :, None])))
-    lo = np.maximum(lower, 0.0)
-    hi = np.minimum(upper, max_price)
-    active = finite & ~beaten.any(axis=2) & (lo < hi)
-    # Sort each step's active candidates by P_i descending: the order lambda visits them.
-    key = np.where(active, -b, np.inf)
-    order = np.argsort(key, axis=1, kind='stable')
-    count = active.sum(axis=1)
-    rows = np.arange(n)[:, None]
-    sorted_lo = lo[rows, order]
-    position = np.arange(c)[None, :]
-    is_event = (position >= 1) & (position < count[:, None])
-    event_price = np.where(is_event, sorted_lo, np.inf)
-    prev = np.concatenate([order[:, :1], order[:, :-1]], axis=1)
-    return _Envelope(
-        cands=cands,
-        feasible=count > 0,
-        base=order[:, 0],
-        event_price=event_price,
-        event_cand=order,
-        event_prev=prev,
+def _mode_table(maps: StepMaps, mode: EngineMode, penalty: float) -> _ModeTable:
+    cands = candidates(maps, mode, penalty)
+    cost = cands.cost_w
+    if mode is EngineMode.RELAXED:
+        cost = np.where(cands.slack_power_w > 0.0, np.inf, cost)
+    env = price_envelope(cost, cands.internal_power_w, penalty)
+    rows = np.arange(maps.steps)[:, None]
+    values = _lift(
+        maps,
+        mode,
+        engine_power_w=cands.engine_power_w[rows, env.vertex],
+        motor_power_w=cands.motor_power_w[rows, env.vertex],
+        fuel_power_w=cands.fuel_power_w[rows, env.vertex],
+        slack_power_w=cands.slack_power_w[rows, env.vertex],
+    )
+    internal = values[_INTERNAL]
+    use = np.diff(internal, axis=1, prepend=internal[:, :1])
+    return _ModeTable(
+        feasible=env.count > 0, event_price=env.event_price, event_use=use, values=values
     )
 
 
-@dataclass(frozen=True, kw_only=True, slots=True, eq=False)
+def _lift(
+    maps: StepMaps,
+    mode: EngineMode,
+    *,
+    engine_power_w: np.ndarray,
+    motor_power_w: np.ndarray,
+    fuel_power_w: np.ndarray,
+    slack_power_w: np.ndarray,
+) -> np.ndarray:
+    """Every LP variable of (N, W) operating points, relaxations tight: (F, N, W)."""
+    p_e = engine_power_w
+    p_m = motor_power_w
+    if mode is EngineMode.RELAXED:
+        p_max = maps.engine_max_power_w[:, None]
+        on = np.divide(p_e, p_max, out=np.zeros_like(p_e), where=p_max > 0.0)
+    else:
+        on = np.full_like(p_e, float(mode is EngineMode.ON))
+    p_e_gb = transmitted_w(p_e, maps.gearbox_efficiency)
+    p_m_gb = transmitted_w(p_m, maps.motor_gear_efficiency)
+    p_dc = motor_electric_power_w(maps, p_m.T).T  # the maps are (N,): steps last to broadcast
+    p_b = p_dc + maps.auxiliary_power_w
+    p_p = p_e_gb + p_m_gb
+    columns = {
+        'fuel_power_w': fuel_power_w,
+        'engine_power_w': p_e,
+        'engine_on': on,
+        'engine_gearbox_w': p_e_gb,
+        'motor_power_w': p_m,
+        'motor_gear_w': p_m_gb,
+        'motor_electric_w': p_dc,
+        'battery_power_w': p_b,
+        'internal_power_w': internal_battery_power_w(maps, p_b),
+        'powertrain_power_w': p_p,
+        'final_drive_power_w': transmitted_w(p_p, maps.final_drive_efficiency),
+        'slack_power_w': slack_power_w,
+    }
+    return np.stack([columns[name] for name in LP_FIELDS])
+
+
+def _stacked(tables: dict[EngineMode, _ModeTable], steps: int) -> _ModeTable:
+    """The modes' tables stacked on a mode axis; modes not computed yet are infeasible."""
+    width = max(table.width for table in tables.values())
+    shape = (len(EngineMode), steps, width)
+    feasible = np.zeros(shape[:2], dtype=bool)
+    price = np.full(shape, np.inf)
+    use = np.zeros(shape)
+    values = np.zeros((len(LP_FIELDS),) + shape)
+    for mode, table in tables.items():
+        w = table.width
+        feasible[mode] = table.feasible
+        price[mode, :, :w] = table.event_price
+        use[mode, :, :w] = table.event_use
+        values[:, mode, :, :w] = table.values
+        values[:, mode, :, w:] = table.values[:, :, -1:]  # padding repeats the last vertex
+    return _ModeTable(feasible=feasible, event_price=price, event_use=use, values=values)
+
+
+@dataclass(eq=False)
 class _Tables:
+    """Per-step tables of one cycle (the root maps) and k_eps, built per mode on first use."""
+
     maps: StepMaps
     penalty: float
-    modes: dict[EngineMode, _Envelope]
+    modes: dict[EngineMode, _ModeTable] = field(default_factory=dict)
+    stack: _ModeTable | None = None
+
+    def require(self, modes: tuple[EngineMode, ...]) -> _ModeTable:
+        """The stacked tables, with at least ``modes`` computed."""
+        missing = [mode for mode in modes if mode not in self.modes]
+        for mode in missing:
+            self.modes[mode] = _mode_table(self.maps, mode, self.penalty)
+        if missing or self.stack is None:
+            self.stack = _stacked(self.modes, self.maps.steps)
+        return self.stack
 
 
 @dataclass
@@ -118,15 +194,7 @@ class FastBackend:
         for tables in self._cache:
             if tables.maps is root and tables.penalty == penalty:
                 return tables, offset
-        modes = {
-            mode: _envelope(
-                candidates(root, mode, penalty),
-                penalty,
-                allow_slack=mode is not EngineMode.RELAXED,
-            )
-            for mode in EngineMode
-        }
-        tables = _Tables(maps=root, penalty=penalty, modes=modes)
+        tables = _Tables(maps=root, penalty=penalty)
         self._cache.insert(0, tables)
         del self._cache[self.cache_size :]
         return tables, offset
@@ -145,14 +213,16 @@ class FastBackend:
         started = time.perf_counter()
         maps = problem.maps
         n = maps.steps
+        tables, offset = self._tables(maps, problem.slack_penalty)
         if problem.kind is Kind.RELAXED:
             modes = np.full(n, int(EngineMode.RELAXED))
+            stack = tables.require((EngineMode.RELAXED,))
         else:
             modes = np.where(
                 np.asarray(problem.schedule, dtype=bool), int(EngineMode.ON), int(EngineMode.OFF)
             )
-        tables, offset = self._tables(maps, problem.slack_penalty)
-        if not _feasible(tables, offset, modes):
+            stack = tables.require((EngineMode.ON, EngineMode.OFF))
+        if not stack.feasible[modes, np.arange(offset, offset + n)].all():
             return LpSolution(
                 status=SolveStatus.INFEASIBLE,
                 objective=math.nan,
@@ -161,18 +231,30 @@ class FastBackend:
                 iterations=0,
                 backend=self.name,
             )
+        penalty = tables.penalty
         if not problem.has_path_bounds:
             values, objective, price, events = _two_point(
-                tables, offset, maps, modes, problem.initial_energy_j, problem.target_energy_j
+                stack,
+                penalty,
+                offset,
+                maps,
+                modes,
+                problem.initial_energy_j,
+                problem.target_energy_j,
             )
         else:
-            parts: list[dict[str, np.ndarray]] = []
 
             def solve_part(
                 start: int, stop: int, e0: float, e1: float
             ) -> tuple[tuple[dict[str, np.ndarray], float, int], np.ndarray]:
                 vals, obj, _, ev = _two_point(
-                    tables, offset + start, maps.window(start, stop), modes[start:stop], e0, e1
+                    stack,
+                    penalty,
+                    offset + start,
+                    maps.window(start, stop),
+                    modes[start:stop],
+                    e0,
+                    e1,
                 )
                 return (vals, obj, ev), vals['battery_energy_j']
 
@@ -185,10 +267,9 @@ class FastBackend:
                 problem.max_energy_j,
                 PATH_TOLERANCE_J,
             )
-            parts = [seg.result[0] for seg in segments]
             objective = sum(seg.result[1] for seg in segments)
             events = sum(seg.result[2] for seg in segments)
-            values = _concatenate(parts)
+            values = _concatenate([seg.result[0] for seg in segments])
             price = math.nan
         return LpSolution(
             status=SolveStatus.OPTIMAL,
@@ -199,14 +280,6 @@ class FastBackend:
             backend=self.name,
             energy_price=price,
         )
-
-
-def _feasible(tables: _Tables, offset: int, modes: np.ndarray) -> bool:
-    """Whether every step has an operating point in its mode."""
-    rows = slice(offset, offset + modes.size)
-    return all(
-        bool(env.feasible[rows][modes == int(mode)].all()) for mode, env in tables.modes.items()
-    )
 
 
 def _concatenate(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
@@ -222,7 +295,8 @@ def _concatenate(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 
 
 def _two_point(
-    tables: _Tables,
+    stack: _ModeTable,
+    penalty: float,
     offset: int,
     maps: StepMaps,
     modes: np.ndarray,
@@ -232,139 +306,49 @@ def _two_point(
     """Solve one two-point problem exactly; returns values, objective, lambda*, event count."""
     n = maps.steps
     dt = maps.time_step_s
-    sl = slice(offset, offset + n)
-    envs = tables.modes
-    rows = np.arange(n)
-    # Per-step arrays of the selected mode.
-    base = np.empty(n, dtype=np.int64)
-    ev_price = np.empty((n, envs[EngineMode.OFF].event_price.shape[1]))
-    ev_cand = np.empty_like(ev_price, dtype=np.int64)
-    ev_prev = np.empty_like(ev_price, dtype=np.int64)
-    a = np.empty((n, ev_price.shape[1]))
-    b = np.empty_like(a)
-    for mode, env in envs.items():
-        sel = modes == int(mode)
-        if not sel.any():
-            continue
-        base[sel] = env.base[sl][sel]
-        ev_price[sel] = env.event_price[sl][sel]
-        ev_cand[sel] = env.event_cand[sl][sel]
-        ev_prev[sel] = env.event_prev[sl][sel]
-        a[sel] = env.cands.cost_w[sl][sel]
-        b[sel] = env.cands.internal_power_w[sl][sel]
+    rows = np.arange(offset, offset + n)
     required = (initial_energy_j - target_energy_j) / dt  # sum of P_i that meets the target
-    use0 = float(np.sum(b[rows, base]))
-    choice = base.copy()
+    use0 = float(np.sum(stack.values[_INTERNAL, modes, rows, 0]))
+    choice = np.zeros(n, dtype=np.int64)
     mix_step = -1
-    mix_cand = -1
+    mix_column = -1
     theta = 0.0
     waste = 0.0
-    terminal_slack = 0.0
     events = 0
     if use0 <= required:
         price = 0.0
         waste = required - use0
     else:
-        flat = np.flatnonzero(np.isfinite(ev_price.ravel()))
-        step_of = flat // ev_price.shape[1]
-        price_of = ev_price.ravel()[flat]
-        cand_of = ev_cand.ravel()[flat]
-        prev_of = ev_prev.ravel()[flat]
-        order = np.argsort(price_of, kind='stable')
-        step_of, price_of, cand_of, prev_of = (
-            step_of[order],
-            price_of[order],
-            cand_of[order],
-            prev_of[order],
-        )
-        delta = b[step_of, cand_of] - b[step_of, prev_of]
-        use = use0 + np.cumsum(delta)
-        crossing = np.flatnonzero(use <= required)
-        if crossing.size == 0:
-            applied = step_of.size
-            price = tables.penalty
-            terminal_slack = (float(use[-1]) if use.size else use0) - required
+        ev_price = stack.event_price[modes, rows].ravel()
+        width = stack.width
+        flat = np.flatnonzero(ev_price < math.inf)
+        flat = flat[np.argsort(ev_price[flat], kind='stable')]  # ties keep each step's order
+        use = use0 + np.cumsum(stack.event_use[modes, rows].ravel()[flat])  # decreasing
+        applied = int(np.searchsorted(-use, -required, side='left'))  # first use <= required
+        if applied == flat.size:
+            price = penalty  # even k_eps leaves the target unmet: the terminal slack takes it
         else:
-            applied = int(crossing[0])
-            price = float(price_of[applied])
+            price = float(ev_price[flat[applied]])
         events = applied
         if applied:
-            last = np.full(n, -1, dtype=np.int64)
-            np.maximum.at(last, step_of[:applied], np.arange(applied))
-            hit = last >= 0
-            choice[hit] = cand_of[last[hit]]
-        if crossing.size:
+            choice = np.bincount(flat[:applied] // width, minlength=n)
+        if applied < flat.size:
             before = use0 if applied == 0 else float(use[applied - 1])
             after = float(use[applied])
-            mix_step = int(step_of[applied])
-            mix_cand = int(cand_of[applied])
+            mix_step, mix_column = divmod(int(flat[applied]), width)
             theta = (before - required) / (before - after) if before > after else 1.0
-    values = _lift(maps, tables, sl, modes, choice)
+    table = stack.values[:, modes, rows, choice]  # (F, n)
     if mix_step >= 0 and theta > 0.0:
-        other = choice.copy()
-        other[mix_step] = mix_cand
-        alt = _lift(maps, tables, sl, modes, other)
-        for name in values:
-            values[name][mix_step] = (1.0 - theta) * values[name][mix_step] + theta * alt[name][
-                mix_step
-            ]
+        alt = stack.values[:, modes[mix_step], rows[mix_step], mix_column]
+        table[:, mix_step] = (1.0 - theta) * table[:, mix_step] + theta * alt
     if waste > 0.0:
-        values['internal_power_w'] = values['internal_power_w'] + waste / n
+        table[_INTERNAL] += waste / n
+    values = dict(zip(LP_FIELDS, table, strict=True))
     energy = initial_energy_j - np.concatenate(([0.0], np.cumsum(values['internal_power_w'] * dt)))
     values['battery_energy_j'] = energy
     values['terminal_slack_j'] = np.array([max(target_energy_j - energy[-1], 0.0)])
-    del terminal_slack  # recomputed from the trajectory above
     objective = float(
-        np.sum(values['fuel_power_w'] + tables.penalty * values['slack_power_w']) * dt
-        + tables.penalty * values['terminal_slack_j'][0]
+        np.sum(values['fuel_power_w'] + penalty * values['slack_power_w']) * dt
+        + penalty * values['terminal_slack_j'][0]
     )
     return values, objective, price, events
-
-
-def _lift(
-    maps: StepMaps, tables: _Tables, sl: slice, modes: np.ndarray, choice: np.ndarray
-) -> dict[str, np.ndarray]:
-    """Every LP variable of the chosen candidates, with the relaxations tight."""
-    n = maps.steps
-    rows = np.arange(n)
-    p_e = np.empty(n)
-    p_m = np.empty(n)
-    eps = np.empty(n)
-    fuel = np.empty(n)
-    for mode, env in tables.modes.items():
-        sel = modes == int(mode)
-        if not sel.any():
-            continue
-        c = env.cands
-        idx = choice[sel]
-        r = rows[sel] + sl.start
-        p_e[sel] = c.engine_power_w[r, idx]
-        p_m[sel] = c.motor_power_w[r, idx]
-        eps[sel] = c.slack_power_w[r, idx]
-        fuel[sel] = c.fuel_power_w[r, idx]
-    on = np.where(
-        modes == int(EngineMode.RELAXED),
-        np.divide(
-            p_e, maps.engine_max_power_w, out=np.zeros(n), where=maps.engine_max_power_w > 0
-        ),
-        (modes == int(EngineMode.ON)).astype(float),
-    )
-    p_e_gb = transmitted_w(p_e, maps.gearbox_efficiency)
-    p_m_gb = transmitted_w(p_m, maps.motor_gear_efficiency)
-    p_dc = motor_electric_power_w(maps, p_m)
-    p_b = p_dc + maps.auxiliary_power_w
-    p_p = p_e_gb + p_m_gb
-    return {
-        'fuel_power_w': fuel,
-        'engine_power_w': p_e,
-        'engine_on': on,
-        'engine_gearbox_w': p_e_gb,
-        'motor_power_w': p_m,
-        'motor_gear_w': p_m_gb,
-        'motor_electric_w': p_dc,
-        'battery_power_w': p_b,
-        'internal_power_w': internal_battery_power_w(maps, p_b),
-        'powertrain_power_w': p_p,
-        'final_drive_power_w': transmitted_w(p_p, maps.final_drive_efficiency),
-        'slack_power_w': eps,
-    }
