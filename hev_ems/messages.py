@@ -27,6 +27,11 @@ TOPIC_TYPES = {
 }
 """Every topic of the supervisor and the bus, with its type (relative names are remappable)."""
 
+def bag_topic(topic: str) -> str:
+    """The absolute name a topic has in a bag (the node runs in the root namespace)."""
+    return '/' + topic.lstrip('/')
+
+
 INPUT_TOPICS = ('/clock', 'horizon/velocity', 'horizon/gear', 'horizon/power_request',
                 'battery_state')
 OUTPUT_TOPICS = ('engine_on', 'motor_power', 'plan/battery_energy', '/diagnostics')

@@ -158,3 +158,88 @@ def plot_battery_traces(
 def kwh(energy_j: float) -> float:
     """J to kWh, for labels."""
     return energy_j / J_PER_KWH
+
+
+def plot_closed_loop(
+    path: Path,
+    *,
+    time_step_s: float,
+    speed_m_s: np.ndarray,
+    engine_on: np.ndarray,
+    motor_power_w: np.ndarray,
+    battery_energy_j: np.ndarray,
+    reference_energy_j: np.ndarray | None,
+    solve_time_s: np.ndarray,
+    time_budget_s: float,
+    capacity_j: float,
+    bounds_frac: tuple[float, float],
+    title: str,
+) -> Path:
+    """A closed-loop run: speed, engine, motor, battery, and solve time against the budget.
+
+    The battery panel also shows the offline optimum's trajectory when given.
+    """
+    n = np.asarray(engine_on).size
+    t = np.arange(n) * time_step_s
+    fig, axes = plt.subplots(5, 1, figsize=(11, 11), sharex=True)
+    axes[0].plot(t, np.asarray(speed_m_s)[:n] * KMH_PER_M_S, color='k', lw=1)
+    axes[0].set_ylabel('speed [km/h]')
+    axes[0].set_title(title)
+    axes[1].step(t, np.asarray(engine_on, dtype=int), where='post', color='tab:red', lw=1)
+    axes[1].set_ylabel('engine on')
+    axes[1].set_yticks([0, 1])
+    axes[2].plot(t, np.asarray(motor_power_w) / W_PER_KW, color='tab:blue', lw=1)
+    axes[2].set_ylabel('motor P_m [kW]')
+    te = np.arange(np.asarray(battery_energy_j).size) * time_step_s
+    axes[3].plot(te, np.asarray(battery_energy_j) / capacity_j, color='tab:green', lw=1.2,
+                 label='closed loop')
+    if reference_energy_j is not None:
+        tr = np.arange(np.asarray(reference_energy_j).size) * time_step_s
+        axes[3].plot(tr, np.asarray(reference_energy_j) / capacity_j, color='k', ls='--',
+                     lw=1, label='offline MILP')
+    for frac in bounds_frac:
+        axes[3].axhline(frac, color='gray', ls='-.', lw=1)
+    axes[3].set_ylabel('E_b / capacity [-]')
+    axes[3].legend(loc='lower left', fontsize=8)
+    st = np.asarray(solve_time_s) * 1e3
+    axes[4].plot(np.arange(st.size) * time_step_s, st, '.', ms=2, color='tab:purple')
+    axes[4].axhline(time_budget_s * 1e3, color='tab:red', ls='--', lw=1, label='budget')
+    axes[4].set_yscale('log')
+    axes[4].set_ylabel('solve time [ms]')
+    axes[4].set_xlabel('time [s]')
+    axes[4].legend(loc='upper left', fontsize=8)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_tuning(
+    path: Path,
+    horizons: Sequence[int],
+    tolerances: Sequence[float],
+    gap_pct: np.ndarray,
+    p99_ms: np.ndarray,
+    title: str,
+) -> Path:
+    """Tuning sweep: fuel gap to the offline optimum and p99 solve time per combination.
+
+    ``gap_pct`` and ``p99_ms`` have shape (len(horizons), len(tolerances)).
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for ax, data, label, cmap in ((axes[0], gap_pct, 'fuel above offline optimum [%]',
+                                   'viridis'),
+                                  (axes[1], p99_ms, 'solve time p99 [ms]', 'magma')):
+        arr = np.asarray(data, dtype=float)
+        im = ax.imshow(arr, cmap=cmap, aspect='auto', origin='lower')
+        ax.set_xticks(range(len(tolerances)), [f'{t:g}' for t in tolerances])
+        ax.set_yticks(range(len(horizons)), [str(h) for h in horizons])
+        ax.set_xlabel('threshold tolerance')
+        ax.set_ylabel('horizon [steps]')
+        ax.set_title(label)
+        for i in range(arr.shape[0]):
+            for j in range(arr.shape[1]):
+                ax.text(j, i, f'{arr[i, j]:.2f}', ha='center', va='center', color='w',
+                        fontsize=9)
+        fig.colorbar(im, ax=ax)
+    fig.suptitle(title)
+    return _save(fig, path)

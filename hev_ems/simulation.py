@@ -14,9 +14,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
+from hev_ems import messages as msgs
 from hev_ems.config import VehicleParams
 from hev_ems.cycles import Cycle
 from hev_ems.errors import ConfigError
@@ -110,6 +112,22 @@ class BusSimulator:
             power_request_w=power,
             battery_energy_j=self.energy_j,
         )
+
+    def input_messages(self) -> list[tuple[str, dict[str, Any]]]:
+        """What the bus publishes for the current step, in order.
+
+        /clock, the three horizons and the battery state, stamped with the step's time.
+        """
+        t = self.time_s
+        h = self.horizon()
+        cap = self.vehicle.battery.energy_capacity_j
+        return [
+            ('/clock', msgs.clock(t)),
+            ('horizon/velocity', msgs.float_array(h.speed_m_s, 'speed_m_s')),
+            ('horizon/gear', msgs.int_array(h.gear, 'gear')),
+            ('horizon/power_request', msgs.float_array(h.power_request_w, 'power_request_w')),
+            ('battery_state', msgs.battery_state(self.battery_fraction(), t, cap)),
+        ]
 
     def battery_fraction(self) -> float:
         """Battery energy as a fraction of the capacity (BatteryState.percentage)."""

@@ -28,19 +28,14 @@ from typing import Any
 
 import yaml
 
+from hev_ems import messages
 from hev_ems.bag.errors import BagError
+from hev_ems.messages import bag_topic
 
-#: Topic -> message type of everything hev_ems records.
+#: Topic -> message type of everything hev_ems records, by the absolute names a recorder sees
+#: (the nodes' relative names resolved in the root namespace).
 TOPIC_TYPES: Mapping[str, str] = {
-    'horizon/velocity': 'std_msgs/msg/Float64MultiArray',
-    'horizon/gear': 'std_msgs/msg/Int32MultiArray',
-    'horizon/power_request': 'std_msgs/msg/Float64MultiArray',
-    'battery_state': 'sensor_msgs/msg/BatteryState',
-    '/clock': 'rosgraph_msgs/msg/Clock',
-    'engine_on': 'std_msgs/msg/Bool',
-    'motor_power': 'std_msgs/msg/Float64',
-    'plan/battery_energy': 'std_msgs/msg/Float64MultiArray',
-    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+    bag_topic(name): type_name for name, type_name in messages.TOPIC_TYPES.items()
 }
 
 #: RMW_DURATION_INFINITE as nanoseconds: {sec: 9223372036, nsec: 854775807}.

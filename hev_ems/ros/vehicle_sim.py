@@ -132,7 +132,6 @@ class VehicleSimNode(Node):
         """Drive the whole cycle; returns the totals."""
         started = time.perf_counter()
         bus = self.bus
-        cap = bus.vehicle.battery.energy_capacity_j
         timeout = float(self.values['step_timeout_s'])
         lockstep = bool(self.values['lockstep'])
         period = bus.maps.time_step_s / max(float(self.values['real_time_factor']), 1e-6)
@@ -142,17 +141,12 @@ class VehicleSimNode(Node):
             stamp = f'{msgs.seconds_of(msgs.time_of(t)):.9f}'
             with self._cv:
                 self._log_time_ns = round(t * 1e9)
-                h = bus.horizon()
-                self._publish('/clock', msgs.clock(t))
-                self._publish('horizon/velocity', msgs.float_array(h.speed_m_s, 'speed_m_s'))
-                self._publish('horizon/gear', msgs.int_array(h.gear, 'gear'))
-                self._publish('horizon/power_request',
-                              msgs.float_array(h.power_request_w, 'power_request_w'))
-                self._publish('battery_state', msgs.battery_state(bus.battery_fraction(), t, cap))
+                for topic, plain in bus.input_messages():
+                    self._publish(topic, plain)
                 if lockstep:
                     answered = self._cv.wait_for(self._answer_check(stamp), timeout=timeout)
-                else:
-                    self._cv.wait(timeout=period)
+                else:  # real time: the step lasts its period, answered or not
+                    self._cv.wait_for(lambda: False, timeout=period)
                     answered = self._answered_stamp == stamp
                 missed += not answered
                 engine_on, motor = self._engine_on, self._motor_power_w
@@ -161,7 +155,7 @@ class VehicleSimNode(Node):
                 progress(bus.step, bus.maps.steps)
         summary = SimSummary(
             steps=bus.step, fuel_j=bus.fuel_j, final_energy_j=bus.energy_j,
-            final_energy_frac=bus.energy_j / cap, unmet_energy_j=bus.unmet_energy_j,
+            final_energy_frac=bus.battery_fraction(), unmet_energy_j=bus.unmet_energy_j,
             missed_deadlines=missed, wall_time_s=time.perf_counter() - started,
         )
         if self.values['result_file']:

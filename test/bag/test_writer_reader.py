@@ -71,13 +71,13 @@ def sample_messages() -> list[tuple[str, int, dict[str, Any]]]:
         t = k * NS
         out += [
             ('/clock', t, {'clock': {'sec': k, 'nanosec': 0}}),
-            ('horizon/velocity', t, _multiarray('step', [10.0 + k, 12.5, 15.25])),
-            ('horizon/gear', t, _multiarray('step', [1, 2, 3 + k])),
-            ('horizon/power_request', t, _multiarray('step', [1.5e4, -2.0e3 * k, 0.0])),
-            ('battery_state', t, _battery(k)),
-            ('engine_on', t, {'data': k % 2 == 0}),
-            ('motor_power', t, {'data': 1234.5 * k - 100.0}),
-            ('plan/battery_energy', t, _multiarray('step', [3.6e6, 3.5e6 - k, 3.4e6])),
+            ('/horizon/velocity', t, _multiarray('step', [10.0 + k, 12.5, 15.25])),
+            ('/horizon/gear', t, _multiarray('step', [1, 2, 3 + k])),
+            ('/horizon/power_request', t, _multiarray('step', [1.5e4, -2.0e3 * k, 0.0])),
+            ('/battery_state', t, _battery(k)),
+            ('/engine_on', t, {'data': k % 2 == 0}),
+            ('/motor_power', t, {'data': 1234.5 * k - 100.0}),
+            ('/plan/battery_energy', t, _multiarray('step', [3.6e6, 3.5e6 - k, 3.4e6])),
             ('/diagnostics', t, _diagnostics(k)),
         ]
     return out
@@ -141,9 +141,9 @@ def test_messages_come_in_log_time_order_and_filter(tmp_path: Path) -> None:
     path = tmp_path / 'order.mcap'
     with BagWriter(path, chunk_size_bytes=64) as bag:  # many chunks
         for t in (5, 1, 4, 2, 3):
-            bag.write('motor_power', t * NS, {'data': float(t)})
-            bag.write('engine_on', t * NS + 1, {'data': True})
-    got = [(t, m.data) for _, t, m in read_bag(path, topics=['motor_power'])]
+            bag.write('/motor_power', t * NS, {'data': float(t)})
+            bag.write('/engine_on', t * NS + 1, {'data': True})
+    got = [(t, m.data) for _, t, m in read_bag(path, topics=['/motor_power'])]
     assert got == [(t * NS, float(t)) for t in (1, 2, 3, 4, 5)]
     assert BagReader(path).chunk_count > 1
 
@@ -153,7 +153,7 @@ def test_topics_counts_and_info(bag_path: Path) -> None:
     topics = reader.topics()
     assert {name: (info.type_name, info.message_count) for name, info in topics.items()} == {
         name: (type_name, 3) for name, type_name in TOPIC_TYPES.items()}
-    assert topics['motor_power'].type_hash == msgdefs.type_hash('std_msgs/msg/Float64')
+    assert topics['/motor_power'].type_hash == msgdefs.type_hash('std_msgs/msg/Float64')
     info = bag_info(bag_path)
     assert info['message_count'] == 27
     assert (info['start_time_ns'], info['end_time_ns'], info['duration_s']) == (0, 2 * NS, 2.0)
@@ -161,7 +161,7 @@ def test_topics_counts_and_info(bag_path: Path) -> None:
     assert info['size_bytes'] == bag_path.stat().st_size
     assert info['ros_distro'] == 'jazzy'
     assert info['metadata'] == METADATA
-    assert info['topics']['battery_state'] == {'type': 'sensor_msgs/msg/BatteryState',
+    assert info['topics']['/battery_state'] == {'type': 'sensor_msgs/msg/BatteryState',
                                                'message_count': 3}
     json.dumps(info)
     text = format_info(info)
@@ -280,11 +280,11 @@ def test_rosbags_anyreader_sees_the_same_bag(bag_path: Path) -> None:
         assert reader.message_count == 27
         decoded = {(c.topic, t): reader.deserialize(raw, c.msgtype)
                    for c, t, raw in reader.messages()}
-    assert decoded[('motor_power', NS)].data == expected[6 + 9][2]['data']
-    assert list(decoded[('horizon/velocity', 2 * NS)].data) == [12.0, 12.5, 15.25]
-    assert list(decoded[('horizon/gear', 0)].data) == [1, 2, 3]
+    assert decoded[('/motor_power', NS)].data == expected[6 + 9][2]['data']
+    assert list(decoded[('/horizon/velocity', 2 * NS)].data) == [12.0, 12.5, 15.25]
+    assert list(decoded[('/horizon/gear', 0)].data) == [1, 2, 3]
     assert decoded[('/clock', 2 * NS)].clock.sec == 2
-    battery = decoded[('battery_state', NS)]
+    battery = decoded[('/battery_state', NS)]
     assert (battery.voltage, battery.current, battery.header.frame_id) == (354.5, -12.25,
                                                                             'vehicle')
     status = decoded[('/diagnostics', 2 * NS)].status[0]
@@ -458,14 +458,14 @@ def test_numpy_arrays_and_explicit_topics(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(('topic', 'time_ns', 'message', 'phrase'), [
     ('no/such/topic', 0, {'data': 1.0}, 'not in TOPIC_TYPES'),
-    ('motor_power', 0, {'dta': 1.0}, "no field 'dta'"),
-    ('motor_power', 0, {'data': 'fast'}, 'must be a number'),
-    ('horizon/gear', 0, {'data': [1, 2.5]}, 'data[1] = 2.5 must be an integer'),
-    ('horizon/gear', 0, {'data': [2**31]}, 'out of range'),
-    ('engine_on', 0, {'data': 1}, 'must be a bool'),
-    ('battery_state', 0, {'voltage': 1e39}, 'float32'),
-    ('motor_power', -1, {'data': 1.0}, 'log_time_ns = -1'),
-    ('motor_power', 1.5, {'data': 1.0}, 'log_time_ns = 1.5'),
+    ('/motor_power', 0, {'dta': 1.0}, "no field 'dta'"),
+    ('/motor_power', 0, {'data': 'fast'}, 'must be a number'),
+    ('/horizon/gear', 0, {'data': [1, 2.5]}, 'data[1] = 2.5 must be an integer'),
+    ('/horizon/gear', 0, {'data': [2**31]}, 'out of range'),
+    ('/engine_on', 0, {'data': 1}, 'must be a bool'),
+    ('/battery_state', 0, {'voltage': 1e39}, 'float32'),
+    ('/motor_power', -1, {'data': 1.0}, 'log_time_ns = -1'),
+    ('/motor_power', 1.5, {'data': 1.0}, 'log_time_ns = 1.5'),
 ])
 def test_malformed_writes_raise(tmp_path: Path, topic: str, time_ns: Any, message: Any,
                                 phrase: str) -> None:
@@ -482,13 +482,13 @@ def test_writer_argument_errors(tmp_path: Path) -> None:
     with pytest.raises(BagError, match="metadata\\['x'\\]\\['n'\\] = 1"):
         BagWriter(tmp_path / 'b.mcap', metadata={'x': {'n': 1}})  # type: ignore[dict-item]
     bag = BagWriter(tmp_path / 'c.mcap')
-    bag.add_topic('motor_power', 'std_msgs/msg/Float64')
+    bag.add_topic('/motor_power', 'std_msgs/msg/Float64')
     with pytest.raises(BagError, match='already registered'):
-        bag.add_topic('motor_power', 'std_msgs/msg/Bool')
+        bag.add_topic('/motor_power', 'std_msgs/msg/Bool')
     with pytest.raises(BagError, match='no message definition'):
         bag.add_topic('image', 'sensor_msgs/msg/Image')
     bag.close()
     bag.close()
     with pytest.raises(BagError, match='is closed'):
-        bag.write('motor_power', 0, {'data': 1.0})
-    assert BagReader(tmp_path / 'c.mcap').topics()['motor_power'].message_count == 0
+        bag.write('/motor_power', 0, {'data': 1.0})
+    assert BagReader(tmp_path / 'c.mcap').topics()['/motor_power'].message_count == 0

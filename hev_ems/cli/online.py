@@ -1,0 +1,311 @@
+"""Online sub-commands: demo (the main job) and record."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hev_ems.cli.common import add_vehicle_args, info, positive, print_json
+from hev_ems.closed_loop import DriveSetup, VirtualClock, drive, summarize_outputs
+from hev_ems.config import load_vehicle
+from hev_ems.cycles import load_cycle
+from hev_ems.errors import ConfigError
+from hev_ems.messages import diagnostic_values
+from hev_ems.progress import Progress
+from hev_ems.simulation import PreviewParams
+from hev_ems.supervisor import SupervisorParams
+
+DEFAULT_DEMO_OUT = Path('demo-output')
+
+
+def parse_set(items: list[str]) -> dict[str, object]:
+    """--set name=value pairs for the supervisor parameters, typed like the defaults."""
+    defaults = SupervisorParams()
+    out: dict[str, object] = {}
+    for item in items:
+        name, sep, text = item.partition('=')
+        if not sep or not name:
+            raise ConfigError(f'--set {item!r}: expected name=value')
+        if not hasattr(defaults, name):
+            raise ConfigError(f'--set {item!r}: unknown supervisor parameter {name!r}; known: '
+                              f'{sorted(SupervisorParams.__dataclass_fields__)}')
+        kind = type(getattr(defaults, name))
+        try:
+            out[name] = kind(text) if kind is not bool else text.lower() in ('1', 'true', 'yes')
+        except ValueError as err:
+            raise ConfigError(f'--set {item!r}: {text!r} is not a {kind.__name__}') from err
+    return out
+
+
+def add_drive_args(p: argparse.ArgumentParser) -> None:
+    """Arguments that define a closed-loop drive."""
+    add_vehicle_args(p)
+    p.add_argument('--initial-frac', type=float, default=0.5,
+                   help='battery energy at the start, fraction of the capacity (default 0.5)')
+    p.add_argument('--preview-steps', type=int, default=300,
+                   help='length of the horizons the bus publishes (default 300)')
+    p.add_argument('--preview-noise', type=float, default=0.0,
+                   help='relative preview noise at the far end of the horizon (default 0)')
+    p.add_argument('--seed', type=int, default=0, help='seed of the preview noise')
+    p.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                   help='supervisor parameter (see config/supervisor.yaml), repeatable')
+    p.add_argument('--max-input-age', type=positive, default=2.0,
+                   help='staleness limit of the inputs [s] (default 2)')
+
+
+def setup_from(args: argparse.Namespace) -> DriveSetup:
+    """A drive setup from the arguments (validated)."""
+    params = SupervisorParams().with_changes(**parse_set(args.set))
+    if args.dt is not None:
+        params = params.with_changes(time_step_s=args.dt)
+    cycle = load_cycle(args.cycle, args.dt)
+    if abs(cycle.time_step_s - params.time_step_s) > 1e-9:
+        params = params.with_changes(time_step_s=cycle.time_step_s)
+    if not 0.0 <= args.initial_frac <= 1.0:
+        raise ConfigError(f'--initial-frac = {args.initial_frac!r} is outside [0, 1]')
+    return DriveSetup(
+        vehicle=load_vehicle(args.vehicle), cycle=cycle, params=params,
+        initial_energy_frac=args.initial_frac,
+        preview=PreviewParams(steps=args.preview_steps, noise=args.preview_noise,
+                              seed=args.seed),
+        max_input_age_s=args.max_input_age,
+    )
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add the online sub-commands."""
+    p = sub.add_parser('demo', help='the supervisor and the bus over DDS on this machine, '
+                                    'closed loop over a cycle, against the offline optimum')
+    add_drive_args(p)
+    p.add_argument('--bag', type=Path, default=None,
+                   help='record the run into this .mcap file (make demo: '
+                        'demo-output/nedc-demo.mcap)')
+    p.add_argument('--out', type=Path, default=DEFAULT_DEMO_OUT,
+                   help=f'folder for the PNG, JSON and logs (default {DEFAULT_DEMO_OUT})')
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.add_argument('--milp-time-limit', type=positive, default=300.0)
+    p.add_argument('--step-timeout', type=positive, default=5.0,
+                   help='lock-step: a step the supervisor has not answered after this long '
+                        'counts as a missed deadline [s] (default 5)')
+    p.set_defaults(handler=cmd_demo)
+
+    p = sub.add_parser('record', help='record a closed-loop drive into a rosbag2 MCAP bag')
+    add_drive_args(p)
+    p.add_argument('--out', type=Path, required=True, help='the .mcap file to write')
+    p.add_argument('--transport', choices=['dds', 'none'], default='dds',
+                   help='dds: the two nodes over DDS (default); none: in this process, the '
+                        'same messages without DDS')
+    p.add_argument('--virtual-clock', action='store_true',
+                   help='solve times read 0 and the budget never binds: byte-identical reruns')
+    p.set_defaults(handler=cmd_record)
+
+
+class _Collector:
+    """Taps a drive: forwards to a recorder and keeps what the summary and the figure need."""
+
+    def __init__(self, recorder: Any = None) -> None:
+        self.recorder = recorder
+        self.diagnostics: list[dict[str, str]] = []
+        self.battery_frac: list[float] = []
+        self.engine_on: list[bool] = []
+        self.motor_power_w: list[float] = []
+
+    def __call__(self, topic: str, plain: dict[str, Any], log_time_ns: int) -> None:
+        if self.recorder is not None:
+            self.recorder.tap(topic, plain, log_time_ns)
+        if topic == '/diagnostics':
+            self.diagnostics.append(diagnostic_values(plain))
+        elif topic == 'battery_state':
+            self.battery_frac.append(float(plain['percentage']))
+        elif topic == 'engine_on':
+            self.engine_on.append(bool(plain['data']))
+        elif topic == 'motor_power':
+            self.motor_power_w.append(float(plain['data']))
+
+
+def _recorder(path: Path | None, setup: DriveSetup, transport: str, timing: str) -> Any:
+    if path is None:
+        return None
+    if path.suffix != '.mcap':
+        raise ConfigError(f'--bag/--out {path}: the file name must end in .mcap')
+    from hev_ems.bag.recorder import Recorder
+
+    return Recorder(path, setup.metadata(transport=transport, timing=timing))
+
+
+def run_drive(args: argparse.Namespace, setup: DriveSetup, transport: str, bag: Path | None,
+              virtual: bool, log_dir: Path, quiet: bool) -> tuple[Any, _Collector, float]:
+    """Drive once (over DDS or in process), optionally recording; returns the totals."""
+    recorder = _recorder(bag, setup, transport, 'virtual' if virtual else 'measured')
+    collector = _Collector(recorder)
+    progress = Progress(setup.cycle.steps, f'{setup.cycle.name} closed loop', enabled=not quiet)
+    started = time.perf_counter()
+    total: Any
+    try:
+        if transport == 'dds':
+            from hev_ems.ros.launch import drive_over_dds
+
+            total = drive_over_dds(setup, cycle_spec=args.cycle, vehicle_file=args.vehicle,
+                                   log_path=log_dir / 'supervisor.log', tap=collector,
+                                   progress=lambda k, n: progress.update(),
+                                   step_timeout_s=getattr(args, 'step_timeout', 5.0))
+        else:
+            total = drive(setup, tap=collector, clock=VirtualClock() if virtual else None,
+                          progress=lambda k, n: progress.update())
+    finally:
+        progress.close()
+        if recorder is not None:
+            recorder.close()
+    return total, collector, time.perf_counter() - started
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    """``hev-ems record``."""
+    setup = setup_from(args)
+    total, collector, wall = run_drive(args, setup, args.transport, args.out,
+                                       args.virtual_clock, args.out.parent, quiet=False)
+    s = summarize_outputs(collector.diagnostics)
+    print(f'recorded {args.out} ({args.out.stat().st_size / 1e6:.2f} MB, '
+          f'{collector.recorder.count} messages) in {wall:.1f} s')
+    print(f'fuel {total.fuel_j / 1e6:.4f} MJ, final battery {total.final_energy_frac:.4f}, '
+          f'solve time p50 {1e3 * s["solve_time_p50_s"]:.2f} ms / p99 '
+          f'{1e3 * s["solve_time_p99_s"]:.2f} ms, fallbacks {s["fallbacks"]}')
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """``hev-ems demo``: the main job."""
+    from hev_ems.algorithms.reference import solve_milp
+    from hev_ems.algorithms.tblp import tblp
+    from hev_ems.backends.fast import FastBackend
+    from hev_ems.backends.highs import HighsBackend
+    from hev_ems.model import step_maps
+    from hev_ems.report import fuel_l_per_100km, fuel_mass_g
+
+    setup = setup_from(args)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    info(f'starting hev_ems_supervisor and hev_ems_vehicle_sim over DDS (log: '
+         f'{out / "supervisor.log"})', args.json)
+    total, collector, wall_loop = run_drive(args, setup, 'dds', args.bag, False, out,
+                                            quiet=args.json)
+    stats = summarize_outputs(collector.diagnostics)
+    info('offline reference: TB-LP and the MILP on the same cycle and battery window ...',
+         args.json)
+    vehicle = setup.vehicle
+    cap = vehicle.battery.energy_capacity_j
+    p = setup.params
+    e0 = setup.initial_energy_frac * cap
+    bounds = dict(initial_energy_j=e0, target_energy_j=e0, min_energy_j=p.min_energy_frac * cap,
+                  max_energy_j=p.max_energy_frac * cap)
+    maps = step_maps(vehicle, setup.cycle)
+    offline = tblp(maps, FastBackend(), **bounds)  # type: ignore[arg-type]
+    milp = solve_milp(maps, HighsBackend(time_limit_s=args.milp_time_limit), **bounds)
+    distance = setup.cycle.distance_m
+    price = _energy_price(offline)
+    corrected = total.fuel_j + price * (e0 - total.final_energy_j)
+    report: dict[str, Any] = {
+        'cycle': setup.cycle.name,
+        'closed_loop_fuel_g': fuel_mass_g(total.fuel_j, vehicle),
+        'closed_loop_fuel_l_per_100km': fuel_l_per_100km(total.fuel_j, vehicle, distance),
+        'closed_loop_fuel_corrected_g': fuel_mass_g(corrected, vehicle),
+        'final_battery_frac': total.final_energy_frac,
+        'initial_battery_frac': setup.initial_energy_frac,
+        'tblp_fuel_g': fuel_mass_g(offline.fuel_j, vehicle),
+        'milp_fuel_g': fuel_mass_g(milp.fuel_j, vehicle),
+        'milp_status': milp.status.value,
+        'milp_gap': milp.mip_gap,
+        'gap_to_milp_pct': (total.fuel_j / milp.fuel_j - 1.0) * 100.0,
+        'gap_to_milp_corrected_pct': (corrected / milp.fuel_j - 1.0) * 100.0,
+        'solve_time_p50_s': stats['solve_time_p50_s'],
+        'solve_time_p99_s': stats['solve_time_p99_s'],
+        'solve_time_max_s': stats['solve_time_max_s'],
+        'time_budget_s': p.time_budget_s,
+        'horizon_steps': p.horizon_steps,
+        'deadline_misses': stats['deadline_misses'] + total.missed_deadlines,
+        'missed_steps': total.missed_deadlines,
+        'fallbacks': stats['fallbacks'],
+        'unmet_energy_j': total.unmet_energy_j,
+        'closed_loop_wall_time_s': wall_loop,
+        'wall_time_s': time.perf_counter() - started,
+        'bag': str(args.bag) if args.bag else None,
+    }
+    png = _plot(out / f'{setup.cycle.name.lower()}-demo.png', setup, collector, maps, milp,
+                report, total.final_energy_j)
+    report['png'] = str(png)
+    (out / 'demo.json').write_text(json.dumps(report, indent=2) + '\n', encoding='utf-8')
+    if args.json:
+        print_json(report)
+    else:
+        print(_table(report))
+    return 0
+
+
+def _energy_price(result: Any) -> float:
+    """The battery-energy price of an offline TB-LP result (J fuel per J battery)."""
+    prices = [t for t in result.thresholds if math.isfinite(t) and t > 0]
+    return float(prices[0]) if prices else 0.0
+
+
+def _table(r: dict[str, Any]) -> str:
+    def row(name: str, value: str) -> str:
+        return f'{name:<40}{value}'
+
+    lines = [
+        f'hev_ems demo: {r["cycle"]} closed loop over DDS, horizon {r["horizon_steps"]} steps, '
+        f'budget {1e3 * r["time_budget_s"]:.0f} ms',
+        '-' * 72,
+        row('closed-loop fuel', f'{r["closed_loop_fuel_g"]:.1f} g '
+                                f'({r["closed_loop_fuel_l_per_100km"]:.3f} l/100 km)'),
+        row('battery start -> end', f'{r["initial_battery_frac"]:.4f} -> '
+                                    f'{r["final_battery_frac"]:.4f}'),
+        row('offline TB-LP (same cycle, bounds)', f'{r["tblp_fuel_g"]:.1f} g'),
+        row('offline MILP optimum', f'{r["milp_fuel_g"]:.1f} g ({r["milp_status"]}, gap '
+                                    f'{100 * r["milp_gap"]:.3f} %)'),
+        row('gap to the MILP', f'{r["gap_to_milp_pct"]:+.2f} % '
+                               f'({r["gap_to_milp_corrected_pct"]:+.2f} % with the final battery '
+                               'valued at the offline price)'),
+        row('solve time p50 / p99 / max', f'{1e3 * r["solve_time_p50_s"]:.2f} / '
+                                          f'{1e3 * r["solve_time_p99_s"]:.2f} / '
+                                          f'{1e3 * r["solve_time_max_s"]:.2f} ms'),
+        row('deadline misses', str(r['deadline_misses'])),
+        row('fallbacks', str(r['fallbacks'])),
+        row('unmet demand', f'{r["unmet_energy_j"]:.3g} J'),
+        row('wall time (closed loop / all)', f'{r["closed_loop_wall_time_s"]:.1f} s / '
+                                             f'{r["wall_time_s"]:.1f} s'),
+        row('figure', r['png']),
+    ]
+    if r['bag']:
+        lines.append(row('bag', r['bag']))
+    return '\n'.join(lines)
+
+
+def _plot(path: Path, setup: DriveSetup, collector: _Collector, maps: Any, milp: Any,
+          report: dict[str, Any], final_energy_j: float) -> Path:
+    from hev_ems.plotting import plot_closed_loop
+
+    cap = setup.vehicle.battery.energy_capacity_j
+    energy = np.array([*collector.battery_frac, final_energy_j / cap]) * cap
+    times = [float(d['solve_time_s']) for d in collector.diagnostics if 'solve_time_s' in d]
+    return plot_closed_loop(
+        path,
+        time_step_s=maps.time_step_s,
+        speed_m_s=maps.speed_m_s,
+        engine_on=np.array(collector.engine_on, dtype=bool),
+        motor_power_w=np.array(collector.motor_power_w),
+        battery_energy_j=energy,
+        reference_energy_j=milp.values.get('battery_energy_j') if milp.has_solution else None,
+        solve_time_s=np.array(times),
+        time_budget_s=setup.params.time_budget_s,
+        capacity_j=cap,
+        bounds_frac=(setup.params.min_energy_frac, setup.params.max_energy_frac),
+        title=(f'{setup.cycle.name} closed loop: {report["closed_loop_fuel_g"]:.1f} g, '
+               f'{report["gap_to_milp_pct"]:+.2f} % vs MILP'),
+    )

@@ -1,0 +1,337 @@
+"""Closed-loop drives and replays without DDS (pure core).
+
+:func:`drive` runs the bus and the supervisor runtime in one process, message for message as
+they run over DDS in lock-step (same input messages, same input rule, same outputs), so a
+recording made this way is a faithful bag of the node. :func:`replay` feeds a recording's
+inputs to a rebuilt runtime and compares what it publishes with what was recorded.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hev_ems import __version__
+from hev_ems import messages as msgs
+from hev_ems.config import VehicleParams, vehicle_from_dict
+from hev_ems.cycles import Cycle
+from hev_ems.errors import ConfigError
+from hev_ems.runtime import SupervisorRuntime
+from hev_ems.simulation import BusSimulator, PreviewParams
+from hev_ems.strategies import make_runtime
+from hev_ems.supervisor import SupervisorParams
+
+Tap = Callable[[str, dict[str, Any], int], None]
+"""(topic, plain message, log time [ns, simulated clock]) for every message of a drive."""
+
+MOTOR_POWER_TOLERANCE_W = 1e-3
+"""Replay: motor power setpoints may differ by this much (floating-point summation order)."""
+
+
+class VirtualClock:
+    """A clock that never advances: solve times read zero, the budget never binds.
+
+    Recordings made with it (``make bags``) are byte-identical on a rerun; replays use it so
+    that the comparison does not depend on this machine's speed.
+    """
+
+    def __call__(self) -> float:
+        """Always 0 s."""
+        return 0.0
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class DriveSetup:
+    """Everything that determines a closed-loop drive (stored in bags as metadata)."""
+
+    vehicle: VehicleParams
+    cycle: Cycle
+    params: SupervisorParams
+    initial_energy_frac: float = 0.5
+    preview: PreviewParams = field(default_factory=PreviewParams)
+    max_input_age_s: float = 2.0
+
+    def metadata(self, *, transport: str, timing: str) -> dict[str, str]:
+        """The MCAP metadata record 'hev_ems' (all strings)."""
+        return {
+            'version': __version__,
+            'vehicle_config': json.dumps(self.vehicle.to_dict(), sort_keys=True),
+            'supervisor_params': json.dumps(asdict(self.params), sort_keys=True),
+            'cycle': self.cycle.name,
+            'cycle_data': json.dumps({
+                'time_step_s': self.cycle.time_step_s,
+                'speed_m_s': [float(v) for v in self.cycle.speed_m_s],
+                'gear': None if self.cycle.gear is None else [int(g) for g in self.cycle.gear],
+                'grade_rad': [float(g) for g in self.cycle.grade_rad],
+            }),
+            'initial_energy_frac': repr(self.initial_energy_frac),
+            'preview_steps': str(self.preview.steps),
+            'preview_noise': repr(self.preview.noise),
+            'seed': str(self.preview.seed),
+            'max_input_age_s': repr(self.max_input_age_s),
+            'transport': transport,
+            'timing': timing,
+        }
+
+    @classmethod
+    def from_metadata(cls, meta: Mapping[str, str],
+                      overrides: Mapping[str, object] | None = None) -> DriveSetup:
+        """Rebuild a setup from a bag's 'hev_ems' metadata, with supervisor overrides.
+
+        Raises:
+            ConfigError: the metadata is incomplete or an override is invalid.
+        """
+        try:
+            vehicle = vehicle_from_dict(json.loads(meta['vehicle_config']))
+            params = SupervisorParams(**json.loads(meta['supervisor_params']))
+            data = json.loads(meta['cycle_data'])
+            cycle = Cycle(name=meta['cycle'], time_step_s=float(data['time_step_s']),
+                          speed_m_s=np.array(data['speed_m_s']),
+                          gear=None if data['gear'] is None else np.array(data['gear']),
+                          grade_rad=np.array(data['grade_rad']))
+            preview = PreviewParams(steps=int(meta['preview_steps']),
+                                    noise=float(meta['preview_noise']), seed=int(meta['seed']))
+            setup = cls(vehicle=vehicle, cycle=cycle, params=params,
+                        initial_energy_frac=float(meta['initial_energy_frac']),
+                        preview=preview, max_input_age_s=float(meta['max_input_age_s']))
+        except KeyError as err:
+            raise ConfigError(f"the bag's hev_ems metadata lacks {err}") from err
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"the bag's hev_ems metadata is malformed: {err}") from err
+        if overrides:
+            setup = cls(vehicle=setup.vehicle, cycle=setup.cycle,
+                        params=setup.params.with_changes(**overrides),
+                        initial_energy_frac=setup.initial_energy_frac, preview=setup.preview,
+                        max_input_age_s=setup.max_input_age_s)
+        return setup
+
+    def runtime(self, clock: Callable[[], float] | None = None) -> SupervisorRuntime:
+        """A fresh supervisor runtime for this setup."""
+        rt = make_runtime(self.vehicle, self.params, self.max_input_age_s)
+        if clock is not None:
+            rt.supervisor.clock = clock
+        return rt
+
+    def bus(self) -> BusSimulator:
+        """A fresh bus for this setup."""
+        return BusSimulator(
+            vehicle=self.vehicle, cycle=self.cycle,
+            initial_energy_j=self.initial_energy_frac * self.vehicle.battery.energy_capacity_j,
+            preview=self.preview)
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class DriveResult:
+    """Totals and per-step diagnostics of a closed-loop drive."""
+
+    steps: int
+    fuel_j: float
+    final_energy_j: float
+    final_energy_frac: float
+    unmet_energy_j: float
+    missed_steps: int
+    fallbacks: int
+    deadline_misses: int
+    solve_times_s: tuple[float, ...]
+    lp_solves: tuple[int, ...]
+    battery_energy_j: tuple[float, ...]
+    engine_on: tuple[bool, ...]
+    motor_power_w: tuple[float, ...]
+
+    def percentile_s(self, q: float) -> float:
+        """A percentile of the per-step solve time [s] (nan without steps)."""
+        if not self.solve_times_s:
+            return math.nan
+        return float(np.percentile(np.asarray(self.solve_times_s), q))
+
+
+def summarize_outputs(diagnostics: Iterable[Mapping[str, str]]) -> dict[str, Any]:
+    """Solve-time percentiles, fallbacks and deadline misses from diagnostics key/values."""
+    times, lps, fallbacks, misses = [], [], 0, 0
+    for d in diagnostics:
+        if 'solve_time_s' not in d:
+            continue
+        times.append(float(d['solve_time_s']))
+        lps.append(int(d['lp_solves']))
+        fallbacks += d['fallback'] != 'none'
+        misses += d['deadline_missed'] == 'true'
+    arr = np.asarray(times) if times else np.full(1, math.nan)
+    return {
+        'steps': len(times),
+        'solve_time_p50_s': float(np.percentile(arr, 50)),
+        'solve_time_p99_s': float(np.percentile(arr, 99)),
+        'solve_time_max_s': float(np.max(arr)),
+        'lp_solves_mean': float(np.mean(lps)) if lps else math.nan,
+        'fallbacks': fallbacks,
+        'deadline_misses': misses,
+    }
+
+
+def drive(
+    setup: DriveSetup,
+    *,
+    tap: Tap | None = None,
+    clock: Callable[[], float] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> DriveResult:
+    """Run the bus and the supervisor runtime in lock-step in this process.
+
+    Args:
+        setup: vehicle, cycle, parameters, start.
+        tap: receives every input and output message with its log time.
+        clock: the supervisor's clock (a :class:`VirtualClock` for reproducible recordings).
+        progress: called with (steps done, total) after each step.
+    """
+    runtime = setup.runtime(clock)
+    bus = setup.bus()
+    engine_on, motor = False, 0.0
+    missed = 0
+    times: list[float] = []
+    lps: list[int] = []
+    while not bus.done:
+        t = bus.time_s
+        t_ns = round(t * 1e9)
+        job = None
+        for topic, plain in bus.input_messages():
+            if tap is not None:
+                tap(topic, plain, t_ns)
+            runtime.offer(topic, plain, t)
+            found, _ = runtime.ready(t)
+            job = job or found
+        outputs = runtime.step(job, t) if job is not None else []
+        answered = False
+        for i, (topic, plain) in enumerate(outputs, start=1):
+            if tap is not None:
+                tap(topic, plain, t_ns + i)
+            if topic == 'engine_on':
+                engine_on = bool(plain['data'])
+            elif topic == 'motor_power':
+                motor = float(plain['data'])
+            elif topic == '/diagnostics':
+                d = msgs.diagnostic_values(plain)
+                if 'solve_time_s' in d:
+                    answered = True
+                    times.append(float(d['solve_time_s']))
+                    lps.append(int(d['lp_solves']))
+        missed += not answered
+        bus.apply(engine_on, motor)
+        if progress is not None:
+            progress(bus.step, bus.maps.steps)
+    traj = bus.trajectory()
+    return DriveResult(
+        steps=bus.step, fuel_j=bus.fuel_j, final_energy_j=bus.energy_j,
+        final_energy_frac=bus.battery_fraction(), unmet_energy_j=bus.unmet_energy_j,
+        missed_steps=missed, fallbacks=runtime.fallbacks,
+        deadline_misses=runtime.deadline_misses, solve_times_s=tuple(times),
+        lp_solves=tuple(lps), battery_energy_j=tuple(float(e) for e in traj['battery_energy_j']),
+        engine_on=tuple(bool(b) for b in traj['engine_on']),
+        motor_power_w=tuple(float(p) for p in traj['motor_power_w']),
+    )
+
+
+@dataclass
+class Mismatch:
+    """How a replay's outputs differ from the recording's."""
+
+    steps_recorded: int = 0
+    steps_replayed: int = 0
+    engine_on_differences: int = 0
+    motor_power_differences: int = 0
+    max_motor_power_difference_w: float = 0.0
+    first_difference_step: int | None = None
+    first_difference: str = ''
+    fallbacks_recorded: int = 0
+    fallbacks_replayed: int = 0
+
+    @property
+    def ok(self) -> bool:
+        """Whether the replay matches within tolerance."""
+        return (self.steps_recorded == self.steps_replayed and self.engine_on_differences == 0
+                and self.motor_power_differences == 0
+                and self.fallbacks_recorded == self.fallbacks_replayed)
+
+    def table(self) -> str:
+        """A human-readable mismatch table."""
+        rows = [
+            ('steps', self.steps_recorded, self.steps_replayed),
+            ('fallbacks', self.fallbacks_recorded, self.fallbacks_replayed),
+        ]
+        lines = [f'{"":<34}{"recorded":>12}{"replayed":>12}']
+        lines += [f'{name:<34}{a:>12}{b:>12}' for name, a, b in rows]
+        lines.append(f'{"engine_on differences":<34}{self.engine_on_differences:>24}')
+        lines.append(f'{"motor_power differences (> tol)":<34}{self.motor_power_differences:>24}')
+        lines.append(f'{"largest motor_power difference [W]":<34}'
+                     f'{self.max_motor_power_difference_w:>24.6g}')
+        if self.first_difference_step is not None:
+            lines.append(f'first difference at step {self.first_difference_step}: '
+                         f'{self.first_difference}')
+        lines.append('MATCH' if self.ok else 'MISMATCH')
+        return '\n'.join(lines)
+
+
+def replay(
+    setup: DriveSetup,
+    recorded: Iterable[tuple[str, Any, int]],
+    *,
+    tolerance_w: float = MOTOR_POWER_TOLERANCE_W,
+) -> Mismatch:
+    """Feed recorded inputs to a rebuilt runtime in order and compare its outputs.
+
+    Args:
+        setup: the drive setup (from the bag's metadata, possibly with overrides).
+        recorded: (topic, message, log time [ns]) in log-time order, inputs and outputs; topic
+            names relative or absolute.
+        tolerance_w: allowed motor power difference [W].
+    """
+    runtime = setup.runtime(VirtualClock())
+    rec_engine: list[bool] = []
+    rec_motor: list[float] = []
+    rec_fallbacks = 0
+    out_engine: list[bool] = []
+    out_motor: list[float] = []
+    out_fallbacks = 0
+    for topic, message, t_ns in recorded:
+        name = topic.lstrip('/') if topic.lstrip('/') in msgs.TOPIC_TYPES else topic
+        if name == 'engine_on':
+            rec_engine.append(bool(msgs.field(message, 'data')))
+        elif name == 'motor_power':
+            rec_motor.append(float(msgs.field(message, 'data')))
+        elif name == '/diagnostics':
+            d = msgs.diagnostic_values(message)
+            rec_fallbacks += d.get('fallback', 'none') != 'none'
+        elif name in msgs.TOPIC_TYPES and name != '/clock':
+            now = t_ns * 1e-9
+            runtime.offer(name, message, now)
+            job, _ = runtime.ready(now)
+            if job is not None:
+                for out_topic, plain in runtime.step(job, now):
+                    if out_topic == 'engine_on':
+                        out_engine.append(bool(plain['data']))
+                    elif out_topic == 'motor_power':
+                        out_motor.append(float(plain['data']))
+                    elif out_topic == '/diagnostics':
+                        d = msgs.diagnostic_values(plain)
+                        out_fallbacks += d.get('fallback', 'none') != 'none'
+    m = Mismatch(steps_recorded=len(rec_engine), steps_replayed=len(out_engine),
+                 fallbacks_recorded=rec_fallbacks, fallbacks_replayed=out_fallbacks)
+    for k, (a, b) in enumerate(zip(rec_engine, out_engine, strict=False)):
+        if a != b:
+            m.engine_on_differences += 1
+            if m.first_difference_step is None:
+                m.first_difference_step = k
+                m.first_difference = f'engine_on recorded {a}, replayed {b}'
+    for k, (p_rec, p_out) in enumerate(zip(rec_motor, out_motor, strict=False)):
+        diff = abs(p_rec - p_out)
+        m.max_motor_power_difference_w = max(m.max_motor_power_difference_w, diff)
+        if diff > tolerance_w:
+            m.motor_power_differences += 1
+            if m.first_difference_step is None or k < m.first_difference_step:
+                m.first_difference_step = k
+                m.first_difference = (f'motor_power recorded {p_rec:.6g} W, replayed '
+                                      f'{p_out:.6g} W')
+    return m

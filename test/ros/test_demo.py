@@ -1,0 +1,59 @@
+"""``hev-ems demo`` and ``hev-ems record`` end to end (two processes over loopback DDS)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.ros
+
+DEMO_KEYS = {'closed_loop_fuel_g', 'milp_fuel_g', 'tblp_fuel_g', 'gap_to_milp_pct',
+             'solve_time_p50_s', 'solve_time_p99_s', 'deadline_misses', 'fallbacks',
+             'wall_time_s'}
+
+
+def hev_ems(*args: str) -> subprocess.CompletedProcess[str]:
+    script = Path(sys.executable).parent / 'hev-ems'
+    return subprocess.run([str(script), *args], capture_output=True, text=True, check=False,
+                          timeout=600, env=os.environ.copy())
+
+
+def test_demo_json_over_dds(tmp_path: Path) -> None:
+    bag = tmp_path / 'ece.mcap'
+    proc = hev_ems('demo', '--cycle', 'ece15', '--json', '--out', str(tmp_path),
+                   '--bag', str(bag))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    data = json.loads(proc.stdout)
+    assert DEMO_KEYS <= set(data)
+    assert data['deadline_misses'] == 0 and data['fallbacks'] == 0
+    assert data['unmet_energy_j'] < 1e-3
+    assert data['milp_fuel_g'] <= data['closed_loop_fuel_g']
+    assert data['final_battery_frac'] == pytest.approx(0.5, abs=1e-3)
+    assert Path(data['png']).stat().st_size > 0
+    assert bag.stat().st_size > 0
+    from hev_ems.bag import BagReader
+
+    topics = BagReader(bag).topics()
+    assert topics['/engine_on'].message_count == 195
+    assert topics['/horizon/velocity'].message_count == 195
+    assert topics['/diagnostics'].message_count == 195
+
+
+def test_record_in_process_is_byte_identical(tmp_path: Path) -> None:
+    a, b = tmp_path / 'a' / 'x.mcap', tmp_path / 'b' / 'x.mcap'
+    for path in (a, b):
+        proc = hev_ems('record', '--cycle', 'ece15', '--transport', 'none', '--virtual-clock',
+                       '--out', str(path))
+        assert proc.returncode == 0, proc.stderr[-2000:]
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_demo_reports_a_bad_parameter() -> None:
+    proc = hev_ems('demo', '--cycle', 'ece15', '--set', 'horizon_steps=0')
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith('hev-ems: error: horizon_steps = 0')
