@@ -29,7 +29,7 @@ def test_demo_json_over_dds(tmp_path: Path) -> None:
                    '--bag', str(bag))
     assert proc.returncode == 0, proc.stderr[-2000:]
     data = json.loads(proc.stdout)
-    assert DEMO_KEYS <= set(data)
+    assert set(data) >= DEMO_KEYS
     assert data['deadline_misses'] == 0 and data['fallbacks'] == 0
     assert data['unmet_energy_j'] < 1e-3
     assert data['milp_fuel_g'] <= data['closed_loop_fuel_g']
