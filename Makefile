@@ -13,7 +13,7 @@ export AMENT_PREFIX_PATH ?= $(abspath $(VENV))
 export MPLBACKEND ?= Agg
 export PYTHONHASHSEED ?= 0
 
-.PHONY: venv test demo bench lint typecheck bags golden clean
+.PHONY: venv test demo bench lint typecheck bags clean
 
 venv: $(STAMP)
 
@@ -42,9 +42,6 @@ bench: venv
 
 bags: venv
 	$(BIN)/hev-ems bags regenerate bags/
-
-golden: venv
-	$(BIN)/python test/golden/regenerate.py
 
 clean:
 	rm -rf $(VENV) build install log demo-output .pytest_cache .mypy_cache .ruff_cache

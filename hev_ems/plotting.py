@@ -70,27 +70,36 @@ def plot_threshold_curve(
     xlabel: str,
     title: str,
 ) -> Path:
-    """J against the threshold (the paper's Fig. 9, measured), infeasible points marked."""
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    """J against the threshold (the paper's Fig. 9, measured), infeasible points marked.
+
+    Left: the whole range; right: zoomed to within 3 % of the best feasible J, with the marks.
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     th = np.asarray(thresholds)
     j = np.asarray(objective_j) / 1e6
     ok = np.asarray(feasible, dtype=bool)
-    ax.plot(th[ok], j[ok], 'o-', ms=3, label='feasible (no slack)')
-    if (~ok).any():
-        ax.plot(
-            th[~ok],
-            np.minimum(j[~ok], np.nanmax(j[ok]) * 1.1 if ok.any() else j[~ok]),
-            'x',
-            color='tab:red',
-            label='infeasible (slack; clipped)',
-        )
-    for name, value in marks.items():
-        ax.axhline(value / 1e6, ls='--', lw=1, color='k' if 'MILP' in name else 'gray', label=name)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel('J [MJ]')
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    best = float(np.min(j[ok])) if ok.any() else float(np.min(j))
+    styles = ['--', ':', '-.', (0, (5, 1))]
+    colors = ['k', 'tab:green', 'tab:orange', 'tab:purple']
+    for ax, zoom in ((axes[0], False), (axes[1], True)):
+        ax.plot(th[ok], j[ok], 'o-', ms=3, label='feasible (no slack)')
+        if (~ok).any():
+            top = best * (1.03 if zoom else 1.6)
+            ax.plot(th[~ok], np.minimum(j[~ok], top), 'x', color='tab:red',
+                    label='infeasible (slack; clipped)')
+        for i, (name, value) in enumerate(marks.items()):
+            ax.axhline(value / 1e6, ls=styles[i % 4], lw=1.2, color=colors[i % 4],
+                       label=f'{name}: {value / 1e6:.4f} MJ')
+        if zoom:
+            low = min([best, *(v / 1e6 for v in marks.values())])
+            ax.set_ylim(low * 0.998, best * 1.03)
+            ax.set_title('zoom: within 3 % of the best feasible J')
+        else:
+            ax.set_title(title)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel('J [MJ]')
+        ax.grid(alpha=0.3)
+    axes[1].legend(fontsize=8, loc='upper left')
     return _save(fig, path)
 
 

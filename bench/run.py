@@ -1,0 +1,22 @@
+"""`make bench`: every benchmark, medians and side-by-side ratios (never fails on a time)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def main() -> int:
+    args = sys.argv[1:]
+    status = 0
+    for script in ('offline.py', 'online.py'):
+        print(f'\n=== bench/{script} {" ".join(args)}', flush=True)
+        status |= subprocess.call([sys.executable, str(HERE / script), *args])
+    return status
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
