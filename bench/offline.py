@@ -41,6 +41,7 @@ from hev_ems.backends.highs import HighsBackend
 from hev_ems.config import load_vehicle
 from hev_ems.cycles import nedc
 from hev_ems.model import StepMaps, step_maps
+from hev_ems.platform_info import cpu_model  # noqa: E402
 from hev_ems.report import fuel_mass_g
 from hev_ems.results import StrategyResult
 
@@ -68,15 +69,7 @@ GOALS = {
 
 def machine() -> dict[str, Any]:
     """CPU model, cores and versions."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open('/proc/cpuinfo', encoding='utf-8') as handle:
-            for line in handle:
-                if line.startswith('model name'):
-                    cpu = line.split(':', 1)[1].strip()
-                    break
-    except OSError:
-        pass
+    cpu = cpu_model()
     try:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:

@@ -32,19 +32,10 @@ from hev_ems.closed_loop import DriveSetup, drive  # noqa: E402
 from hev_ems.config import load_vehicle  # noqa: E402
 from hev_ems.cycles import nedc  # noqa: E402
 from hev_ems.model import step_maps  # noqa: E402
+from hev_ems.platform_info import cpu_model  # noqa: E402
 from hev_ems.supervisor import SupervisorParams  # noqa: E402
 
 HORIZONS = (30, 60, 120, 300)
-
-
-def cpu() -> str:
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                return line.split(':', 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def closed_loop(horizons: tuple[int, ...], strategy: str = 'tblp') -> list[dict[str, Any]]:
@@ -107,7 +98,7 @@ def main() -> int:
     ap.add_argument('--strategies', default='tblp', help='comma-separated: tblp,ecms')
     args = ap.parse_args()
     horizons = (30, 120) if args.quick else HORIZONS
-    print(f'Machine: {cpu()}, {os.cpu_count()} cores; Python {platform.python_version()}')
+    print(f'Machine: {cpu_model()}, {os.cpu_count()} cores; Python {platform.python_version()}')
     print('Closed-loop NEDC in one process (node message exchange, real clock), dt = 1 s, '
           'battery window [0.2, 0.8], start = target = 0.5')
     rows = []
@@ -125,7 +116,7 @@ def main() -> int:
               f'{r["wall_s"]:>8.1f}')
     print(f'MILP optimum on the same window: {rows[0]["milp_fuel_mj"]:.4f} MJ. Goals (issue 3): '
           'p99 <= 100 ms and 0 misses at H = 120; fuel within +3 % at H = 120.')
-    report: dict[str, Any] = {'machine': cpu(), 'cores': os.cpu_count(), 'closed_loop': rows}
+    report: dict[str, Any] = {'machine': cpu_model(), 'cores': os.cpu_count(), 'closed_loop': rows}
     if not args.quick:
         runs = demo_wall(max(args.repeat, 1))
         walls = sorted(r[0] for r in runs)

@@ -215,7 +215,7 @@ def scheduled(maps: StepMaps, schedule: np.ndarray, **kwargs: object) -> EnergyP
     )
 
 
-_BLOCKS = (
+STEP_VARIABLES = (
     'fuel_power_w',
     'engine_power_w',
     'engine_on',
@@ -228,9 +228,10 @@ _BLOCKS = (
     'powertrain_power_w',
     'final_drive_power_w',
     'slack_power_w',
-    'battery_energy_j',
-    'terminal_slack_j',
 )
+"""The variables with one value per step (the table above, without the energies)."""
+
+_BLOCKS = (*STEP_VARIABLES, 'battery_energy_j', 'terminal_slack_j')
 
 
 class _Assembler:

@@ -25,7 +25,7 @@ import numpy as np
 
 from hev_ems.errors import SolverError
 from hev_ems.model import StepMaps, internal_battery_power_w, motor_electric_power_w, transmitted_w
-from hev_ems.problems import EnergyProblem, Kind
+from hev_ems.problems import STEP_VARIABLES, EnergyProblem, Kind
 from hev_ems.segments import split_at_violations
 from hev_ems.solution import LpSolution, SolveStatus
 from hev_ems.stepopt import EngineMode, candidates, price_envelope
@@ -34,20 +34,7 @@ PATH_TOLERANCE_J = 1e-6
 """Violations of the path bounds up to this size are accepted [J]."""
 
 
-LP_FIELDS = (
-    'fuel_power_w',
-    'engine_power_w',
-    'engine_on',
-    'engine_gearbox_w',
-    'motor_power_w',
-    'motor_gear_w',
-    'motor_electric_w',
-    'battery_power_w',
-    'internal_power_w',
-    'powertrain_power_w',
-    'final_drive_power_w',
-    'slack_power_w',
-)
+LP_FIELDS = STEP_VARIABLES
 """The per-step LP variables, in the order of the tables' first axis."""
 
 _INTERNAL = LP_FIELDS.index('internal_power_w')

@@ -358,19 +358,9 @@ def _compare_table(report: dict[str, Any]) -> str:
 
 
 def _machine() -> str:
-    import os
-    import platform
+    from hev_ems.platform_info import describe
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open('/proc/cpuinfo', encoding='utf-8') as handle:
-            for line in handle:
-                if line.startswith('model name'):
-                    cpu = line.split(':', 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return f'{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}'
+    return describe()
 
 
 def cmd_scan(args: argparse.Namespace) -> int:
