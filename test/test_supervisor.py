@@ -198,3 +198,19 @@ def test_closed_loop_short_cycle(vehicle, nedc_maps, capacity) -> None:  # noqa:
                    target_energy_j=0.5 * capacity, min_energy_j=0.2 * capacity,
                    max_energy_j=0.8 * capacity)
     assert offline.fuel_j <= fuel <= offline.fuel_j * 1.05
+
+
+def test_ecms_strategy_in_the_runtime(vehicle, capacity) -> None:  # noqa: ANN001
+    """strategy: ecms runs causal ECMS through the same runtime and messages as TB-LP."""
+    from hev_ems.closed_loop import DriveSetup, drive
+    from hev_ems.cycles import eudc
+
+    base = SupervisorParams(strategy='ecms')
+    res = drive(DriveSetup(vehicle=vehicle, cycle=eudc(), params=base))
+    assert res.steps == 400 and res.missed_steps == 0 and res.fallbacks == 0
+    assert res.unmet_energy_j < 1e-6
+    assert 0.2 * capacity <= min(res.battery_energy_j)
+    assert max(res.battery_energy_j) <= 0.8 * capacity
+    assert all(n == 0 for n in res.lp_solves)
+    tblp_run = drive(DriveSetup(vehicle=vehicle, cycle=eudc(), params=SupervisorParams()))
+    assert tblp_run.fuel_j != res.fuel_j
