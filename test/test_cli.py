@@ -126,3 +126,28 @@ def test_scan_and_compare(capsys, tmp_path: Path) -> None:  # noqa: ANN001
     assert set(data['cases']) == {'inactive', 'active'}
     for case in data['cases'].values():
         assert case['methods']['tblp-price']['fuel_diff_pct'] >= -0.02
+
+
+@pytest.mark.parametrize('method', ['dp', 'ecms'])
+def test_solve_baselines(capsys, method: str) -> None:  # noqa: ANN001
+    code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--method', method, '--json',
+                       '--no-files')
+    assert code == 0
+    data = json.loads(out)
+    assert data['method'] == method and data['fuel_g'] > 0
+    assert set(data) >= JSON_KEYS
+
+
+def test_compare_all(capsys, tmp_path: Path) -> None:  # noqa: ANN001
+    code, out, _ = run(capsys, 'compare', '--all', '--cycle', 'ece15', '--json', '--out',
+                       str(tmp_path))
+    assert code == 0
+    rows = {r['method']: r for r in json.loads(out)['rows']}
+    assert set(rows) == {'MILP', 'TB-LP (price rule)', 'TB-LP (paper rule)', 'DP',
+                         'ECMS (best constant factor)', 'ECMS (adaptive, causal)',
+                         'relaxed LP (lower bound)'}
+    milp = rows['MILP']['fuel_g']
+    assert rows['relaxed LP (lower bound)']['fuel_g'] <= milp
+    for name in ('TB-LP (price rule)', 'DP'):
+        assert milp * (1 - 2e-4) <= rows[name]['fuel_g'] <= milp * 1.01
+    assert (tmp_path / 'ece-15-compare-all.png').stat().st_size > 0

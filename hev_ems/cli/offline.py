@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -52,7 +54,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     add_vehicle_args(p)
     add_battery_args(p)
     add_solver_args(p)
-    p.add_argument('--method', choices=['tblp', 'milp', 'relaxed'], default='tblp')
+    p.add_argument('--method', choices=list(METHODS), default='tblp',
+                   help='tblp (default), milp (global reference), relaxed (lower bound), '
+                        'dp (dynamic programming), ecms (causal)')
+    add_baseline_args(p)
     p.add_argument('--json', action='store_true', help='print one JSON object (keys in README)')
     p.add_argument(
         '--out',
@@ -78,6 +83,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument(
         '--eb-min-active', type=float, default=0.4, help='E_b,min of the active case (default 0.4)'
     )
+    p.add_argument('--all', action='store_true',
+                   help='MILP, TB-LP, DP, ECMS and the relaxed-LP lower bound on one battery '
+                        'window (--eb-start, --eb-min), one table and one PNG')
+    p.add_argument('--eb-min', type=float, default=0.0, help='E_b,min for --all (default 0)')
+    add_baseline_args(p)
     p.add_argument('--json', action='store_true')
     p.add_argument('--out', type=Path, default=DEFAULT_OUT)
     p.add_argument('--no-files', action='store_true')
@@ -114,9 +124,26 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.set_defaults(handler=cmd_jcurve)
 
 
+METHODS = ('tblp', 'milp', 'relaxed', 'dp', 'ecms')
+
+
+def add_baseline_args(p: argparse.ArgumentParser) -> None:
+    """Options of the DP and ECMS baselines."""
+    g = p.add_argument_group('baselines')
+    g.add_argument('--dp-grid', type=int, default=1601,
+                   help='DP battery-energy grid points (default 1601)')
+    g.add_argument('--ecms-mode', choices=['best', 'constant', 'adaptive'], default='best',
+                   help='ECMS equivalence factor: best constant (found by bisection, '
+                        'non-causal tuning; default), constant (--ecms-factor) or adaptive (PI)')
+    g.add_argument('--ecms-factor', type=float, default=3.0,
+                   help="ECMS constant factor or the PI law's s0 (default 3.0)")
+
+
 def run_method(method: str, inputs: Inputs, args: argparse.Namespace) -> StrategyResult:
     """Solve one cycle with one method."""
     formulation = Formulation(args.formulation)
+    if method in ('dp', 'ecms'):
+        return run_baseline(method, inputs, args)
     if method == 'tblp':
         return tblp(inputs.maps, lp_backend(args), options=tblp_options(args), **inputs.bounds)
     if method == 'milp':
@@ -136,12 +163,37 @@ def run_method(method: str, inputs: Inputs, args: argparse.Namespace) -> Strateg
     )
 
 
+def run_baseline(method: str, inputs: Inputs, args: argparse.Namespace) -> StrategyResult:
+    """DP or ECMS on the exact model."""
+    from hev_ems.algorithms.dp import DpOptions, dp
+    from hev_ems.algorithms.ecms import EcmsMode, EcmsOptions, best_constant_factor, ecms
+
+    if method == 'dp':
+        return dp(inputs.maps, options=DpOptions(grid_points=args.dp_grid), **inputs.bounds)
+    cap = inputs.vehicle.battery.energy_capacity_j
+    if args.ecms_mode == 'adaptive':
+        opts = EcmsOptions(mode=EcmsMode.ADAPTIVE, factor=args.ecms_factor)
+    elif args.ecms_mode == 'constant':
+        opts = EcmsOptions(mode=EcmsMode.CONSTANT, factor=args.ecms_factor)
+    else:
+        started = time.perf_counter()
+        factor = best_constant_factor(inputs.maps, **inputs.bounds)
+        result = ecms(inputs.maps, options=EcmsOptions(mode=EcmsMode.CONSTANT, factor=factor),
+                      capacity_j=cap, **inputs.bounds)
+        return replace(result, solve_time_s=time.perf_counter() - started)
+    return ecms(inputs.maps, options=opts, capacity_j=cap, **inputs.bounds)
+
+
 def model_of(
     method: str, result: StrategyResult, inputs: Inputs, args: argparse.Namespace
 ) -> EnergyProblem:
-    """The problem whose optimum ``result.objective_j`` is (what --write-model writes)."""
+    """The problem whose optimum ``result.objective_j`` is (what --write-model writes).
+
+    For tblp, dp and ecms: the LP with the method's engine schedule and the path bounds (for
+    dp and ecms its optimum is at most their fuel: the LP re-optimises the power split).
+    """
     formulation = Formulation(args.formulation)
-    if method == 'tblp':
+    if method in ('tblp', 'dp', 'ecms'):
         return scheduled(
             inputs.maps,
             result.engine_on,
@@ -253,7 +305,9 @@ def _print_summary(d: dict[str, Any]) -> None:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    """``hev-ems compare``: the paper's Tables 1-2 on our vehicle."""
+    """``hev-ems compare``: the paper's Tables 1-2 on our vehicle (``--all``: every method)."""
+    if args.all:
+        return cmd_compare_all(args)
     cases = {'inactive': 0.0, 'active': args.eb_min_active}
     report: dict[str, Any] = {'cycle': args.cycle, 'cases': {}}
     progress = Progress(len(cases) * 3, 'compare', enabled=not args.json)
@@ -305,6 +359,79 @@ def cmd_compare(args: argparse.Namespace) -> int:
         path.write_text(json.dumps(report, indent=2) + '\n', encoding='utf-8')
         if not args.json:
             print(f'\nwritten: {path}')
+    return 0
+
+
+ALL_METHODS: tuple[tuple[str, str, dict[str, str]], ...] = (
+    ('MILP', 'milp', {}),
+    ('TB-LP (price rule)', 'tblp', {'threshold_rule': 'price'}),
+    ('TB-LP (paper rule)', 'tblp', {'threshold_rule': 'paper'}),
+    ('DP', 'dp', {}),
+    ('ECMS (best constant factor)', 'ecms', {'ecms_mode': 'best'}),
+    ('ECMS (adaptive, causal)', 'ecms', {'ecms_mode': 'adaptive'}),
+    ('relaxed LP (lower bound)', 'relaxed', {}),
+)
+
+
+def cmd_compare_all(args: argparse.Namespace) -> int:
+    """``hev-ems compare --all``: every strategy on one cycle and battery window."""
+    window = BatteryWindow(start_frac=args.eb_start, min_frac=args.eb_min, max_frac=1.0)
+    inputs = load_inputs(args, window)
+    cap = inputs.vehicle.battery.energy_capacity_j
+    progress = Progress(len(ALL_METHODS), 'compare --all', enabled=not args.json)
+    runs: dict[str, StrategyResult] = {}
+    for label, method, overrides in ALL_METHODS:
+        run_args = argparse.Namespace(**{**vars(args), **overrides})
+        runs[label] = run_method(method, inputs, run_args)
+        progress.update(note=label)
+    progress.close()
+    ref = runs['MILP']
+    # The battery-energy price TB-LP found values a final-energy difference in fuel.
+    price_thresholds = runs['TB-LP (price rule)'].thresholds
+    price = float(price_thresholds[0]) if price_thresholds else math.nan
+    target = inputs.bounds['target_energy_j']
+    rows = []
+    for label, res in runs.items():
+        corrected = res.fuel_j + price * (target - res.final_energy_j)
+        rows.append({**summary(res, inputs.vehicle, inputs.cycle), 'method': label,
+                     'strategy': res.method, 'fuel_diff_pct': _diff_pct(res, ref),
+                     'fuel_diff_at_target_pct': (corrected / ref.fuel_j - 1.0) * 100.0
+                     if ref.has_solution else None})
+    report = {'cycle': inputs.cycle.name, 'eb_start_frac': args.eb_start,
+              'eb_min_frac': args.eb_min, 'rows': rows, 'machine': _machine()}
+    if args.json:
+        print_json(report)
+    else:
+        head = (f'{"method":<30}{"fuel [g]":>10}{"vs MILP":>10}{"at E_tgt":>10}{"starts":>8}'
+                f'{"E_end":>8}{"time [s]":>10}  status')
+        print(f'{inputs.cycle.name}, E_b,0 = E_b,target = {args.eb_start:g}, E_b,min = '
+              f'{args.eb_min:g}')
+        print(head)
+        print('-' * len(head))
+        for r in rows:
+            d = r['fuel_diff_pct']
+            c = r['fuel_diff_at_target_pct']
+            print(f'{r["method"]:<30}{_g(r["fuel_g"]):>10}'
+                  f'{"-" if d is None or r["method"] == "MILP" else f"{d:+.3f}%":>10}'
+                  f'{"-" if c is None or r["method"] == "MILP" else f"{c:+.3f}%":>10}'
+                  f'{r["engine_starts"] if r["engine_starts"] is not None else "-":>8}'
+                  f'{r["eb_final_frac"]:>8.4f}{r["solve_time_s"]:>10.3f}  {r["status"]}')
+        print(f'"at E_tgt": the final-energy difference valued at the battery-energy price '
+              f'TB-LP found ({price:.3f} J of fuel per J).')
+    if not args.no_files:
+        from hev_ems.plotting import plot_battery_traces
+
+        args.out.mkdir(parents=True, exist_ok=True)
+        traces = {label: res.values['battery_energy_j'] for label, res in runs.items()
+                  if res.has_solution}
+        png = plot_battery_traces(args.out / f'{_slug(inputs.cycle.name)}-compare-all.png',
+                                  traces, inputs.maps.time_step_s, cap,
+                                  (window.min_frac, window.max_frac),
+                                  f'{inputs.cycle.name}: battery energy of every strategy')
+        path = args.out / f'{_slug(inputs.cycle.name)}-compare-all.json'
+        path.write_text(json.dumps(report, indent=2) + '\n', encoding='utf-8')
+        if not args.json:
+            print(f'written: {png}, {path}')
     return 0
 
 
