@@ -127,14 +127,19 @@ class DriveSetup:
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class DriveResult:
-    """Totals and per-step diagnostics of a closed-loop drive."""
+    """Totals and per-step diagnostics of a closed-loop drive.
+
+    ``missed_deadlines`` counts steps the supervisor did not answer (the bus held the previous
+    setpoints), as the lock-step bus counts them; ``deadline_misses`` counts answered steps whose
+    solve took longer than the budget.
+    """
 
     steps: int
     fuel_j: float
     final_energy_j: float
     final_energy_frac: float
     unmet_energy_j: float
-    missed_steps: int
+    missed_deadlines: int
     fallbacks: int
     deadline_misses: int
     solve_times_s: tuple[float, ...]
@@ -226,7 +231,7 @@ def drive(
     return DriveResult(
         steps=bus.step, fuel_j=bus.fuel_j, final_energy_j=bus.energy_j,
         final_energy_frac=bus.battery_fraction(), unmet_energy_j=bus.unmet_energy_j,
-        missed_steps=missed, fallbacks=runtime.fallbacks,
+        missed_deadlines=missed, fallbacks=runtime.fallbacks,
         deadline_misses=runtime.deadline_misses, solve_times_s=tuple(times),
         lp_solves=tuple(lps), battery_energy_j=tuple(float(e) for e in traj['battery_energy_j']),
         engine_on=tuple(bool(b) for b in traj['engine_on']),

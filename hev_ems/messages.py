@@ -88,12 +88,16 @@ def float64(value: float) -> Plain:
 
 
 def battery_state(fraction: float, stamp_s: float, capacity_j: float) -> Plain:
-    """sensor_msgs/BatteryState: percentage = E_b / capacity (0..1); unmeasured fields NaN."""
+    """sensor_msgs/BatteryState: percentage = E_b / capacity (0..1); unmeasured fields NaN.
+
+    The percentage is a float32 in the message, so it is rounded here, where the message is
+    made: the in-process drive, the DDS node and a replay of the bag then all see the same value.
+    """
     nan = math.nan
     return {
         'header': header(stamp_s, 'battery'),
         'voltage': nan, 'temperature': nan, 'current': nan, 'charge': nan, 'capacity': nan,
-        'design_capacity': nan, 'percentage': float(fraction),
+        'design_capacity': nan, 'percentage': float(np.float32(fraction)),
         'power_supply_status': 0, 'power_supply_health': 0, 'power_supply_technology': 0,
         'present': True, 'cell_voltage': [], 'cell_temperature': [],
         'location': f'usable energy capacity {capacity_j:.6g} J', 'serial_number': '',

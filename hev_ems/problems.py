@@ -27,7 +27,8 @@ battery_energy_j      E_b         battery energy, N+1 values (Eqs. 24-25)
 terminal_slack_j      eps_T       shortfall of the final energy, 1 value (0 in the MILP)
 ====================  ==========  ==============================================
 
-The objective is sum_k (P_f[k] + k_eps eps[k]) Ts + k_eps eps_T (Eqs. 23 and 36). The terminal
+The objective is sum_k (P_f[k] + k_eps eps[k]) Ts + k_T eps_T (Eqs. 23 and 36), k_T = k_eps / 10
+(:data:`TERMINAL_SLACK_WEIGHT`). The terminal
 condition E_b[N] + eps_T = E_b,target allows no surplus, but since Eq. (13) is an inequality the
 battery may always dissipate energy, so it is equivalent to E_b[N] >= E_b,target - eps_T.
 """
@@ -47,6 +48,14 @@ DEFAULT_SLACK_PENALTY = 100.0
 
 It exceeds every marginal price of battery energy the model can produce (about 2-6 J of fuel per
 joule stored), so slack is used only where no engine schedule can do without it.
+"""
+
+TERMINAL_SLACK_WEIGHT = 0.1
+"""k_T / k_eps: a joule of final-energy shortfall costs a tenth of a joule of unmet request.
+
+With a target out of reach (a supervisor's horizon starting near E_min, say) the optimum then
+ends short of the target and still meets the request: otherwise not driving would be the
+cheaper way to save battery energy. k_T = 10 still exceeds every battery-energy price.
 """
 
 INF = math.inf
@@ -500,7 +509,7 @@ def _build(problem: EnergyProblem) -> LinearProgram:
     cost = {name: np.zeros(size) for name, size in sizes.items()}
     cost['fuel_power_w'][:] = dt  # Eq. (23)
     cost['slack_power_w'][:] = problem.slack_penalty * dt  # Eq. (36)
-    cost['terminal_slack_j'][:] = problem.slack_penalty
+    cost['terminal_slack_j'][:] = problem.slack_penalty * TERMINAL_SLACK_WEIGHT
 
     integrality = None
     if problem.kind is Kind.MILP:

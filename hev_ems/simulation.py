@@ -7,7 +7,8 @@ deliver is counted as unmet demand. Fuel and battery energy integrate with the m
 
 Preview: perfect (the cycle itself), or noisy: the prediction j steps ahead of speed and power
 request is multiplied by (1 + sigma sqrt(j / H) e_j), e_j standard normal, drawn from a generator
-seeded by (seed, step), so a run is reproducible; the first step (j = 0) is always exact.
+seeded by (seed, step), so a run is reproducible, and rounded to 1 mm/s and 1 W; the first step
+(j = 0) is then exact to that resolution.
 """
 
 from __future__ import annotations
@@ -106,6 +107,10 @@ class BusSimulator:
             scale = self.preview.noise * np.sqrt(j / self.preview.steps)
             speed = np.maximum(speed * (1.0 + scale * rng.standard_normal(j.size)), 0.0)
             power = power * (1.0 + scale * rng.standard_normal(j.size))
+            # A prediction carries no more digits than it can know: mm/s and W (this also keeps
+            # recorded bags compressible).
+            speed = np.round(speed, 3)
+            power = np.round(power, 0)
         return Horizon(
             speed_m_s=speed,
             gear=self.maps.gear[k:stop].copy(),

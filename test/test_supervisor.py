@@ -181,9 +181,13 @@ def test_setpoints_within_actuator_limits(vehicle, nedc_maps, capacity, k, frac,
 
 
 def test_closed_loop_short_cycle(vehicle, nedc_maps, capacity) -> None:  # noqa: ANN001
-    """Closed loop over the EUDC: no fallbacks, charge-sustaining, close to offline TB-LP."""
+    """Closed loop over the EUDC: no fallbacks, charge-sustaining, close to offline TB-LP.
+
+    On a clock that does not advance, so that the budget (tested above) cannot bind on a loaded
+    machine and the test checks the planning alone.
+    """
     m = nedc_maps.window(780, 1180)
-    sup = Supervisor(vehicle, SupervisorParams(horizon_steps=120))
+    sup = Supervisor(vehicle, SupervisorParams(horizon_steps=120), clock=FakeClock())
     energy = 0.5 * capacity
     fuel = 0.0
     for k in range(m.steps):
@@ -207,7 +211,7 @@ def test_ecms_strategy_in_the_runtime(vehicle, capacity) -> None:  # noqa: ANN00
 
     base = SupervisorParams(strategy='ecms')
     res = drive(DriveSetup(vehicle=vehicle, cycle=eudc(), params=base))
-    assert res.steps == 400 and res.missed_steps == 0 and res.fallbacks == 0
+    assert res.steps == 400 and res.missed_deadlines == 0 and res.fallbacks == 0
     assert res.unmet_energy_j < 1e-6
     assert 0.2 * capacity <= min(res.battery_energy_j)
     assert max(res.battery_energy_j) <= 0.8 * capacity

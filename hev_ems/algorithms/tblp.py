@@ -36,7 +36,14 @@ import numpy as np
 
 from hev_ems.backends import Backend
 from hev_ems.model import StepMaps
-from hev_ems.problems import DEFAULT_SLACK_PENALTY, EnergyProblem, Formulation, relaxed, scheduled
+from hev_ems.problems import (
+    DEFAULT_SLACK_PENALTY,
+    TERMINAL_SLACK_WEIGHT,
+    EnergyProblem,
+    Formulation,
+    relaxed,
+    scheduled,
+)
 from hev_ems.results import SLACK_TOLERANCE_J, LpRecord, StrategyResult
 from hev_ems.segments import split_at_violations
 from hev_ems.solution import LpSolution, SolveStatus
@@ -350,7 +357,7 @@ def _tpbvp(
             lambda price: engine_advantage_w(tables, rows, price),
             start,
             opts.threshold_tol,
-            opts.slack_penalty,
+            opts.slack_penalty * TERMINAL_SLACK_WEIGHT,  # no price exceeds the shortfall's
         )
         run.price_hint = threshold if threshold > 0.0 else run.price_hint
     sol, rec = search.seen[np.packbits(schedule).tobytes()]

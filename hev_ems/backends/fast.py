@@ -4,13 +4,14 @@ These LPs have one state, the battery energy, constrained only at both ends (pat
 handled by splitting, :mod:`hev_ems.segments`). Pricing the final-energy condition with a
 multiplier lambda separates them into N small LPs whose optima lie on a few candidate vertices
 (:mod:`hev_ems.stepopt`). For each step the lower envelope of the candidates' costs
-c + lambda P_i over lambda in [0, k_eps] is computed once per cycle and engine mode (a few
-vectorised gift-wrapping passes, :func:`~hev_ems.stepopt.price_envelope`; a mode's tables are
-built when a problem first needs it); the total battery use S(lambda) is then a decreasing step
-function whose jumps are the envelopes' breakpoints. Sorting all breakpoints gives the exact
-lambda* where S crosses the required use, and mixing the one step that switches there meets the
-final energy exactly. By LP duality this is the LP optimum (the same as HiGHS's, up to degenerate
-ties), not an approximation. Where even lambda = k_eps leaves the target unreached the terminal
+c + lambda P_i over lambda in [0, k_T] (k_T: the terminal slack's weight) is computed once per
+cycle and engine mode (a few vectorised gift-wrapping passes,
+:func:`~hev_ems.stepopt.price_envelope`; a mode's tables are built when a problem first needs
+it); the total battery use S(lambda) is then a decreasing step function whose jumps are the
+envelopes' breakpoints. Sorting all breakpoints gives the exact lambda* where S crosses the
+required use, and mixing the one step that switches there meets the final energy exactly. By LP
+duality this is the LP optimum (the same as HiGHS's, up to degenerate ties), not an
+approximation. Where even lambda = k_T leaves the target unreached the terminal
 slack absorbs the rest; where lambda = 0 leaves energy unused, it is dissipated (Eq. 13 is an
 inequality), as the LP allows.
 """
@@ -25,7 +26,7 @@ import numpy as np
 
 from hev_ems.errors import SolverError
 from hev_ems.model import StepMaps, internal_battery_power_w, motor_electric_power_w, transmitted_w
-from hev_ems.problems import STEP_VARIABLES, EnergyProblem, Kind
+from hev_ems.problems import STEP_VARIABLES, TERMINAL_SLACK_WEIGHT, EnergyProblem, Kind
 from hev_ems.segments import split_at_violations
 from hev_ems.solution import LpSolution, SolveStatus
 from hev_ems.stepopt import EngineMode, candidates, price_envelope
@@ -228,12 +229,17 @@ class FastBackend:
                 modes,
                 problem.initial_energy_j,
                 problem.target_energy_j,
+                TERMINAL_SLACK_WEIGHT,
             )
         else:
 
             def solve_part(
                 start: int, stop: int, e0: float, e1: float
             ) -> tuple[tuple[dict[str, np.ndarray], float, int], np.ndarray]:
+                # A split point is a hard path bound in the LP: a shortfall there costs as much
+                # as unmet request, so the part meets it wherever the request allows; only the
+                # last part ends at the (soft) target.
+                weight = TERMINAL_SLACK_WEIGHT if stop == n else 1.0
                 vals, obj, _, ev = _two_point(
                     stack,
                     penalty,
@@ -242,6 +248,7 @@ class FastBackend:
                     modes[start:stop],
                     e0,
                     e1,
+                    weight,
                 )
                 return (vals, obj, ev), vals['battery_energy_j']
 
@@ -289,8 +296,13 @@ def _two_point(
     modes: np.ndarray,
     initial_energy_j: float,
     target_energy_j: float,
+    terminal_weight: float,
 ) -> tuple[dict[str, np.ndarray], float, float, int]:
-    """Solve one two-point problem exactly; returns values, objective, lambda*, event count."""
+    """Solve one two-point problem exactly; returns values, objective, lambda*, event count.
+
+    The final-energy shortfall costs ``terminal_weight`` x k_eps per joule, which caps lambda.
+    """
+    max_price = penalty * terminal_weight
     n = maps.steps
     dt = maps.time_step_s
     rows = np.arange(offset, offset + n)
@@ -308,12 +320,13 @@ def _two_point(
     else:
         ev_price = stack.event_price[modes, rows].ravel()
         width = stack.width
-        flat = np.flatnonzero(ev_price < math.inf)
+        flat = np.flatnonzero(ev_price <= max_price)
         flat = flat[np.argsort(ev_price[flat], kind='stable')]  # ties keep each step's order
         use = use0 + np.cumsum(stack.event_use[modes, rows].ravel()[flat])  # decreasing
         applied = int(np.searchsorted(-use, -required, side='left'))  # first use <= required
         if applied == flat.size:
-            price = penalty  # even k_eps leaves the target unmet: the terminal slack takes it
+            # even lambda = k_T leaves the target unmet: the terminal slack takes the rest
+            price = max_price
         else:
             price = float(ev_price[flat[applied]])
         events = applied
@@ -336,6 +349,6 @@ def _two_point(
     values['terminal_slack_j'] = np.array([max(target_energy_j - energy[-1], 0.0)])
     objective = float(
         np.sum(values['fuel_power_w'] + penalty * values['slack_power_w']) * dt
-        + penalty * values['terminal_slack_j'][0]
+        + max_price * values['terminal_slack_j'][0]
     )
     return values, objective, price, events
