@@ -1,0 +1,476 @@
+"""Bag sub-commands: ``bag info``, ``bags regenerate``, ``replay``, ``play`` and ``tune``.
+
+The committed bags in ``bags/`` are closed-loop drives recorded in process with a virtual clock
+(:func:`hev_ems.closed_loop.drive`), so ``make bags`` rewrites them byte for byte and ``make
+test`` replays each of them against the current supervisor.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hev_ems.bag import BagError, BagReader, bag_info, format_info
+from hev_ems.bag.recorder import METADATA_NAME, Recorder
+from hev_ems.cli.common import DEFAULT_OUT, float_list, info, positive, print_json
+from hev_ems.closed_loop import DriveSetup, Mismatch, VirtualClock, drive, replay
+from hev_ems.config import load_vehicle
+from hev_ems.cycles import load_cycle
+from hev_ems.errors import ConfigError
+from hev_ems.progress import Progress
+from hev_ems.report import fuel_mass_g
+from hev_ems.simulation import PreviewParams
+from hev_ems.supervisor import SupervisorParams
+
+TRANSPORT = 'none'
+TIMING = 'virtual'
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class BagSpec:
+    """One committed bag: a closed-loop drive with the default vehicle.
+
+    Attributes:
+        name: file name ('*.mcap').
+        description: what the bag exercises.
+        cycle: built-in cycle name.
+        initial_energy_frac: battery at the start [-].
+        changes: supervisor parameters changed from the defaults, as (name, value) pairs.
+        preview_steps: horizon length the bus publishes [-].
+        preview_noise: relative preview noise [-].
+        seed: seed of the noise.
+    """
+
+    name: str
+    description: str
+    cycle: str = 'nedc'
+    initial_energy_frac: float = 0.5
+    changes: tuple[tuple[str, Any], ...] = ()
+    preview_steps: int = 300
+    preview_noise: float = 0.0
+    seed: int = 0
+
+    def setup(self) -> DriveSetup:
+        """The drive this bag records."""
+        return DriveSetup(
+            vehicle=load_vehicle(), cycle=load_cycle(self.cycle),
+            params=SupervisorParams().with_changes(**dict(self.changes)),
+            initial_energy_frac=self.initial_energy_frac,
+            preview=PreviewParams(steps=self.preview_steps, noise=self.preview_noise,
+                                  seed=self.seed))
+
+
+BAG_SPECS = (
+    BagSpec(name='nedc-charge-sustaining.mcap',
+            description='NEDC from half charge, the lower bound 0.2 never active.'),
+    BagSpec(name='nedc-near-lower-bound.mcap', initial_energy_frac=0.25,
+            changes=(('target_frac', 0.25),),
+            description='Charge-sustaining 0.05 above E_min: the plans reach the lower bound '
+                        'and TB-LP splits them (MPBVP). The target follows the start; with the '
+                        'default target 0.5 the plans climb away from the bound at once.'),
+    BagSpec(name='nedc-near-upper-bound.mcap', initial_energy_frac=0.78,
+            changes=(('target_frac', 0.78),),
+            description='Charge-sustaining 0.02 below E_max: braking would overfill the '
+                        'battery, so plans reach the upper bound and TB-LP splits them.'),
+    BagSpec(name='nedc-noisy-preview.mcap', preview_noise=0.1, seed=1,
+            description='NEDC from half charge with a noisy preview (sigma 0.1 at the far '
+                        'end of the horizon, seed 1).'),
+    BagSpec(name='nedc-recharge-from-low.mcap', initial_energy_frac=0.25,
+            description='From 0.25 towards the default target 0.5, which the first horizons '
+                        'cannot reach: their plans end short of the target (terminal slack) '
+                        'and the battery climbs back over the cycle.'),
+)
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class BagSummary:
+    """Headline numbers of a written bag.
+
+    Attributes:
+        spec: what was recorded.
+        steps: control steps [-].
+        fuel_g: fuel of the drive [g].
+        final_energy_frac: battery at the end [-].
+        min_energy_frac: lowest battery of the drive [-].
+        max_energy_frac: highest battery of the drive [-].
+        fallbacks: steps whose setpoints came from a fallback [-].
+        plans_at_lower_bound: steps whose plan touches E_min [-].
+        plans_at_upper_bound: steps whose plan touches E_max [-].
+        size_bytes: file size [bytes].
+        messages: messages recorded [-].
+        params: the supervisor parameters.
+    """
+
+    spec: BagSpec
+    steps: int
+    fuel_g: float
+    final_energy_frac: float
+    min_energy_frac: float
+    max_energy_frac: float
+    fallbacks: int
+    plans_at_lower_bound: int
+    plans_at_upper_bound: int
+    size_bytes: int
+    messages: int
+    params: dict[str, Any]
+
+
+def write_bag(path: Path, spec: BagSpec, quiet: bool = False) -> BagSummary:
+    """Record one spec's drive into ``path`` (virtual clock: byte-identical on a rerun)."""
+    setup = spec.setup()
+    cap = setup.vehicle.battery.energy_capacity_j
+    low = setup.params.min_energy_frac * cap
+    high = setup.params.max_energy_frac * cap
+    touch = 1e-6 * cap
+    at_bound = [0, 0]
+    progress = Progress(setup.cycle.steps, path.name, enabled=not quiet)
+    with Recorder(path, setup.metadata(transport=TRANSPORT, timing=TIMING)) as recorder:
+        def tap(topic: str, plain: dict[str, Any], log_time_ns: int) -> None:
+            recorder.tap(topic, plain, log_time_ns)
+            if topic == 'plan/battery_energy' and plain['data']:
+                at_bound[0] += min(plain['data']) <= low + touch
+                at_bound[1] += max(plain['data']) >= high - touch
+
+        try:
+            result = drive(setup, tap=tap, clock=VirtualClock(),
+                           progress=lambda k, n: progress.update())
+        finally:
+            progress.close()
+        messages = recorder.count
+    energy = np.asarray(result.battery_energy_j) / cap
+    return BagSummary(
+        spec=spec, steps=result.steps, fuel_g=fuel_mass_g(result.fuel_j, setup.vehicle),
+        final_energy_frac=result.final_energy_frac, min_energy_frac=float(energy.min()),
+        max_energy_frac=float(energy.max()), fallbacks=result.fallbacks,
+        plans_at_lower_bound=at_bound[0], plans_at_upper_bound=at_bound[1],
+        size_bytes=path.stat().st_size, messages=messages, params=asdict(setup.params))
+
+
+def regenerate(directory: Path, specs: Sequence[BagSpec] = BAG_SPECS,
+               quiet: bool = False) -> list[BagSummary]:
+    """Write every spec's bag into ``directory`` and its README.md."""
+    directory.mkdir(parents=True, exist_ok=True)
+    summaries = [write_bag(directory / spec.name, spec, quiet) for spec in specs]
+    (directory / 'README.md').write_text(readme(summaries), encoding='utf-8')
+    return summaries
+
+
+def _changes(spec: BagSpec) -> str:
+    return ', '.join(f'{k}={v}' for k, v in spec.changes) or 'defaults'
+
+
+def readme(summaries: Sequence[BagSummary]) -> str:
+    """bags/README.md: what each bag holds and how to use it (no wall-clock numbers)."""
+    defaults = asdict(SupervisorParams())
+    lines = [
+        '# Recorded drives',
+        '',
+        'Written by `make bags` (`hev-ems bags regenerate bags/`); do not edit by hand. Each bag',
+        'is one closed-loop drive of the default vehicle, recorded in process without DDS',
+        '(`closed_loop.drive`, the same messages as the two nodes in lock-step) with a virtual',
+        'clock: solve times read 0 and the time budget never binds, so a rerun writes the same',
+        'bytes. A bag is a rosbag2 MCAP file (Jazzy layout, zstd chunks) with every input and',
+        "output topic and a metadata record 'hev_ems' holding everything that determines the",
+        'drive (vehicle, cycle, supervisor parameters, start, preview), so `hev-ems replay` can',
+        'rebuild it. `make test` replays every bag here and fails on any difference.',
+        '',
+        '| bag | start | supervisor | preview | fuel [g] | final | battery range | fallbacks '
+        '| plans at E_min / E_max | steps | size [MB] | messages |',
+        '|---|---|---|---|---|---|---|---|---|---|---|---|',
+    ]
+    for s in summaries:
+        spec = s.spec
+        lines.append(
+            f'| `{spec.name}` | {spec.initial_energy_frac:g} | {_changes(spec)} | '
+            f'{spec.preview_steps} steps, noise {spec.preview_noise:g}, seed {spec.seed} | '
+            f'{s.fuel_g:.2f} | {s.final_energy_frac:.4f} | {s.min_energy_frac:.4f} to '
+            f'{s.max_energy_frac:.4f} | {s.fallbacks} | {s.plans_at_lower_bound} / '
+            f'{s.plans_at_upper_bound} | {s.steps} | {s.size_bytes / 1e6:.2f} | {s.messages} |')
+    lines += ['', '"Plans at E_min / E_max": steps whose planned battery trajectory '
+              '(`/plan/battery_energy`) touches the bound; there TB-LP splits the horizon',
+              '(MPBVP), which `test/test_replay.py::test_near_bound_bags_make_tblp_split` '
+              'checks by re-running', 'TB-LP on recorded horizons. A noisy preview compresses '
+              'less (its digits are random), hence the larger', 'size of that bag.', '']
+    for s in summaries:
+        lines += [f'## {s.spec.name}', '', s.spec.description, '',
+                  f'Cycle {s.spec.cycle}, battery start {s.spec.initial_energy_frac:g}; '
+                  'supervisor parameters (changed from the defaults in bold):', '']
+        lines += [f'- {"**" if defaults[k] != v else ""}{k} = {v!r}'
+                  f'{"**" if defaults[k] != v else ""}' for k, v in s.params.items()]
+        lines.append('')
+    lines += [
+        '## Use',
+        '',
+        '```',
+        'make bags                                  # regenerate all of them (and this file)',
+        'hev-ems bag info bags/nedc-charge-sustaining.mcap        # topics, counts, parameters',
+        'hev-ems replay bags/nedc-charge-sustaining.mcap          # exit 0: outputs reproduced',
+        'hev-ems replay bags/nedc-charge-sustaining.mcap --set threshold_tol=0.3   # exit 1',
+        'hev-ems tune bags/nedc-charge-sustaining.mcap --horizon 30,60,120,300 \\',
+        '    --threshold-tol 1e-1,1e-2,1e-3                      # closed-loop sweep vs the MILP',
+        'hev_ems_supervisor --ros-args -p use_sim_time:=true &   # a live supervisor, then',
+        'hev-ems play bags/nedc-charge-sustaining.mcap --rate 10 # feed it the recorded inputs',
+        'ros2 bag info bags/nedc-charge-sustaining.mcap          # ROS tools read them too',
+        '```',
+        '',
+    ]
+    return '\n'.join(lines)
+
+
+# --- bag info -----------------------------------------------------------------------------
+def parameters(meta: Mapping[str, str]) -> dict[str, Any]:
+    """The 'hev_ems' metadata record as readable data (the cycle summarised, not listed).
+
+    Raises:
+        ConfigError: a value does not parse.
+    """
+    setup = DriveSetup.from_metadata(meta)
+    return {
+        'version': meta.get('version', ''),
+        'vehicle': setup.vehicle.name,
+        'cycle': {'name': setup.cycle.name, 'steps': setup.cycle.steps,
+                  'time_step_s': setup.cycle.time_step_s, 'duration_s': setup.cycle.duration_s},
+        'initial_energy_frac': setup.initial_energy_frac,
+        'preview': asdict(setup.preview),
+        'max_input_age_s': setup.max_input_age_s,
+        'transport': meta.get('transport', ''),
+        'timing': meta.get('timing', ''),
+        'supervisor_params': asdict(setup.params),
+    }
+
+
+def format_parameters(p: Mapping[str, Any]) -> str:
+    """The parameters of :func:`parameters` as aligned lines."""
+    c, pv = p['cycle'], p['preview']
+    rows = [
+        ('cycle', f'{c["name"]} ({c["steps"]} steps of {c["time_step_s"]:g} s, '
+                  f'{c["duration_s"]:g} s)'),
+        ('vehicle', p['vehicle']),
+        ('initial battery', f'{p["initial_energy_frac"]:g} of the capacity'),
+        ('preview', f'{pv["steps"]} steps, noise {pv["noise"]:g}, seed {pv["seed"]}'),
+        ('max input age', f'{p["max_input_age_s"]:g} s'),
+        ('transport', p['transport']),
+        ('timing', p['timing']),
+        ('hev_ems version', p['version']),
+    ]
+    width = max(len(k) for k in p['supervisor_params'])
+    lines = ['hev_ems parameters:'] + [f'  {k:<18}{v}' for k, v in rows]
+    lines.append('  supervisor:')
+    lines += [f'    {k:<{width}} = {v!r}' for k, v in p['supervisor_params'].items()]
+    return '\n'.join(lines)
+
+
+def cmd_bag_info(args: argparse.Namespace) -> int:
+    """``hev-ems bag info FILE``."""
+    data = bag_info(args.file)
+    meta = data['metadata'].pop(METADATA_NAME, None)
+    params = parameters(meta) if meta is not None else None
+    if args.json:
+        print_json({**data, 'parameters': params})
+        return 0
+    print(format_info(data))
+    print(format_parameters(params) if params is not None
+          else f"hev_ems parameters: none (no '{METADATA_NAME}' metadata record)")
+    return 0
+
+
+# --- replay -------------------------------------------------------------------------------
+def _setup_of(reader: BagReader, overrides: Mapping[str, object]) -> DriveSetup:
+    meta = reader.metadata().get(METADATA_NAME)
+    if meta is None:
+        raise BagError(f'bag {str(reader.path)!r} has no {METADATA_NAME!r} metadata record, so '
+                       'the drive cannot be rebuilt (record it with hev-ems record)')
+    return DriveSetup.from_metadata(meta, overrides)
+
+
+def recorded(reader: BagReader) -> Iterator[tuple[str, Any, int]]:
+    """(topic, message, log time [ns]) of a bag, as :func:`closed_loop.replay` takes them."""
+    for m in reader.messages():
+        yield m.topic, m.message, m.log_time_ns
+
+
+def replay_bag(path: Path, overrides: Mapping[str, object] | None = None) -> Mismatch:
+    """Replay a bag's inputs through a rebuilt supervisor and compare the outputs.
+
+    Raises:
+        BagError: the file is not a valid hev_ems bag.
+        ConfigError: an override is invalid.
+    """
+    reader = BagReader(path)
+    return replay(_setup_of(reader, overrides or {}), recorded(reader))
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """``hev-ems replay FILE``: 0 on a match, 1 on a difference."""
+    from hev_ems.cli.online import parse_set
+
+    overrides = parse_set(args.set)
+    reader = BagReader(args.file)
+    setup = _setup_of(reader, overrides)
+    started = time.perf_counter()
+    m = replay(setup, recorded(reader))
+    wall = time.perf_counter() - started
+    driven_s = m.steps_recorded * setup.params.time_step_s
+    if args.json:
+        print_json({'file': str(args.file), 'overrides': overrides, 'ok': m.ok, **asdict(m),
+                    'wall_time_s': wall, 'driven_s': driven_s})
+    else:
+        print(f'replay of {args.file} ({setup.cycle.name}, {m.steps_recorded} steps'
+              + (f', overrides {overrides}' if overrides else '') + ')')
+        print(m.table())
+        speed = driven_s / wall if wall > 0 else math.inf
+        print(f'{wall:.2f} s wall for {driven_s:g} s of driving ({speed:.0f}x real time)')
+    return 0 if m.ok else 1
+
+
+# --- play and tune ------------------------------------------------------------------------
+def rate(text: str) -> float:
+    """Argparse type: a finite float >= 0."""
+    try:
+        value = float(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from err
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f'{text!r} must be a finite number >= 0')
+    return value
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    """``hev-ems play FILE``."""
+    from hev_ems.ros.play import run
+
+    return run(args.file, rate=args.rate, wait_timeout_s=args.wait_timeout)
+
+
+def int_list(text: str) -> list[int]:
+    """Argparse type: comma-separated integers."""
+    values = float_list(text)
+    if not all(v == int(v) for v in values):
+        raise argparse.ArgumentTypeError(f'{text!r} must list integers')
+    return [int(v) for v in values]
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    """``hev-ems tune FILE``: the closed-loop sweep against the offline optimum."""
+    from hev_ems import tuning
+    from hev_ems.plotting import plot_tuning
+
+    reader = BagReader(args.file)
+    setup = _setup_of(reader, {})
+    meta = reader.metadata()[METADATA_NAME]
+    horizons, tolerances = args.horizon, args.threshold_tol
+    tuning.check_grid(meta, horizons, tolerances)
+    combos = len(horizons) * len(tolerances)
+    if args.jobs is not None and args.jobs < 1:
+        raise ConfigError(f'--jobs = {args.jobs} must be at least 1')
+    jobs = args.jobs or min(os.cpu_count() or 1, combos)
+    started = time.perf_counter()
+    info(f'offline optimum of {setup.cycle.name}: MILP (HiGHS, time limit '
+         f'{args.milp_time_limit:g} s) ...', args.json)
+    offline = tuning.offline_optimum(setup, args.milp_time_limit)
+    progress = Progress(combos, f'{combos} closed-loop drives', enabled=not args.json)
+
+    def done(case: tuning.CaseResult) -> None:
+        progress.update(note=f'H={case.horizon_steps} tol={case.threshold_tol:g}')
+
+    cases = tuning.sweep(meta, horizons, tolerances, jobs=jobs, on_done=done)
+    progress.close()
+    wall = time.perf_counter() - started
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    stem = f'tune-{Path(args.file).stem}'
+    gap, p99 = tuning.grid_arrays(cases, offline, horizons, tolerances)
+    png = plot_tuning(out / f'{stem}.png', horizons, tolerances, gap, p99,
+                      f'{setup.cycle.name} closed loop from {setup.initial_energy_frac:g}: '
+                      f'gap to the offline {offline.method.upper()} (final battery priced)')
+    data = {'file': str(args.file), 'cycle': setup.cycle.name, 'horizons': horizons,
+            'threshold_tols': tolerances, 'jobs': jobs, **tuning.report(cases, offline),
+            'wall_time_s': wall, 'png': str(png)}
+    json_path = out / f'{stem}.json'
+    json_path.write_text(json.dumps(data, indent=2) + '\n', encoding='utf-8')
+    if args.json:
+        print_json(data)
+    else:
+        print(tuning.table(cases, offline))
+        print(f'{combos} drives on {jobs} processes in {wall:.1f} s wall; wrote {png} and '
+              f'{json_path}')
+    return 0
+
+
+# --- registration -------------------------------------------------------------------------
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add the bag sub-commands."""
+    p = sub.add_parser('bag', help='inspect a recorded bag')
+    bag_sub = p.add_subparsers(dest='bag_command', metavar='COMMAND')
+    bag_sub.required = True
+    q = bag_sub.add_parser('info', help="topics, counts, duration and the stored 'hev_ems' "
+                                        'parameters of a bag')
+    q.add_argument('file', type=Path)
+    q.add_argument('--json', action='store_true', help='print one JSON object')
+    q.set_defaults(handler=cmd_bag_info)
+
+    p = sub.add_parser('bags', help='the committed bags')
+    bags_sub = p.add_subparsers(dest='bags_command', metavar='COMMAND')
+    bags_sub.required = True
+    q = bags_sub.add_parser('regenerate', help='rewrite the committed bags and their README '
+                                               '(virtual clock, in process: byte-identical)')
+    q.add_argument('dir', type=Path)
+    q.set_defaults(handler=cmd_regenerate)
+
+    p = sub.add_parser('replay', help="feed a bag's inputs to a rebuilt supervisor and "
+                                      'compare its outputs (exit 1 on a difference)')
+    p.add_argument('file', type=Path)
+    p.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                   help='change a supervisor parameter from the recorded one, repeatable')
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.set_defaults(handler=cmd_replay)
+
+    p = sub.add_parser('play', help="publish a bag's inputs and /clock to a running "
+                                    'supervisor (use_sim_time:=true)')
+    p.add_argument('file', type=Path)
+    p.add_argument('--rate', type=rate, default=1.0,
+                   help='playback speed, a multiple of real time (default 1); 0 = no pacing, '
+                        'inputs a busy supervisor answers late then count as stale')
+    p.add_argument('--wait-timeout', type=positive, default=30.0,
+                   help='how long to wait for the supervisor to subscribe [s] (default 30)')
+    p.set_defaults(handler=cmd_play)
+
+    p = sub.add_parser('tune', help='closed-loop sweep of horizon x threshold tolerance over '
+                                    "a bag's drive, against the offline optimum")
+    p.add_argument('file', type=Path)
+    p.add_argument('--horizon', type=int_list, default=[30, 60, 120, 300],
+                   help='horizons [steps], comma-separated (default 30,60,120,300)')
+    p.add_argument('--threshold-tol', type=float_list, default=[1e-1, 1e-2, 1e-3],
+                   help='TB-LP tolerances, comma-separated (default 1e-1,1e-2,1e-3)')
+    p.add_argument('--jobs', type=int, default=None,
+                   help='worker processes (default: min(cores, combinations); 1: sequential)')
+    p.add_argument('--milp-time-limit', type=positive, default=120.0,
+                   help='time limit of the offline MILP [s]; beyond it offline TB-LP is the '
+                        'reference (default 120)')
+    p.add_argument('--out', type=Path, default=DEFAULT_OUT,
+                   help=f'folder for the PNG and the JSON (default {DEFAULT_OUT})')
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.set_defaults(handler=cmd_tune)
+
+
+def cmd_regenerate(args: argparse.Namespace) -> int:
+    """``hev-ems bags regenerate DIR``."""
+    started = time.perf_counter()
+    summaries = regenerate(args.dir)
+    for s in summaries:
+        print(f'{args.dir / s.spec.name}: {s.size_bytes / 1e6:.2f} MB, {s.messages} messages, '
+              f'{s.steps} steps, fuel {s.fuel_g:.2f} g, final battery {s.final_energy_frac:.4f},'
+              f' fallbacks {s.fallbacks}')
+    print(f'wrote {len(summaries)} bags and {args.dir / "README.md"} in '
+          f'{time.perf_counter() - started:.1f} s')
+    return 0
+

@@ -1,0 +1,177 @@
+"""``hev-ems play``: publish a bag's recorded inputs to a running supervisor (rclpy).
+
+The five input topics of the bag (``/clock`` and the four inputs, under the relative names the
+supervisor subscribes to) are published in log-time order, paced by their log times divided by
+``rate`` (0: as fast as possible). The supervisor must run with ``use_sim_time:=true`` so that
+its clock follows the bag's ``/clock``. Playing starts once the supervisor subscribes to all
+four inputs; its ``/diagnostics`` answers are counted and reported.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import types
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hev_ems.ros import env
+
+env.configure()
+
+import rclpy  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+
+from hev_ems import messages as msgs  # noqa: E402
+from hev_ems.bag import BagReader  # noqa: E402
+from hev_ems.errors import ConfigError, HevEmsError  # noqa: E402
+from hev_ems.ros.convert import message_class, to_ros  # noqa: E402
+
+QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+DATA_TOPICS = tuple(t for t in msgs.INPUT_TOPICS if t != '/clock')
+
+
+class PlayError(HevEmsError, RuntimeError):
+    """The bag cannot be played: no supervisor subscribed in time, or nothing to play."""
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class Played:
+    """One message to publish: the topic as the supervisor names it, log time, plain data."""
+
+    topic: str
+    log_time_ns: int
+    message: dict[str, Any]
+
+
+def node_topic(bag_name: str) -> str:
+    """The name a node uses for a bag topic: relative, except the absolute /clock."""
+    name = bag_name.lstrip('/')
+    return name if name in msgs.TOPIC_TYPES else '/' + name
+
+
+def plain_of(decoded: Any) -> Any:
+    """A message decoded from a bag (attribute objects) as plain data."""
+    if isinstance(decoded, types.SimpleNamespace):
+        names = getattr(type(decoded), '__slots__', None) or vars(decoded)
+        return {name: plain_of(getattr(decoded, name)) for name in names}
+    if isinstance(decoded, (list, tuple)):
+        return [plain_of(v) for v in decoded]
+    return decoded
+
+
+def bag_inputs(path: str | Path) -> list[Played]:
+    """The bag's input messages in log-time order.
+
+    Raises:
+        BagError: the file is not a valid bag.
+        PlayError: it holds no input messages.
+    """
+    reader = BagReader(path)
+    wanted = [msgs.bag_topic(t) for t in msgs.INPUT_TOPICS]
+    items = [Played(topic=node_topic(m.topic), log_time_ns=m.log_time_ns,
+                    message=plain_of(m.message)) for m in reader.messages(wanted)]
+    if not items:
+        raise PlayError(f'bag {str(path)!r} holds none of the input topics '
+                        f'{", ".join(wanted)}')
+    return items
+
+
+class BagPlayer(Node):
+    """Publishes recorded inputs; counts the supervisor's answers on /diagnostics."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('hev_ems_bag_player', **kwargs)
+        self._pubs = {t: self.create_publisher(message_class(msgs.TOPIC_TYPES[t]), t, QOS)
+                      for t in msgs.INPUT_TOPICS}
+        self._lock = threading.Lock()
+        self.answered: set[str] = set()
+        self.create_subscription(message_class(msgs.TOPIC_TYPES['/diagnostics']),
+                                 '/diagnostics', self._on_diagnostics, QOS)
+
+    def _on_diagnostics(self, message: Any) -> None:
+        stamp = msgs.diagnostic_values(message).get('input_stamp', '')
+        if stamp:
+            with self._lock:
+                self.answered.add(stamp)
+
+    def answers(self) -> int:
+        """Distinct steps the supervisor has answered so far."""
+        with self._lock:
+            return len(self.answered)
+
+    def subscribed(self) -> bool:
+        """Whether every input publisher has a matched subscription."""
+        return all(self._pubs[t].get_subscription_count() > 0 for t in DATA_TOPICS)
+
+    def wait_for_subscribers(self, timeout_s: float) -> bool:
+        """Wait until the supervisor subscribes to all four inputs; False on timeout."""
+        deadline = time.monotonic() + timeout_s
+        while not self.subscribed():
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def play(self, items: Sequence[Played], rate: float = 1.0) -> int:
+        """Publish the messages, paced by log time / rate (rate 0: no pacing); returns steps."""
+        if not (math.isfinite(rate) and rate >= 0.0):
+            raise ConfigError(f'rate = {rate!r} must be a finite number >= 0')
+        started = time.monotonic()
+        first_ns = items[0].log_time_ns if items else 0
+        steps = 0
+        for item in items:
+            if rate > 0.0:
+                delay = started + (item.log_time_ns - first_ns) * 1e-9 / rate - time.monotonic()
+                if delay > 0.0:
+                    time.sleep(delay)
+            self._pubs[item.topic].publish(to_ros(item.message, msgs.TOPIC_TYPES[item.topic]))
+            steps += item.topic == 'battery_state'
+        for topic in DATA_TOPICS:
+            self._pubs[topic].wait_for_all_acked(Duration(seconds=5.0))
+        return steps
+
+
+def run(path: str | Path, rate: float = 1.0, wait_timeout_s: float = 30.0) -> int:
+    """Play a bag to a supervisor in this ROS domain (owns rclpy init and shutdown).
+
+    Returns:
+        0 when the supervisor answered every step, 1 otherwise.
+
+    Raises:
+        BagError: the file is not a valid bag.
+        PlayError: no supervisor subscribed within ``wait_timeout_s``.
+    """
+    items = bag_inputs(path)
+    rclpy.init()
+    node = BagPlayer()
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, name='player-executor', daemon=True)
+    thread.start()
+    try:
+        if not node.wait_for_subscribers(wait_timeout_s):
+            raise PlayError(
+                f'no supervisor subscribed to {", ".join(DATA_TOPICS)} within '
+                f'{wait_timeout_s:g} s (start it first: hev_ems_supervisor --ros-args -p '
+                'use_sim_time:=true, in the same ROS_DOMAIN_ID)')
+        started = time.perf_counter()
+        steps = node.play(items, rate)
+        deadline = time.monotonic() + wait_timeout_s
+        while node.answers() < steps and time.monotonic() < deadline:
+            time.sleep(0.01)
+        print(f'played {len(items)} messages ({steps} steps) of {path} in '
+              f'{time.perf_counter() - started:.1f} s; the supervisor answered '
+              f'{node.answers()} of {steps} steps')
+        return 0 if node.answers() >= steps else 1
+    finally:
+        executor.shutdown()
+        thread.join(timeout=5.0)
+        node.destroy_node()
+        rclpy.try_shutdown()

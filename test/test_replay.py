@@ -1,0 +1,299 @@
+"""The committed bags: replay, regeneration, an independent reader, bag info, and play over DDS."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from hev_ems import messages as msgs
+from hev_ems.algorithms.tblp import tblp
+from hev_ems.bag import BagReader, BagWriter, read_bag
+from hev_ems.bag.recorder import METADATA_NAME
+from hev_ems.cli import main
+from hev_ems.cli.bags import BAG_SPECS, BagSpec, readme, recorded, replay_bag, write_bag
+from hev_ems.closed_loop import DriveSetup, VirtualClock, replay
+from hev_ems.cycles import nedc
+from hev_ems.model import step_maps
+
+REPO = Path(__file__).resolve().parents[1]
+BAGS = sorted((REPO / 'bags').glob('*.mcap'))
+INPUTS = ('horizon/velocity', 'horizon/gear', 'horizon/power_request', 'battery_state')
+ECE = BagSpec(name='ece15.mcap', description='short test drive', cycle='ece15')
+
+
+@pytest.fixture(scope='module')
+def ece_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp('bags') / ECE.name
+    write_bag(path, ECE, quiet=True)
+    return path
+
+
+def setup_of(path: Path, overrides: dict[str, Any] | None = None) -> DriveSetup:
+    return DriveSetup.from_metadata(BagReader(path).metadata()[METADATA_NAME], overrides)
+
+
+def first_steps(path: Path, steps: int) -> Iterator[tuple[str, Any, int]]:
+    """The recorded messages of the first ``steps`` control steps."""
+    return itertools.takewhile(lambda item: item[2] < steps * 1_000_000_000,
+                               recorded(BagReader(path)))
+
+
+# --- the committed bags replay exactly ------------------------------------------------------
+def test_bags_are_committed_and_listed_in_the_readme() -> None:
+    assert BAGS, 'no bags in bags/: run make bags'
+    assert {p.name for p in BAGS} >= {s.name for s in BAG_SPECS}
+    text = (REPO / 'bags' / 'README.md').read_text(encoding='utf-8')
+    for path in BAGS:
+        assert f'`{path.name}`' in text
+
+
+@pytest.mark.parametrize('path', BAGS, ids=lambda p: p.name)
+def test_every_committed_bag_replays_exactly(path: Path) -> None:
+    m = replay_bag(path)
+    assert m.ok, f'{path.name}: the supervisor no longer reproduces the recording\n{m.table()}'
+    assert m.steps_recorded == setup_of(path).cycle.steps
+    assert m.max_motor_power_difference_w == 0.0
+
+
+@pytest.mark.parametrize(('change', 'value'), [('threshold_tol', 0.3), ('horizon_steps', 20)])
+def test_replay_detects_another_parameter(change: str, value: float) -> None:
+    path = REPO / 'bags' / 'nedc-charge-sustaining.mcap'
+    same = replay(setup_of(path), first_steps(path, 100))
+    assert same.ok and same.steps_recorded == 100
+    other = replay(setup_of(path, {change: value}), first_steps(path, 100))
+    assert not other.ok
+    assert other.engine_on_differences + other.motor_power_differences > 0
+    assert other.first_difference_step is not None
+    assert 'MISMATCH' in other.table()
+
+
+def test_replay_cli_exit_codes(ece_bag: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(['replay', str(ece_bag)]) == 0
+    assert 'MATCH' in capsys.readouterr().out
+    assert main(['replay', str(ece_bag), '--set', 'horizon_steps=20', '--json']) == 1
+    data = json.loads(capsys.readouterr().out)
+    assert data['ok'] is False and data['overrides'] == {'horizon_steps': 20}
+    assert data['steps_recorded'] == data['steps_replayed'] == 195
+    assert main(['replay', str(ece_bag), '--set', 'horizon_steps=0']) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and 'horizon_steps = 0 is outside' in err
+
+
+def outputs_of(path: Path) -> list[tuple[str, Any]]:
+    """Every message a rebuilt runtime publishes for a bag's inputs."""
+    runtime = setup_of(path).runtime(VirtualClock())
+    out: list[tuple[str, Any]] = []
+    for m in read_bag(path):
+        topic = m.topic.lstrip('/')
+        if topic in INPUTS:
+            runtime.offer(topic, m.message, m.log_time_ns * 1e-9)
+            job, _ = runtime.ready(m.log_time_ns * 1e-9)
+            if job is not None:
+                out += runtime.step(job, m.log_time_ns * 1e-9)
+    return out
+
+
+def test_replaying_twice_gives_identical_outputs(ece_bag: Path) -> None:
+    first, second = outputs_of(ece_bag), outputs_of(ece_bag)
+    assert len(first) == 4 * 195
+    assert first == second
+
+
+# --- regeneration ----------------------------------------------------------------------------
+def test_regeneration_is_byte_identical(tmp_path: Path, ece_bag: Path) -> None:
+    a, b = tmp_path / 'a' / ECE.name, tmp_path / 'b' / ECE.name
+    sa, sb = write_bag(a, ECE, quiet=True), write_bag(b, ECE, quiet=True)
+    assert a.read_bytes() == b.read_bytes() == ece_bag.read_bytes()
+    assert readme([sa]) == readme([sb])
+    assert sa.steps == 195 and sa.messages == 9 * 195 and sa.size_bytes == a.stat().st_size
+
+
+# --- the near-bound bags exercise MPBVP splits -----------------------------------------------
+@pytest.mark.parametrize(('name', 'lower'), [('nedc-near-lower-bound.mcap', True),
+                                             ('nedc-near-upper-bound.mcap', False)])
+def test_near_bound_bags_make_tblp_split(name: str, lower: bool) -> None:
+    path = REPO / 'bags' / name
+    setup = setup_of(path)
+    cap = setup.vehicle.battery.energy_capacity_j
+    p = setup.params
+    by_step: dict[int, list[Any]] = {}
+    for m in read_bag(path):
+        by_step.setdefault(m.log_time_ns // 1_000_000_000, []).append(m)
+
+    def touches(plan: list[float]) -> bool:
+        if lower:
+            return min(plan) <= p.min_energy_frac * cap + 1e-6 * cap
+        return max(plan) >= p.max_energy_frac * cap - 1e-6 * cap
+
+    touching = [k for k, ms in by_step.items() for m in ms
+                if m.topic == '/plan/battery_energy' and touches(list(m.message.data))]
+    assert len(touching) >= 20
+    parts: list[int] = []
+
+    def counting(*args: Any, **kwargs: Any) -> Any:
+        result = tblp(*args, **kwargs)
+        parts.append(len(result.segments))
+        return result
+
+    for k in touching[:3]:  # re-run TB-LP on the recorded horizon of that step
+        runtime = setup.runtime(VirtualClock())
+        runtime.supervisor.solver = counting
+        job = None
+        for m in by_step[k]:
+            if m.topic.lstrip('/') in INPUTS:
+                runtime.offer(m.topic.lstrip('/'), m.message, float(k))
+                job = job or runtime.ready(float(k))[0]
+        assert job is not None
+        runtime.step(job, float(k))
+    assert len(parts) == 3 and min(parts) >= 2, parts
+
+
+# --- an independent reader -------------------------------------------------------------------
+@pytest.mark.parametrize('path', BAGS, ids=lambda p: p.name)
+def test_committed_bags_read_with_rosbags(path: Path) -> None:
+    from rosbags.highlevel import AnyReader
+
+    ours = BagReader(path)
+    setup = setup_of(path)
+    steps = setup.cycle.steps
+    maps = step_maps(setup.vehicle, setup.cycle)
+    if setup.cycle.name == 'NEDC':
+        assert np.array_equal(setup.cycle.speed_m_s, nedc().speed_m_s)
+    with AnyReader([path]) as reader:
+        seen = {c.topic: (c.msgtype, c.msgcount) for c in reader.connections}
+        assert seen == {t.name: (t.type_name, t.message_count) for t in ours.topics().values()}
+        assert seen == {msgs.bag_topic(t): (type_name, steps)
+                        for t, type_name in msgs.TOPIC_TYPES.items()}
+        assert reader.message_count == 9 * steps
+        first = {}
+        for c in reader.connections:
+            _, t_ns, raw = next(iter(reader.messages(connections=[c])))
+            first[c.topic] = (t_ns, reader.deserialize(raw, c.msgtype))
+    horizon = setup.preview.steps
+    velocity = np.asarray(first['/horizon/velocity'][1].data)
+    assert velocity.size == horizon and first['/horizon/velocity'][0] == 0
+    if setup.preview.noise == 0.0:
+        assert np.array_equal(velocity, maps.speed_m_s[:horizon])
+    else:
+        assert velocity[0] == maps.speed_m_s[0]
+        assert not np.array_equal(velocity, maps.speed_m_s[:horizon])
+    assert np.array_equal(np.asarray(first['/horizon/gear'][1].data), maps.gear[:horizon])
+    battery = first['/battery_state'][1]
+    assert battery.percentage == pytest.approx(setup.initial_energy_frac, rel=1e-7)
+    assert (battery.header.stamp.sec, first['/clock'][1].clock.sec) == (0, 0)
+    plan = np.asarray(first['/plan/battery_energy'][1].data)
+    assert plan.size == min(setup.params.horizon_steps, horizon) + 1
+    status = first['/diagnostics'][1].status[0]
+    values = {kv.key: kv.value for kv in status.values}
+    assert values['step'] == '1' and values['horizon_steps'] == str(plan.size - 1)
+
+
+# --- bag info --------------------------------------------------------------------------------
+def test_bag_info_prints_topics_and_parameters(ece_bag: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(['bag', 'info', str(ece_bag)]) == 0
+    out = capsys.readouterr().out
+    assert 'Topic: /battery_state' in out and 'Count: 195' in out
+    assert 'ECE-15 (195 steps of 1 s, 195 s)' in out
+    assert "threshold_rule            = 'price'" in out and 'timing            virtual' in out
+    assert 'cycle_data' not in out
+    assert main(['bag', 'info', str(ece_bag), '--json']) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data['message_count'] == 9 * 195
+    assert data['parameters']['supervisor_params']['horizon_steps'] == 120
+    assert data['parameters']['preview'] == {'steps': 300, 'noise': 0.0, 'seed': 0}
+    assert METADATA_NAME not in data['metadata']
+
+
+def damaged(kind: str, source: Path, target: Path) -> Path:
+    data = bytearray(source.read_bytes())
+    if kind == 'truncated':
+        data = data[: len(data) // 2]
+    elif kind == 'corrupted':
+        data[len(data) // 3: len(data) // 3 + 16] = b'\xff' * 16
+    elif kind == 'foreign':
+        data = bytearray(b'%PDF-1.4 not a bag at all\n' * 10)
+    elif kind == 'empty':
+        data = bytearray()
+    target.write_bytes(bytes(data))
+    return target
+
+
+@pytest.mark.parametrize('kind', ['truncated', 'corrupted', 'foreign', 'empty'])
+@pytest.mark.parametrize('command', [['bag', 'info'], ['replay']], ids=['info', 'replay'])
+def test_bad_files_give_one_line_and_exit_2(kind: str, command: list[str], ece_bag: Path,
+                                            tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    path = damaged(kind, ece_bag, tmp_path / f'{kind}.mcap')
+    assert main([*command, str(path)]) == 2
+    captured = capsys.readouterr()
+    assert captured.err.startswith(f"hev-ems: error: bag '{path}': ")
+    assert captured.err.count('\n') == 1 and 'Traceback' not in captured.err
+
+
+def test_a_bag_without_hev_ems_metadata(tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / 'plain.mcap'
+    with BagWriter(path) as bag:
+        bag.write('/motor_power', 0, {'data': 1.0})
+    assert main(['bag', 'info', str(path)]) == 0
+    assert "hev_ems parameters: none (no 'hev_ems' metadata record)" in capsys.readouterr().out
+    assert main(['replay', str(path)]) == 2
+    assert "has no 'hev_ems' metadata record" in capsys.readouterr().err
+
+
+# --- play over DDS ---------------------------------------------------------------------------
+@pytest.mark.ros
+def test_play_feeds_a_live_supervisor_every_step(ece_bag: Path) -> None:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from hev_ems.ros.play import BagPlayer, bag_inputs
+    from hev_ems.ros.supervisor_node import SupervisorNode
+
+    items = bag_inputs(ece_bag)
+    assert [i.topic for i in items[:5]] == list(msgs.INPUT_TOPICS)
+    stamps = {f'{msgs.seconds_of(i.message["header"]["stamp"]):.9f}' for i in items
+              if i.topic == 'battery_state'}
+    assert len(stamps) == 195
+    rclpy.init()
+    try:
+        sup = SupervisorNode(parameter_overrides=[Parameter('use_sim_time', value=True)])
+        player = BagPlayer()
+        executor = SingleThreadedExecutor()
+        executor.add_node(sup)
+        executor.add_node(player)
+        thread = threading.Thread(target=executor.spin, daemon=True)
+        thread.start()
+        try:
+            assert player.wait_for_subscribers(20.0), 'the supervisor did not subscribe'
+            assert player.play(items, rate=40.0) == 195
+            deadline = time.monotonic() + 20.0
+            while player.answers() < 195 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert player.answered == stamps
+            assert sup.runtime.steps == 195
+            assert sup.now_s() == pytest.approx(194.0)
+        finally:
+            executor.shutdown()
+            sup.destroy_node()
+            player.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+
+
+@pytest.mark.ros
+def test_play_without_a_supervisor_times_out_with_a_clear_error(
+        ece_bag: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(['play', str(ece_bag), '--wait-timeout', '0.2']) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and 'no supervisor subscribed to horizon/velocity' in err
