@@ -10,8 +10,9 @@ The rule for when a control step runs:
 3. A step runs as soon as all four kinds have a pending input, the three horizons have the same
    length, and none is stale: older than ``max_input_age_s`` on the ROS clock (horizons by
    arrival time, the battery state by its header stamp, or arrival if the stamp is zero).
-   Stale pieces are dropped (counted) and the step waits for fresh ones; horizons of unequal
-   lengths are all dropped (counted) and the step waits for a consistent set.
+   Stale pieces are dropped (counted) and the step waits for fresh ones; a kind that did not
+   arrive while they waited is counted as missing; horizons of unequal lengths are all dropped
+   (counted) and the step waits for a consistent set.
 4. The pieces used by a step are consumed: the next step needs four new inputs.
 
 Until the ROS clock runs (with ``use_sim_time`` it reads zero until the first /clock message),
@@ -121,12 +122,20 @@ class InputAssembler:
         """A complete horizon if the rule allows a step now, and the reasons for drops."""
         notes: list[str] = []
         if now_s > 0.0:
+            stale = []
             for kind, item in list(self._pending.items()):
                 age = now_s - item.time_s
                 if age > self.max_input_age_s:
                     del self._pending[kind]
+                    stale.append(kind)
                     notes.append(self.reject(kind, 'stale', f'{age:.3g} s old, limit '
                                                            f'{self.max_input_age_s:g} s'))
+            if stale:
+                # What never came while those waited out their age is missing.
+                for kind in Kind:
+                    if kind not in self._pending and kind not in stale:
+                        notes.append(self.reject(kind, 'missing', 'none arrived within '
+                                                                  f'{self.max_input_age_s:g} s'))
         if len(self._pending) < len(Kind):
             return None, notes
         lengths = {k: np.size(np.asarray(self._pending[k].value)) for k in

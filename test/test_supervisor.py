@@ -218,3 +218,27 @@ def test_ecms_strategy_in_the_runtime(vehicle, capacity) -> None:  # noqa: ANN00
     assert all(n == 0 for n in res.lp_solves)
     tblp_run = drive(DriveSetup(vehicle=vehicle, cycle=eudc(), params=SupervisorParams()))
     assert tblp_run.fuel_j != res.fuel_j
+
+
+def test_input_rule_counts_stale_missing_and_unequal() -> None:
+    from hev_ems.inputs import InputAssembler, Kind
+
+    a = InputAssembler(gear_count=5, capacity_j=1e6, max_input_age_s=2.0)
+    assert a.offer_horizon(Kind.VELOCITY, [1.0, 2.0], now_s=10.0) is None
+    assert a.offer_horizon(Kind.GEAR, [1, 2], now_s=10.0) is None
+    assert a.ready(11.0)[0] is None  # power request and battery state not there yet
+    horizon, notes = a.ready(13.0)  # the two horizons are now 3 s old
+    assert horizon is None
+    assert a.rejected['velocity: stale'] == 1 and a.rejected['gear: stale'] == 1
+    assert a.rejected['power_request: missing'] == 1 and a.rejected['battery_state: missing'] == 1
+    assert len(notes) == 4
+    for kind in (Kind.VELOCITY, Kind.GEAR, Kind.POWER_REQUEST):
+        a.offer_horizon(kind, [1.0, 2.0, 3.0] if kind is Kind.GEAR else [1.0, 2.0], now_s=20.0)
+    a.offer_battery(0.5, stamp_s=20.0, now_s=20.0)
+    horizon, _ = a.ready(20.0)
+    assert horizon is None and a.rejected['velocity: unequal horizon lengths'] == 1
+    for kind in (Kind.VELOCITY, Kind.GEAR, Kind.POWER_REQUEST):
+        a.offer_horizon(kind, [1.0, 2.0], now_s=21.0)
+    horizon, _ = a.ready(21.0)
+    assert horizon is not None and horizon.battery_energy_j == 0.5e6
+    assert a.ready(21.0)[0] is None  # consumed: the next step needs four new inputs
