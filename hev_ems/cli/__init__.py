@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
     sub.required = True
     offline.register(sub)
-    for name in ('online', 'bags'):
+    for name in ('studies', 'online', 'bags'):
         module = _optional_module(name)
         if module is not None:
             module.register(sub)

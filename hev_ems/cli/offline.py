@@ -1,19 +1,16 @@
-"""Offline sub-commands: solve, compare, scan, jcurve."""
+"""Offline sub-command ``solve`` and the methods it runs (shared with the studies)."""
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from hev_ems.algorithms.reference import bounded_problem, solve_milp, solve_relaxed
-from hev_ems.algorithms.tblp import TblpOptions, ThresholdRule, engine_advantage_w, tblp
+from hev_ems.algorithms.tblp import tblp
 from hev_ems.backends import BackendName, make_backend
 from hev_ems.backends.highs import WRITE_SUFFIXES
 from hev_ems.cli.common import (
@@ -22,7 +19,6 @@ from hev_ems.cli.common import (
     add_battery_args,
     add_solver_args,
     add_vehicle_args,
-    float_list,
     load_inputs,
     lp_backend,
     milp_backend,
@@ -30,22 +26,10 @@ from hev_ems.cli.common import (
     tblp_options,
 )
 from hev_ems.errors import ConfigError, InfeasibleError
-from hev_ems.problems import EnergyProblem, Formulation, relaxed, scheduled
-from hev_ems.progress import Progress
-from hev_ems.report import fuel_l_per_100km, fuel_mass_g, summary, write_csv
-from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult
-from hev_ems.scenario import BatteryWindow
+from hev_ems.problems import EnergyProblem, Formulation, scheduled
+from hev_ems.report import summary, write_csv
+from hev_ems.results import StrategyResult
 from hev_ems.solution import SolveStatus
-from hev_ems.stepopt import EngineMode, candidates
-
-PAPER_TABLES = {
-    'inactive': {'milp_time_s': 430.89, 'tblp_time_s': 6.49, 'fuel_diff_pct': 0.23},
-    'active': {'milp_time_s': 3237.80, 'tblp_time_s': 53.95, 'fuel_diff_pct': 0.33},
-}
-"""The paper's Tables 1 and 2 (their vehicle, YALMIP + CPLEX on an i7-6700HQ)."""
-
-PAPER_SCAN_TIME_S = 297.0
-"""The paper's battery-target scan time (Section 4.2)."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -54,9 +38,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     add_vehicle_args(p)
     add_battery_args(p)
     add_solver_args(p)
-    p.add_argument('--method', choices=list(METHODS), default='tblp',
-                   help='tblp (default), milp (global reference), relaxed (lower bound), '
-                        'dp (dynamic programming), ecms (causal)')
+    p.add_argument(
+        '--method',
+        choices=list(METHODS),
+        default='tblp',
+        help='tblp (default), milp (global reference), relaxed (lower bound), '
+        'dp (dynamic programming), ecms (causal)',
+    )
     add_baseline_args(p)
     p.add_argument('--json', action='store_true', help='print one JSON object (keys in README)')
     p.add_argument(
@@ -76,53 +64,6 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     p.set_defaults(handler=cmd_solve)
 
-    p = sub.add_parser('compare', help="TB-LP against the MILP for the paper's two cases")
-    add_vehicle_args(p)
-    add_solver_args(p)
-    p.add_argument('--eb-start', type=float, default=0.5, help='E_b,0 = E_b,target (default 0.5)')
-    p.add_argument(
-        '--eb-min-active', type=float, default=0.4, help='E_b,min of the active case (default 0.4)'
-    )
-    p.add_argument('--all', action='store_true',
-                   help='MILP, TB-LP, DP, ECMS and the relaxed-LP lower bound on one battery '
-                        'window (--eb-start, --eb-min), one table and one PNG')
-    p.add_argument('--eb-min', type=float, default=0.0, help='E_b,min for --all (default 0)')
-    add_baseline_args(p)
-    p.add_argument('--json', action='store_true')
-    p.add_argument('--out', type=Path, default=DEFAULT_OUT)
-    p.add_argument('--no-files', action='store_true')
-    p.set_defaults(handler=cmd_compare)
-
-    p = sub.add_parser('scan', help="fuel against the battery target (the paper's Fig. 12)")
-    add_vehicle_args(p)
-    add_battery_args(p)
-    add_solver_args(p)
-    p.add_argument(
-        '--targets',
-        type=float_list,
-        default=[round(-0.2 + 0.02 * i, 4) for i in range(21)],
-        help='Delta E_b = target - start, fractions, comma-separated, e.g. '
-        '--targets=-0.1,0,0.1 (write "=" when the list starts with a minus) '
-        '(default: 21 values from -0.2 to 0.2)',
-    )
-    p.add_argument('--with-milp', action='store_true', help='also solve the MILP per target')
-    p.add_argument('--json', action='store_true')
-    p.add_argument('--out', type=Path, default=DEFAULT_OUT)
-    p.add_argument('--no-files', action='store_true')
-    p.set_defaults(handler=cmd_scan)
-
-    p = sub.add_parser(
-        'jcurve', help="TPBVP objective J against the threshold (the paper's Fig. 9, measured)"
-    )
-    add_vehicle_args(p)
-    add_battery_args(p)
-    add_solver_args(p)
-    p.add_argument('--points', type=int, default=101, help='thresholds evaluated (default 101)')
-    p.add_argument('--with-milp', action='store_true', help='mark the MILP optimum')
-    p.add_argument('--json', action='store_true')
-    p.add_argument('--out', type=Path, default=DEFAULT_OUT)
-    p.set_defaults(handler=cmd_jcurve)
-
 
 METHODS = ('tblp', 'milp', 'relaxed', 'dp', 'ecms')
 
@@ -130,13 +71,22 @@ METHODS = ('tblp', 'milp', 'relaxed', 'dp', 'ecms')
 def add_baseline_args(p: argparse.ArgumentParser) -> None:
     """Options of the DP and ECMS baselines."""
     g = p.add_argument_group('baselines')
-    g.add_argument('--dp-grid', type=int, default=1601,
-                   help='DP battery-energy grid points (default 1601)')
-    g.add_argument('--ecms-mode', choices=['best', 'constant', 'adaptive'], default='best',
-                   help='ECMS equivalence factor: best constant (found by bisection, '
-                        'non-causal tuning; default), constant (--ecms-factor) or adaptive (PI)')
-    g.add_argument('--ecms-factor', type=float, default=3.0,
-                   help="ECMS constant factor or the PI law's s0 (default 3.0)")
+    g.add_argument(
+        '--dp-grid', type=int, default=1601, help='DP battery-energy grid points (default 1601)'
+    )
+    g.add_argument(
+        '--ecms-mode',
+        choices=['best', 'constant', 'adaptive'],
+        default='best',
+        help='ECMS equivalence factor: best constant (found by bisection, '
+        'non-causal tuning; default), constant (--ecms-factor) or adaptive (PI)',
+    )
+    g.add_argument(
+        '--ecms-factor',
+        type=float,
+        default=3.0,
+        help="ECMS constant factor or the PI law's s0 (default 3.0)",
+    )
 
 
 def run_method(method: str, inputs: Inputs, args: argparse.Namespace) -> StrategyResult:
@@ -178,8 +128,12 @@ def run_baseline(method: str, inputs: Inputs, args: argparse.Namespace) -> Strat
     else:
         started = time.perf_counter()
         factor = best_constant_factor(inputs.maps, **inputs.bounds)
-        result = ecms(inputs.maps, options=EcmsOptions(mode=EcmsMode.CONSTANT, factor=factor),
-                      capacity_j=cap, **inputs.bounds)
+        result = ecms(
+            inputs.maps,
+            options=EcmsOptions(mode=EcmsMode.CONSTANT, factor=factor),
+            capacity_j=cap,
+            **inputs.bounds,
+        )
         return replace(result, solve_time_s=time.perf_counter() - started)
     return ecms(inputs.maps, options=opts, capacity_j=cap, **inputs.bounds)
 
@@ -225,7 +179,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
         )
         files['model'] = str(args.write_model)
     if not args.no_files:
-        stem = f'{_slug(inputs.cycle.name)}-{args.method}'
+        stem = f'{slug(inputs.cycle.name)}-{args.method}'
         out: Path = args.out
         write_csv(out / f'{stem}.csv', result, inputs.maps, inputs.cycle)
         from hev_ems.plotting import plot_solution
@@ -271,7 +225,8 @@ def _no_solution(result: StrategyResult, method: str) -> str:
     return f'{method}: no solution ({result.status.value})'
 
 
-def _slug(name: str) -> str:
+def slug(name: str) -> str:
+    """A file-name-safe lower-case form of a cycle name."""
     return ''.join(c if c.isalnum() or c in '-_' else '-' for c in name).strip('-').lower()
 
 
@@ -302,386 +257,3 @@ def _print_summary(d: dict[str, Any]) -> None:
     for name, path in d.get('files', {}).items():
         lines.append(f'{name:<15} {path}')
     print('\n'.join(lines))
-
-
-def cmd_compare(args: argparse.Namespace) -> int:
-    """``hev-ems compare``: the paper's Tables 1-2 on our vehicle (``--all``: every method)."""
-    if args.all:
-        return cmd_compare_all(args)
-    cases = {'inactive': 0.0, 'active': args.eb_min_active}
-    report: dict[str, Any] = {'cycle': args.cycle, 'cases': {}}
-    progress = Progress(len(cases) * 3, 'compare', enabled=not args.json)
-    for case, eb_min in cases.items():
-        window = BatteryWindow(start_frac=args.eb_start, min_frac=eb_min, max_frac=1.0)
-        inputs = load_inputs(args, window)
-        runs: dict[str, StrategyResult] = {}
-        runs['milp'] = solve_milp(
-            inputs.maps,
-            milp_backend(args),
-            formulation=Formulation(args.formulation),
-            slack_penalty=args.k_eps,
-            **inputs.bounds,
-        )
-        progress.update(note=f'{case}: MILP')
-        for rule in (ThresholdRule.PRICE, ThresholdRule.PAPER):
-            opts = TblpOptions(
-                threshold_tol=args.threshold_tol,
-                rule=rule,
-                slack_penalty=args.k_eps,
-                formulation=Formulation(args.formulation),
-            )
-            runs[f'tblp-{rule.value}'] = tblp(
-                inputs.maps, lp_backend(args), options=opts, **inputs.bounds
-            )
-            progress.update(note=f'{case}: TB-LP {rule.value}')
-        milp = runs['milp']
-        entry: dict[str, Any] = {
-            'eb_min_frac': eb_min,
-            'eb_start_frac': args.eb_start,
-            'paper': PAPER_TABLES[case],
-            'methods': {},
-        }
-        for name, res in runs.items():
-            entry['methods'][name] = {
-                **summary(res, inputs.vehicle, inputs.cycle),
-                'fuel_diff_pct': _diff_pct(res, milp),
-            }
-        report['cases'][case] = entry
-    progress.close()
-    report['machine'] = _machine()
-    if args.json:
-        print_json(report)
-    else:
-        print(_compare_table(report))
-    if not args.no_files:
-        args.out.mkdir(parents=True, exist_ok=True)
-        path = args.out / 'compare.json'
-        path.write_text(json.dumps(report, indent=2) + '\n', encoding='utf-8')
-        if not args.json:
-            print(f'\nwritten: {path}')
-    return 0
-
-
-ALL_METHODS: tuple[tuple[str, str, dict[str, str]], ...] = (
-    ('MILP', 'milp', {}),
-    ('TB-LP (price rule)', 'tblp', {'threshold_rule': 'price'}),
-    ('TB-LP (paper rule)', 'tblp', {'threshold_rule': 'paper'}),
-    ('DP', 'dp', {}),
-    ('ECMS (best constant factor)', 'ecms', {'ecms_mode': 'best'}),
-    ('ECMS (adaptive, causal)', 'ecms', {'ecms_mode': 'adaptive'}),
-    ('relaxed LP (lower bound)', 'relaxed', {}),
-)
-
-
-def cmd_compare_all(args: argparse.Namespace) -> int:
-    """``hev-ems compare --all``: every strategy on one cycle and battery window."""
-    window = BatteryWindow(start_frac=args.eb_start, min_frac=args.eb_min, max_frac=1.0)
-    inputs = load_inputs(args, window)
-    cap = inputs.vehicle.battery.energy_capacity_j
-    progress = Progress(len(ALL_METHODS), 'compare --all', enabled=not args.json)
-    runs: dict[str, StrategyResult] = {}
-    for label, method, overrides in ALL_METHODS:
-        run_args = argparse.Namespace(**{**vars(args), **overrides})
-        runs[label] = run_method(method, inputs, run_args)
-        progress.update(note=label)
-    progress.close()
-    ref = runs['MILP']
-    # The battery-energy price TB-LP found values a final-energy difference in fuel.
-    price_thresholds = runs['TB-LP (price rule)'].thresholds
-    price = float(price_thresholds[0]) if price_thresholds else math.nan
-    target = inputs.bounds['target_energy_j']
-    rows = []
-    for label, res in runs.items():
-        corrected = res.fuel_j + price * (target - res.final_energy_j)
-        rows.append({**summary(res, inputs.vehicle, inputs.cycle), 'method': label,
-                     'strategy': res.method, 'fuel_diff_pct': _diff_pct(res, ref),
-                     'fuel_diff_at_target_pct': (corrected / ref.fuel_j - 1.0) * 100.0
-                     if ref.has_solution else None})
-    report = {'cycle': inputs.cycle.name, 'eb_start_frac': args.eb_start,
-              'eb_min_frac': args.eb_min, 'rows': rows, 'machine': _machine()}
-    if args.json:
-        print_json(report)
-    else:
-        head = (f'{"method":<30}{"fuel [g]":>10}{"vs MILP":>10}{"at E_tgt":>10}{"starts":>8}'
-                f'{"E_end":>8}{"time [s]":>10}  status')
-        print(f'{inputs.cycle.name}, E_b,0 = E_b,target = {args.eb_start:g}, E_b,min = '
-              f'{args.eb_min:g}')
-        print(head)
-        print('-' * len(head))
-        for r in rows:
-            d = r['fuel_diff_pct']
-            c = r['fuel_diff_at_target_pct']
-            print(f'{r["method"]:<30}{_g(r["fuel_g"]):>10}'
-                  f'{"-" if d is None or r["method"] == "MILP" else f"{d:+.3f}%":>10}'
-                  f'{"-" if c is None or r["method"] == "MILP" else f"{c:+.3f}%":>10}'
-                  f'{r["engine_starts"] if r["engine_starts"] is not None else "-":>8}'
-                  f'{r["eb_final_frac"]:>8.4f}{r["solve_time_s"]:>10.3f}  {r["status"]}')
-        print(f'"at E_tgt": the final-energy difference valued at the battery-energy price '
-              f'TB-LP found ({price:.3f} J of fuel per J).')
-    if not args.no_files:
-        from hev_ems.plotting import plot_battery_traces
-
-        args.out.mkdir(parents=True, exist_ok=True)
-        traces = {label: res.values['battery_energy_j'] for label, res in runs.items()
-                  if res.has_solution}
-        png = plot_battery_traces(args.out / f'{_slug(inputs.cycle.name)}-compare-all.png',
-                                  traces, inputs.maps.time_step_s, cap,
-                                  (window.min_frac, window.max_frac),
-                                  f'{inputs.cycle.name}: battery energy of every strategy')
-        path = args.out / f'{_slug(inputs.cycle.name)}-compare-all.json'
-        path.write_text(json.dumps(report, indent=2) + '\n', encoding='utf-8')
-        if not args.json:
-            print(f'written: {png}, {path}')
-    return 0
-
-
-def _diff_pct(res: StrategyResult, ref: StrategyResult) -> float | None:
-    if not (res.has_solution and ref.has_solution):
-        return None
-    return (res.fuel_j / ref.fuel_j - 1.0) * 100.0
-
-
-def _compare_table(report: dict[str, Any]) -> str:
-    lines: list[str] = []
-    titles = {'inactive': 'Table 1: lower bound inactive', 'active': 'Table 2: lower bound active'}
-    for case, entry in report['cases'].items():
-        m = entry['methods']
-        paper = entry['paper']
-        lines.append(
-            f'{titles[case]} (E_b,min = {entry["eb_min_frac"]:g}, E_b,0 = E_b,target = '
-            f'{entry["eb_start_frac"]:g}), cycle {report["cycle"]}'
-        )
-        head = (
-            f'{"":<28}{"MILP":>10}{"TB-LP price":>13}{"TB-LP paper":>13}'
-            f'{"| paper: MILP":>14}{"TB-LP":>9}'
-        )
-        lines.append(head)
-        lines.append('-' * len(head))
-
-        def t(name: str, m: dict[str, Any] = m) -> str:
-            return f'{m[name]["solve_time_s"]:.3f}'
-
-        def f(name: str, m: dict[str, Any] = m) -> str:
-            v = m[name]['fuel_diff_pct']
-            return 'n/a' if v is None else f'{v:+.3f}'
-
-        lines.append(
-            f'{"Computational time [s]":<28}{t("milp"):>10}{t("tblp-price"):>13}'
-            f'{t("tblp-paper"):>13}{paper["milp_time_s"]:>14.2f}'
-            f'{paper["tblp_time_s"]:>9.2f}'
-        )
-        lines.append(
-            f'{"Fuel consumption diff. [%]":<28}{"-":>10}{f("tblp-price"):>13}'
-            f'{f("tblp-paper"):>13}{"-":>14}{paper["fuel_diff_pct"]:>+9.2f}'
-        )
-        gap = m['milp']['mip_gap']
-        lines.append(
-            f'{"MILP fuel / gap / status":<28}{m["milp"]["fuel_g"]:.1f} g, '
-            f'{"n/a" if gap is None else f"{100 * gap:.4f} %"}, {m["milp"]["status"]}'
-        )
-        lines.append('')
-    lines.append(f'machine: {report["machine"]}')
-    return '\n'.join(lines)
-
-
-def _machine() -> str:
-    from hev_ems.platform_info import describe
-
-    return describe()
-
-
-def cmd_scan(args: argparse.Namespace) -> int:
-    """``hev-ems scan``: fuel against Delta E_b (Fig. 12)."""
-    base = load_inputs(args)
-    rows: list[dict[str, Any]] = []
-    progress = Progress(len(args.targets), 'scan', enabled=not args.json)
-    total_tblp = 0.0
-    for delta in args.targets:
-        target = args.eb_start + delta
-        try:
-            window = BatteryWindow(
-                start_frac=args.eb_start,
-                target_frac=target,
-                min_frac=args.eb_min,
-                max_frac=args.eb_max,
-            )
-        except ConfigError as err:
-            raise ConfigError(f'target Delta E_b = {delta:g}: {err}') from err
-        inputs = Inputs(vehicle=base.vehicle, cycle=base.cycle, maps=base.maps, window=window)
-        res = tblp(inputs.maps, lp_backend(args), options=tblp_options(args), **inputs.bounds)
-        total_tblp += res.solve_time_s
-        row: dict[str, Any] = {
-            'delta_eb_frac': delta,
-            'target_frac': target,
-            'tblp': summary(res, base.vehicle, base.cycle),
-        }
-        if args.with_milp:
-            ref = solve_milp(
-                inputs.maps,
-                milp_backend(args),
-                slack_penalty=args.k_eps,
-                formulation=Formulation(args.formulation),
-                **inputs.bounds,
-            )
-            row['milp'] = summary(ref, base.vehicle, base.cycle)
-            row['fuel_diff_pct'] = _diff_pct(res, ref)
-        rows.append(row)
-        progress.update(note=f'Delta E_b {delta:+.3f}')
-    progress.close()
-    report = {
-        'cycle': base.cycle.name,
-        'eb_start_frac': args.eb_start,
-        'rows': rows,
-        'tblp_total_time_s': total_tblp,
-        'paper_scan_time_s': PAPER_SCAN_TIME_S,
-        'machine': _machine(),
-    }
-    if args.json:
-        print_json(report)
-    else:
-        head = f'{"Delta E_b":>10}{"TB-LP fuel [g]":>16}{"status":>12}{"time [s]":>10}'
-        if args.with_milp:
-            head += f'{"MILP fuel [g]":>15}{"diff [%]":>10}'
-        print(head)
-        for row in rows:
-            t = row['tblp']
-            line = (
-                f'{row["delta_eb_frac"]:>+10.3f}{_g(t["fuel_g"]):>16}{t["status"]:>12}'
-                f'{t["solve_time_s"]:>10.3f}'
-            )
-            if args.with_milp:
-                d = row['fuel_diff_pct']
-                line += f'{_g(row["milp"]["fuel_g"]):>15}{"n/a" if d is None else f"{d:+.3f}":>10}'
-            print(line)
-        print(
-            f'TB-LP total: {total_tblp:.2f} s for {len(rows)} targets '
-            f'(paper: {PAPER_SCAN_TIME_S:g} s)'
-        )
-    if not args.no_files:
-        from hev_ems.plotting import plot_scan
-
-        args.out.mkdir(parents=True, exist_ok=True)
-        fuel = {'TB-LP': [_nan(r['tblp']['fuel_g']) for r in rows]}
-        if args.with_milp:
-            fuel['MILP'] = [_nan(r['milp']['fuel_g']) for r in rows]
-        png = plot_scan(
-            args.out / 'scan.png',
-            args.targets,
-            fuel,
-            f'{base.cycle.name}: fuel against the battery target',
-        )
-        (args.out / 'scan.json').write_text(json.dumps(report, indent=2) + '\n', encoding='utf-8')
-        if not args.json:
-            print(f'written: {png}, {args.out / "scan.json"}')
-    return 0
-
-
-def _g(value: float | None) -> str:
-    return 'n/a' if value is None else f'{value:.2f}'
-
-
-def _nan(value: float | None) -> float:
-    return math.nan if value is None else float(value)
-
-
-def cmd_jcurve(args: argparse.Namespace) -> int:
-    """``hev-ems jcurve``: J(b_th) and J(lambda) of the whole-cycle TPBVP."""
-    inputs = load_inputs(args)
-    if args.points < 2:
-        raise ConfigError(f'--points = {args.points} must be at least 2')
-    backend = lp_backend(args)
-    b = inputs.bounds
-    common = dict(
-        initial_energy_j=b['initial_energy_j'],
-        target_energy_j=b['target_energy_j'],
-        slack_penalty=args.k_eps,
-        formulation=Formulation(args.formulation),
-    )
-    maps = inputs.maps
-    rlx = backend.solve(relaxed(maps, **common))
-    b_rlx = np.asarray(rlx.values['engine_on'])
-    template = scheduled(maps, maps.engine_available, **common)
-    dt = maps.time_step_s
-    progress = Progress(2 * args.points, 'jcurve', enabled=not args.json)
-
-    def curve(schedules: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        j, ok = [], []
-        for sched in schedules:
-            sol = backend.solve(template.with_schedule(sched))
-            j.append(sol.objective)
-            ok.append(sol.slack_j(dt) <= SLACK_TOLERANCE_J)
-            progress.update()
-        return np.array(j), np.array(ok)
-
-    th = np.linspace(0.0, float(b_rlx.max()), args.points)
-    j_th, ok_th = curve([b_rlx >= x for x in th])
-    tables = {m: candidates(maps, m, args.k_eps) for m in (EngineMode.ON, EngineMode.OFF)}
-    lam0 = rlx.energy_price if math.isfinite(rlx.energy_price) else 2.5
-    prices = np.linspace(0.5 * lam0, 2.0 * lam0, args.points)
-    rows = slice(0, maps.steps)
-    j_pr, ok_pr = curve([engine_advantage_w(tables, rows, p) < 0.0 for p in prices])
-    progress.close()
-    marks: dict[str, float] = {}
-    for rule in ThresholdRule:
-        res = tblp(
-            maps,
-            backend,
-            options=TblpOptions(
-                rule=rule, threshold_tol=args.threshold_tol, slack_penalty=args.k_eps
-            ),
-            **b,
-        )
-        marks[f'TB-LP {rule.value} rule'] = res.objective_j
-    if args.with_milp:
-        marks['MILP'] = solve_milp(maps, milp_backend(args), **b).objective_j
-    from hev_ems.plotting import plot_threshold_curve
-
-    args.out.mkdir(parents=True, exist_ok=True)
-    stem = _slug(inputs.cycle.name)
-    png1 = plot_threshold_curve(
-        args.out / f'{stem}-jcurve-threshold.png',
-        th,
-        j_th,
-        ok_th,
-        marks,
-        'threshold b_th on b_e^rlx',
-        f'{inputs.cycle.name}: J(b_th)',
-    )
-    png2 = plot_threshold_curve(
-        args.out / f'{stem}-jcurve-price.png',
-        prices,
-        j_pr,
-        ok_pr,
-        marks,
-        'battery-energy price lambda [-]',
-        f'{inputs.cycle.name}: J(lambda), price rule',
-    )
-    data = {
-        'threshold': th.tolist(),
-        'objective_threshold': j_th.tolist(),
-        'feasible_threshold': ok_th.tolist(),
-        'price': prices.tolist(),
-        'objective_price': j_pr.tolist(),
-        'feasible_price': ok_pr.tolist(),
-        'marks': marks,
-        'files': [str(png1), str(png2)],
-    }
-    (args.out / f'{stem}-jcurve.json').write_text(json.dumps(data) + '\n', encoding='utf-8')
-    if args.json:
-        print_json(data)
-    else:
-        best = float(np.min(np.where(ok_th, j_th, np.inf)))
-        print(
-            f'J(b_th): {ok_th.sum()} of {th.size} thresholds feasible; best J {best / 1e6:.4f} MJ'
-        )
-        print(
-            f'J(lambda): {ok_pr.sum()} of {prices.size} prices feasible; best J '
-            f'{float(np.min(np.where(ok_pr, j_pr, np.inf))) / 1e6:.4f} MJ'
-        )
-        for name, value in marks.items():
-            print(f'{name}: J = {value / 1e6:.4f} MJ')
-        print(f'written: {png1}, {png2}')
-    return 0
-
-
-__all__ = ['register', 'fuel_l_per_100km', 'fuel_mass_g']
