@@ -34,7 +34,9 @@ from hev_ems.solution import SolveStatus
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add the offline sub-commands."""
-    p = sub.add_parser('solve', help='solve one cycle with TB-LP, the MILP or the relaxed LP')
+    p = sub.add_parser(
+        'solve', help='solve one cycle with TB-LP, the MILP, the relaxed LP, DP or ECMS'
+    )
     add_vehicle_args(p)
     add_battery_args(p)
     add_solver_args(p)
