@@ -17,12 +17,17 @@ export PYTHONHASHSEED ?= 0
 
 venv: $(STAMP)
 
+# This machine's pip configuration names local index folders that may not exist; pip warns
+# about each of them for every package. Those lines are dropped; pip's status is kept.
+PIP_QUIET := 2>&1 | { grep -v 'is ignored: it is neither a file nor a directory' || true; }; \
+	test $${PIPESTATUS[0]} -eq 0
+
 $(STAMP): requirements.txt requirements-lock.txt setup.py setup.cfg package.xml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check \
-	    -r requirements.txt -c requirements-lock.txt
+	    -r requirements.txt -c requirements-lock.txt $(PIP_QUIET)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps \
-	    --no-build-isolation -e .
+	    --no-build-isolation -e . $(PIP_QUIET)
 	touch $(STAMP)
 
 lint: venv
