@@ -39,3 +39,14 @@ def eudc_maps(vehicle: VehicleParams) -> StepMaps:
 @pytest.fixture(scope='session')
 def capacity(vehicle: VehicleParams) -> float:
     return vehicle.battery.energy_capacity_j
+
+
+@pytest.fixture(scope='session')
+def ece_bag(tmp_path_factory: pytest.TempPathFactory):  # noqa: ANN201
+    """A short bag (one ECE-15, in process, virtual clock) for replay and tuning tests."""
+    from hev_ems.cli.bags import BagSpec, write_bag
+
+    spec = BagSpec(name='ece15.mcap', description='short test drive', cycle='ece15')
+    path = tmp_path_factory.mktemp('bags') / spec.name
+    write_bag(path, spec, quiet=True)
+    return path

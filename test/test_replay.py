@@ -29,13 +29,6 @@ INPUTS = ('horizon/velocity', 'horizon/gear', 'horizon/power_request', 'battery_
 ECE = BagSpec(name='ece15.mcap', description='short test drive', cycle='ece15')
 
 
-@pytest.fixture(scope='module')
-def ece_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp('bags') / ECE.name
-    write_bag(path, ECE, quiet=True)
-    return path
-
-
 def setup_of(path: Path, overrides: dict[str, Any] | None = None) -> DriveSetup:
     return DriveSetup.from_metadata(BagReader(path).metadata()[METADATA_NAME], overrides)
 

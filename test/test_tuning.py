@@ -12,17 +12,7 @@ from hev_ems import tuning
 from hev_ems.bag import BagReader
 from hev_ems.bag.recorder import METADATA_NAME
 from hev_ems.cli import main
-from hev_ems.cli.bags import BagSpec, write_bag
 from hev_ems.errors import ConfigError
-
-ECE = BagSpec(name='ece15.mcap', description='short test drive', cycle='ece15')
-
-
-@pytest.fixture(scope='module')
-def ece_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp('bags') / ECE.name
-    write_bag(path, ECE, quiet=True)
-    return path
 
 
 def case(fuel_j: float, final_energy_j: float, horizon: int = 60, tol: float = 0.01

@@ -39,6 +39,7 @@ from hev_ems import messages as msgs  # noqa: E402
 from hev_ems.config import default_config_path, load_vehicle, read_yaml  # noqa: E402
 from hev_ems.errors import ConfigError, HevEmsError  # noqa: E402
 from hev_ems.ros.convert import message_class, to_plain, to_ros  # noqa: E402
+from hev_ems.ros.entry import create_node  # noqa: E402
 from hev_ems.runtime import Job, SupervisorRuntime  # noqa: E402
 from hev_ems.strategies import make_runtime  # noqa: E402
 from hev_ems.supervisor import SupervisorParams  # noqa: E402
@@ -189,12 +190,8 @@ class SupervisorNode(Node):
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``hev_ems_supervisor`` (also ``ros2 run hev_ems hev_ems_supervisor``)."""
-    rclpy.init(args=list(argv) if argv is not None else sys.argv)
-    try:
-        node = SupervisorNode()
-    except HevEmsError as err:
-        print(f'hev_ems_supervisor: error: {err}', file=sys.stderr)
-        rclpy.try_shutdown()
+    node = create_node(SupervisorNode, NODE_NAME, argv)
+    if node is None:
         return 2
     executor = SingleThreadedExecutor()
     executor.add_node(node)

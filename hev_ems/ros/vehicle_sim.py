@@ -31,8 +31,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from hev_ems import messages as msgs  # noqa: E402
 from hev_ems.config import load_vehicle  # noqa: E402
 from hev_ems.cycles import load_cycle  # noqa: E402
-from hev_ems.errors import HevEmsError  # noqa: E402
 from hev_ems.ros.convert import message_class, to_plain, to_ros  # noqa: E402
+from hev_ems.ros.entry import create_node  # noqa: E402
 from hev_ems.simulation import BusSimulator, PreviewParams  # noqa: E402
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -175,12 +175,8 @@ def spin_in_background(node: Node) -> tuple[SingleThreadedExecutor, threading.Th
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``hev_ems_vehicle_sim``: drive the cycle once, print the totals."""
-    rclpy.init(args=list(argv) if argv is not None else sys.argv)
-    try:
-        node = VehicleSimNode()
-    except HevEmsError as err:
-        print(f'hev_ems_vehicle_sim: error: {err}', file=sys.stderr)
-        rclpy.try_shutdown()
+    node = create_node(VehicleSimNode, 'hev_ems_vehicle_sim', argv)
+    if node is None:
         return 2
     executor, thread = spin_in_background(node)
     try:

@@ -1,0 +1,32 @@
+"""Start-up shared by the node executables: rclpy.init and a one-line error for bad set-up."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Sequence
+from typing import TypeVar
+
+from hev_ems.ros import env
+
+env.configure()
+
+import rclpy  # noqa: E402
+
+from hev_ems.errors import HevEmsError  # noqa: E402
+
+N = TypeVar('N')
+
+
+def create_node(factory: Callable[[], N], program: str, argv: Sequence[str] | None) -> N | None:
+    """Initialise rclpy with the command line and build the node.
+
+    Returns None (after printing ``<program>: error: ...`` and shutting rclpy down) when the
+    node's configuration is invalid, so the executable exits 2 without a traceback.
+    """
+    rclpy.init(args=list(argv) if argv is not None else sys.argv)
+    try:
+        return factory()
+    except HevEmsError as err:
+        print(f'{program}: error: {err}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return None
