@@ -22,6 +22,7 @@ setup(
         'highspy',
         'mcap',
         'mcap-ros2-support',
+        'zstandard',
         'PyYAML',
         'matplotlib',
     ],

@@ -29,6 +29,7 @@ from hev_ems.config import load_vehicle  # noqa: E402
 from hev_ems.cycles import load_cycle  # noqa: E402
 from hev_ems.model import step_maps  # noqa: E402
 from hev_ems.platform_info import cpu_model  # noqa: E402
+from hev_ems.results import energy_price, fuel_at_target_j  # noqa: E402
 
 CYCLES = ('nedc', 'ece15', 'eudc', 'nedc-hilly', 'synthetic-1', 'synthetic-2')
 
@@ -68,7 +69,7 @@ def main() -> int:
         milp_s = time.perf_counter() - started
         t_dp, res_dp = timed(lambda m=maps: dp(m, options=DpOptions(), **b), repeat)
         res_tb = tblp(maps, FastBackend(), **b)
-        price = float(res_tb.thresholds[0])
+        price = energy_price(res_tb.thresholds)
         factor = best_constant_factor(maps, **b)
         res_c = ecms(maps, options=EcmsOptions(mode=EcmsMode.CONSTANT, factor=factor),
                      capacity_j=cap, **b)
@@ -76,8 +77,8 @@ def main() -> int:
                                                  capacity_j=cap, **b), repeat)
 
         def gap(res: Any, corrected: bool = False, ref: Any = ref, price: float = price) -> float:
-            fuel = res.fuel_j + (price * (b['target_energy_j'] - res.final_energy_j)
-                                 if corrected else 0.0)
+            fuel = (fuel_at_target_j(res.fuel_j, res.final_energy_j, b['target_energy_j'], price)
+                    if corrected else res.fuel_j)
             return (fuel / ref.fuel_j - 1.0) * 100.0
 
         row = {

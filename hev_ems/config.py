@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -336,23 +337,28 @@ def vehicle_from_dict(data: Mapping[str, Any]) -> VehicleParams:
 
 
 def default_config_path(filename: str = DEFAULT_VEHICLE_FILE) -> Path:
-    """Return the path of a file in the package's config folder (source tree or ament install).
+    """Return the path of a file in the package's config folder (source tree or install).
+
+    Looks in the source tree (editable install), then in ``<prefix>/share/hev_ems/config`` for
+    the prefixes of AMENT_PREFIX_PATH and the one this package is installed under (a colcon or
+    ament_python install puts the data files there).
 
     Raises:
-        ConfigError: the file is in neither place.
+        ConfigError: the file is in none of these places.
     """
     here = Path(__file__).resolve().parent.parent / 'config' / filename
     if here.is_file():
         return here
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        shared = Path(get_package_share_directory('hev_ems')) / 'config' / filename
-    except (ImportError, LookupError, ValueError) as err:
-        raise ConfigError(f'cannot find config/{filename}: not in {here.parent} ({err})') from err
-    if not shared.is_file():
-        raise ConfigError(f'cannot find config/{filename} in {here.parent} or {shared.parent}')
-    return shared
+    prefixes = [Path(p) for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    package = Path(__file__).resolve().parent
+    if len(package.parents) > 3:  # <prefix>/lib/pythonX.Y/site-packages/hev_ems
+        prefixes.append(package.parents[3])
+    candidates = [prefix / 'share' / 'hev_ems' / 'config' / filename for prefix in prefixes]
+    for path in candidates:
+        if path.is_file():
+            return path
+    searched = ', '.join(str(p.parent) for p in [here, *candidates])
+    raise ConfigError(f'cannot find config/{filename}; searched {searched}')
 
 
 def read_yaml(path: Path) -> Any:

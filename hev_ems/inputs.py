@@ -3,8 +3,9 @@
 The rule for when a control step runs:
 
 1. Each of the four inputs (velocity, gear and power-request horizons, battery state) is
-   validated on arrival. Malformed values (empty arrays, NaN, inf, negative speeds, gears
-   outside 0..n_gears, a NaN or out-of-range battery percentage) are rejected and counted.
+   validated on arrival. Malformed values (empty arrays, NaN, inf, negative speeds, speeds above
+   100 m/s or requests above 10 MW, gears outside 0..n_gears, a NaN or out-of-range battery
+   percentage) are rejected and counted.
 2. A valid input replaces the pending one of its kind (a newer one supersedes an older one that
    was never used; that is counted too).
 3. A step runs as soon as all four kinds have a pending input, the three horizons have the same
@@ -28,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hev_ems.cycles import MAX_SPEED_M_S
 from hev_ems.supervisor import Horizon
 
 
@@ -38,6 +40,10 @@ class Kind(enum.Enum):
     GEAR = 'gear'
     POWER_REQUEST = 'power_request'
     BATTERY = 'battery_state'
+
+
+LIMITS = {Kind.VELOCITY: MAX_SPEED_M_S, Kind.POWER_REQUEST: 1e7}
+"""Largest magnitudes accepted: speeds [m/s] as for cycles, power requests [W] (10 MW)."""
 
 
 @dataclass
@@ -92,6 +98,11 @@ class InputAssembler:
         if kind is Kind.VELOCITY and (arr < 0.0).any():
             k = int(np.flatnonzero(arr < 0.0)[0])
             return self.reject(kind, 'negative speed', f'{arr[k]:g} m/s at index {k}')
+        limit = LIMITS.get(kind)
+        if limit is not None and (np.abs(arr) > limit).any():
+            k = int(np.flatnonzero(np.abs(arr) > limit)[0])
+            return self.reject(kind, 'out of range', f'{arr[k]:g} at index {k}; |value| <= '
+                                                     f'{limit:g}')
         if kind is Kind.GEAR:
             bad = (arr < 0) | (arr > self.gear_count) | (arr != np.round(arr))
             if bad.any():
@@ -113,10 +124,6 @@ class InputAssembler:
         stamp = stamp_s if stamp_s > 0.0 else now_s
         self._store(Kind.BATTERY, float(percentage) * self.capacity_j, stamp)
         return None
-
-    def pending(self) -> set[Kind]:
-        """The kinds that have an input waiting."""
-        return set(self._pending)
 
     def ready(self, now_s: float) -> tuple[Horizon | None, list[str]]:
         """A complete horizon if the rule allows a step now, and the reasons for drops."""

@@ -14,7 +14,7 @@ import numpy as np  # noqa: E402
 from hev_ems.cycles import Cycle  # noqa: E402
 from hev_ems.model import StepMaps  # noqa: E402
 from hev_ems.results import StrategyResult  # noqa: E402
-from hev_ems.units import J_PER_KWH, KMH_PER_M_S, W_PER_KW  # noqa: E402
+from hev_ems.units import KMH_PER_M_S, W_PER_KW  # noqa: E402
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:
@@ -162,11 +162,6 @@ def plot_battery_traces(
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return _save(fig, path)
-
-
-def kwh(energy_j: float) -> float:
-    """J to kWh, for labels."""
-    return energy_j / J_PER_KWH
 
 
 def plot_closed_loop(

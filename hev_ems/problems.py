@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -44,11 +45,19 @@ import numpy as np
 from hev_ems.model import StepMaps
 
 DEFAULT_SLACK_PENALTY = 100.0
-"""k_eps [-]: joules of objective per joule of unmet request or final-energy shortfall (Eq. 36).
+"""k_eps [-]: joules of objective per joule of unmet request (Eq. 36).
 
-It exceeds every marginal price of battery energy the model can produce (about 2-6 J of fuel per
-joule stored), so slack is used only where no engine schedule can do without it.
+The final-energy shortfall costs k_T = k_eps / 10 (:data:`TERMINAL_SLACK_WEIGHT`). Both exceed
+every marginal price of battery energy the model produces (about 2-6 J of fuel per joule
+stored), so slack is used only where no engine schedule can do without it.
 """
+
+MIN_SLACK_PENALTY = 50.0
+"""Smallest k_eps accepted: below it k_T = k_eps / 10 could fall under a battery-energy price,
+and a plan would rather end short of its target than burn fuel to reach it."""
+
+MAX_SLACK_PENALTY = 1e6
+"""Largest k_eps accepted (larger ones only hurt the LPs' numerics)."""
 
 TERMINAL_SLACK_WEIGHT = 0.1
 """k_T / k_eps: a joule of final-energy shortfall costs a tenth of a joule of unmet request.
@@ -202,6 +211,18 @@ class EnergyProblem:
             fixed = np.asarray(self.schedule, dtype=float)
             return fixed, fixed
         return np.zeros_like(avail), avail
+
+
+def objective_j(values: Mapping[str, np.ndarray], time_step_s: float,
+                slack_penalty: float) -> float:
+    """The objective of Eqs. (23) and (36) for given trajectories [J].
+
+    sum (P_f + k_eps eps) Ts + k_T eps_T, k_T = k_eps x TERMINAL_SLACK_WEIGHT: what the LPs
+    minimise, so strategies that are not LPs (DP, ECMS) report comparable objectives.
+    """
+    per_step = np.sum(values['fuel_power_w']) + slack_penalty * np.sum(values['slack_power_w'])
+    terminal = slack_penalty * TERMINAL_SLACK_WEIGHT * float(values['terminal_slack_j'][0])
+    return float(per_step * time_step_s + terminal)
 
 
 def milp(maps: StepMaps, **kwargs: object) -> EnergyProblem:

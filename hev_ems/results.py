@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -123,3 +123,23 @@ class StrategyResult:
     def final_energy_j(self) -> float:
         """E_b[N] [J]."""
         return float(self.values['battery_energy_j'][-1]) if self.values else math.nan
+
+
+def energy_price(thresholds: Sequence[float]) -> float:
+    """The battery-energy price of a price-rule TB-LP run: its first finite positive threshold.
+
+    Returns:
+        J of fuel per J of battery energy (0 when no part found a price).
+    """
+    prices = [t for t in thresholds if math.isfinite(t) and t > 0.0]
+    return float(prices[0]) if prices else 0.0
+
+
+def fuel_at_target_j(fuel_j: float, final_energy_j: float, target_energy_j: float,
+                     price: float) -> float:
+    """Fuel with the final battery energy's difference to the target valued at ``price`` [J].
+
+    What a run that ends elsewhere than the target would have used had it ended there, to first
+    order: a joule more in the battery was worth ``price`` joules of fuel.
+    """
+    return fuel_j + price * (target_energy_j - final_energy_j)

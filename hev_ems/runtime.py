@@ -13,10 +13,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hev_ems import messages as msgs
-from hev_ems.config import VehicleParams
 from hev_ems.errors import HevEmsError
 from hev_ems.inputs import InputAssembler, Kind
-from hev_ems.supervisor import Horizon, StepOutput, Supervisor, SupervisorParams
+from hev_ems.supervisor import Horizon, StepOutput, Supervisor
 
 _HORIZON_TOPICS = {
     'horizon/velocity': Kind.VELOCITY,
@@ -32,6 +31,8 @@ class Job:
     horizon: Horizon
     battery_stamp_s: float
     input_age_s: float
+    rejected: dict[str, int] = field(default_factory=dict)
+    superseded: int = 0
 
 
 @dataclass
@@ -61,15 +62,6 @@ class SupervisorRuntime:
             capacity_j=veh.battery.energy_capacity_j,
             max_input_age_s=self.max_input_age_s,
         )
-
-    @classmethod
-    def create(cls, vehicle: VehicleParams, params: SupervisorParams,
-               max_input_age_s: float = 2.0, clock: Callable[[], float] | None = None
-               ) -> SupervisorRuntime:
-        """A runtime with a new supervisor."""
-        sup = Supervisor(vehicle, params) if clock is None else Supervisor(vehicle, params,
-                                                                           clock=clock)
-        return cls(supervisor=sup, max_input_age_s=max_input_age_s)
 
     def set_max_input_age(self, seconds: float) -> None:
         """Change the staleness limit."""
@@ -104,8 +96,11 @@ class SupervisorRuntime:
         horizon, notes = self.assembler.ready(now_s)
         if horizon is None:
             return None, notes
-        return Job(horizon=horizon, battery_stamp_s=self._last_battery_stamp_s,
-                   input_age_s=age), notes
+        # The counters are copied here, where inputs arrive (under the node's lock), so that the
+        # step reads them without racing the next messages.
+        return Job(horizon=horizon, battery_stamp_s=self._last_battery_stamp_s, input_age_s=age,
+                   rejected=dict(self.assembler.rejected),
+                   superseded=sum(self.assembler.superseded.values())), notes
 
     # --- a step ---------------------------------------------------------------------------
     def step(self, job: Job, stamp_s: float) -> list[tuple[str, dict[str, Any]]]:
@@ -120,7 +115,7 @@ class SupervisorRuntime:
         self.steps += 1
         self.fallbacks += d.fallback != 'none'
         self.deadline_misses += d.deadline_missed
-        counts = dict(self.assembler.rejected)
+        counts = job.rejected
         rejected = sum(counts.values())
         new_rejects = rejected - self._rejected_at_last_step
         self._rejected_at_last_step = rejected
@@ -147,7 +142,7 @@ class SupervisorRuntime:
             'fallbacks_total': self.fallbacks,
             'deadline_misses_total': self.deadline_misses,
             'rejected_total': rejected,
-            'superseded_total': sum(self.assembler.superseded.values()),
+            'superseded_total': job.superseded,
             'error': d.error,
         }
         values.update({f'rejected[{k}]': v for k, v in sorted(counts.items())})

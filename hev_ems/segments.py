@@ -10,7 +10,7 @@ extended to the upper bound (the worst violation of either bound is split first)
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
@@ -92,3 +92,22 @@ def split_at_violations(
         pending.append((start, split, e0, bound))
     accepted.sort(key=lambda seg: seg.start)
     return accepted, solves
+
+
+def join_parts(parts: list[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Concatenate the trajectories of consecutive parts (LP variable names).
+
+    The battery energy keeps one value at each junction; the terminal slacks of all parts are
+    summed, so that a shortfall at a split point still marks the whole as needing slack.
+    """
+    out: dict[str, np.ndarray] = {}
+    for name in parts[0]:
+        if name == 'battery_energy_j':
+            out[name] = np.concatenate(
+                [np.asarray(parts[0][name])[:1]] + [np.asarray(p[name])[1:] for p in parts]
+            )
+        elif name == 'terminal_slack_j':
+            out[name] = np.array([sum(float(p[name][0]) for p in parts)])
+        else:
+            out[name] = np.concatenate([np.asarray(p[name]) for p in parts])
+    return out

@@ -19,8 +19,9 @@ Soft bounds
     E_min to the measurement minus what the auxiliaries alone draw over the horizon (standing in
     gear 0, nothing can charge). So the plan moves out no further than it must, and the
     final-energy target pulls it back; a final target the horizon cannot reach is met as closely
-    as possible, the shortfall priced with the terminal slack weight k_eps (Eq. 36, J of
-    objective per J of shortfall). Both are reported in the diagnostics.
+    as possible, the shortfall priced with the terminal slack weight k_T = k_eps / 10 (J of
+    objective per J of shortfall; Eq. 36 prices unmet request at k_eps). Both are reported in
+    the diagnostics.
 
 Terminal target
     ``fixed``: E_b,target = target_frac x capacity at the end of every horizon.
@@ -42,7 +43,7 @@ import numpy as np
 from hev_ems.algorithms.tblp import TblpOptions, ThresholdRule, tblp
 from hev_ems.backends import Backend, BackendName, make_backend
 from hev_ems.config import VehicleParams
-from hev_ems.errors import ConfigError, HevEmsError
+from hev_ems.errors import ConfigError, CycleError, HevEmsError
 from hev_ems.model import (
     StepMaps,
     maps_from_signals,
@@ -50,7 +51,8 @@ from hev_ems.model import (
     simulate,
     transmitted_w,
 )
-from hev_ems.problems import DEFAULT_SLACK_PENALTY
+from hev_ems.plant import is_real
+from hev_ems.problems import DEFAULT_SLACK_PENALTY, MAX_SLACK_PENALTY, MIN_SLACK_PENALTY
 from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult
 from hev_ems.solution import SolveStatus
 
@@ -72,6 +74,28 @@ class Fallback(enum.Enum):
 
 MAX_HORIZON_STEPS = 3600
 STRATEGIES = ('tblp', 'ecms')
+
+RANGES: dict[str, tuple[float, float]] = {
+    'horizon_steps': (1, MAX_HORIZON_STEPS),
+    'time_step_s': (0.01, 60.0),
+    'threshold_tol': (1e-9, 0.5),
+    'time_budget_s': (0.001, 60.0),
+    'min_energy_frac': (0.0, 1.0),
+    'max_energy_frac': (0.0, 1.0),
+    'target_frac': (0.0, 1.0),
+    'reference_time_constant_s': (1.0, 1e9),
+    'k_eps': (MIN_SLACK_PENALTY, MAX_SLACK_PENALTY),
+}
+"""Allowed range of each numeric parameter (integer bounds: an integer parameter); the ROS node
+builds its parameter descriptors from this table."""
+
+CHOICES: dict[str, tuple[str, ...]] = {
+    'threshold_rule': tuple(r.value for r in ThresholdRule),
+    'target_mode': tuple(m.value for m in TargetMode),
+    'backend': tuple(b.value for b in BackendName),
+    'strategy': STRATEGIES,
+}
+"""Allowed values of each string parameter."""
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -110,37 +134,21 @@ class SupervisorParams:
     strategy: str = 'tblp'
 
     def __post_init__(self) -> None:
-        def check(name: str, ok: bool, allowed: str) -> None:
-            if not ok:
-                raise ConfigError(f'{name} = {getattr(self, name)!r} is outside {allowed}')
-
-        check('horizon_steps', isinstance(self.horizon_steps, int)
-              and 1 <= self.horizon_steps <= MAX_HORIZON_STEPS, f'[1, {MAX_HORIZON_STEPS}]')
-        check('time_step_s', _finite(self.time_step_s) and 0.01 <= self.time_step_s <= 60.0,
-              '[0.01, 60] s')
-        check('threshold_tol', _finite(self.threshold_tol) and 0.0 < self.threshold_tol < 1.0,
-              '(0, 1)')
-        check('threshold_rule', self.threshold_rule in [r.value for r in ThresholdRule],
-              str([r.value for r in ThresholdRule]))
-        check('time_budget_s', _finite(self.time_budget_s) and 0.001 <= self.time_budget_s
-              <= 60.0, '[0.001, 60] s')
-        check('min_energy_frac', _finite(self.min_energy_frac)
-              and 0.0 <= self.min_energy_frac < 1.0, '[0, 1)')
-        check('max_energy_frac', _finite(self.max_energy_frac)
-              and self.min_energy_frac < self.max_energy_frac <= 1.0,
-              f'({self.min_energy_frac}, 1] (above min_energy_frac)')
-        check('target_mode', self.target_mode in [m.value for m in TargetMode],
-              str([m.value for m in TargetMode]))
-        check('target_frac', _finite(self.target_frac)
-              and self.min_energy_frac <= self.target_frac <= self.max_energy_frac,
-              f'[min_energy_frac, max_energy_frac] = [{self.min_energy_frac}, '
-              f'{self.max_energy_frac}]')
-        check('reference_time_constant_s', _finite(self.reference_time_constant_s)
-              and self.reference_time_constant_s > 0.0, '(0, inf) s')
-        check('k_eps', _finite(self.k_eps) and 1.0 <= self.k_eps <= 1e6, '[1, 1e6]')
-        check('backend', self.backend in [b.value for b in BackendName],
-              str([b.value for b in BackendName]))
-        check('strategy', self.strategy in STRATEGIES, str(list(STRATEGIES)))
+        for name, (low, high) in RANGES.items():
+            value = getattr(self, name)
+            kind_ok = isinstance(value, int) if isinstance(low, int) else is_real(value)
+            if not (kind_ok and math.isfinite(value) and low <= value <= high):
+                raise ConfigError(f'{name} = {value!r} is outside [{low:g}, {high:g}]')
+        for name, choices in CHOICES.items():
+            if getattr(self, name) not in choices:
+                raise ConfigError(f'{name} = {getattr(self, name)!r} is not one of {choices}')
+        if not self.min_energy_frac < self.max_energy_frac:
+            raise ConfigError(f'max_energy_frac = {self.max_energy_frac!r} is not above '
+                              f'min_energy_frac = {self.min_energy_frac!r}')
+        if not self.min_energy_frac <= self.target_frac <= self.max_energy_frac:
+            raise ConfigError(f'target_frac = {self.target_frac!r} is outside [min_energy_frac, '
+                              f'max_energy_frac] = [{self.min_energy_frac}, '
+                              f'{self.max_energy_frac}]')
 
     def with_changes(self, **changes: object) -> SupervisorParams:
         """A validated copy with some fields changed.
@@ -152,10 +160,6 @@ class SupervisorParams:
         if unknown:
             raise ConfigError(f'unknown supervisor parameter(s) {unknown}')
         return replace(self, **changes)  # type: ignore[arg-type]
-
-
-def _finite(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 @dataclass(frozen=True, kw_only=True, slots=True, eq=False)
@@ -260,11 +264,6 @@ class Supervisor:
     _price_hint: float | None = field(default=None, repr=False)
     _longest_lp_s: float = field(default=0.0, repr=False)
 
-    def reset(self) -> None:
-        """Forget the warm-start state (previous plan and threshold)."""
-        self._previous = None
-        self._price_hint = None
-
     def set_params(self, params: SupervisorParams) -> None:
         """Apply new parameters from the next step on."""
         if params.backend != self.params.backend:
@@ -281,7 +280,22 @@ class Supervisor:
         return self._backend
 
     def maps(self, horizon: Horizon) -> StepMaps:
-        """Per-step model data of a horizon (cut to ``horizon_steps``)."""
+        """Per-step model data of a horizon (cut to ``horizon_steps``).
+
+        Raises:
+            CycleError: arrays of unequal length, empty or not finite, or an unknown gear.
+        """
+        arrays = {name: np.asarray(getattr(horizon, name), dtype=float)
+                  for name in ('speed_m_s', 'gear', 'power_request_w')}
+        sizes = {a.size for a in arrays.values()}
+        if len(sizes) != 1 or 0 in sizes or any(a.ndim != 1 for a in arrays.values()):
+            raise CycleError('the horizon arrays must be 1-D, non-empty and of equal length, got '
+                             + ', '.join(f'{k} {a.shape}' for k, a in arrays.items()))
+        for name, a in arrays.items():
+            if not np.isfinite(a).all():
+                raise CycleError(f'the horizon {name} holds non-finite values')
+        if not math.isfinite(horizon.battery_energy_j):
+            raise CycleError(f'battery_energy_j = {horizon.battery_energy_j!r} is not finite')
         h = min(self.params.horizon_steps, int(np.size(horizon.speed_m_s)))
         return maps_from_signals(
             self.vehicle,
@@ -320,7 +334,7 @@ class Supervisor:
         cap = self.vehicle.battery.energy_capacity_j
         e0 = float(horizon.battery_energy_j)
         low, high = p.min_energy_frac * cap, p.max_energy_frac * cap
-        violation = e0 - low if e0 < low else (e0 - high if e0 > high else 0.0)
+        violation = bound_violation_j(e0, low, high)
         target = self.target_energy_j(e0, n)
         aux = self.vehicle.battery.auxiliary_power_w
         drain = aux / maps.discharge_efficiency * n * p.time_step_s
@@ -423,6 +437,13 @@ class Supervisor:
             if first.unmet_power_w[0] <= 1e-6 * max(1.0, abs(maps.power_request_w[0])):
                 return shifted, Fallback.SHIFTED_PLAN
         return rule_plan(maps, e0), Fallback.RULE
+
+
+def bound_violation_j(energy_j: float, low_j: float, high_j: float) -> float:
+    """How far an energy lies outside [low, high]: negative below, positive above, else 0 [J]."""
+    if energy_j < low_j:
+        return energy_j - low_j
+    return energy_j - high_j if energy_j > high_j else 0.0
 
 
 def rule_plan(maps: StepMaps, initial_energy_j: float) -> _Plan:

@@ -32,6 +32,7 @@ from hev_ems.closed_loop import DriveSetup, drive
 from hev_ems.errors import ConfigError
 from hev_ems.model import step_maps
 from hev_ems.report import fuel_mass_g
+from hev_ems.results import energy_price, fuel_at_target_j
 from hev_ems.solution import SolveStatus
 
 DEFAULT_MILP_TIME_LIMIT_S = 120.0
@@ -224,16 +225,6 @@ def offline_optimum(setup: DriveSetup,
                    note=note)
 
 
-def energy_price(thresholds: Sequence[float]) -> float:
-    """The battery-energy price of a price-rule TB-LP run: its first finite positive threshold.
-
-    Returns:
-        J of fuel per J of battery energy (0 when no part found a price).
-    """
-    prices = [t for t in thresholds if math.isfinite(t) and t > 0.0]
-    return float(prices[0]) if prices else 0.0
-
-
 def gaps_pct(case: CaseResult, offline: Offline) -> tuple[float, float]:
     """Fuel above the offline optimum [%]: raw, and with the final battery difference priced.
 
@@ -241,7 +232,8 @@ def gaps_pct(case: CaseResult, offline: Offline) -> tuple[float, float]:
     the offline optimum would have spent on it.
     """
     raw = (case.fuel_j / offline.fuel_j - 1.0) * 100.0
-    corrected = case.fuel_j + offline.price * (offline.initial_energy_j - case.final_energy_j)
+    corrected = fuel_at_target_j(case.fuel_j, case.final_energy_j, offline.initial_energy_j,
+                                 offline.price)
     return raw, (corrected / offline.fuel_j - 1.0) * 100.0
 
 

@@ -4,13 +4,8 @@ Everything inside hev_ems is SI; these named constants are the only place where 
 litres or grams appear.
 """
 
-import math
-
 KMH_PER_M_S = 3.6
 """1 m/s expressed in km/h."""
-
-RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
-"""1 rad/s expressed in rpm."""
 
 J_PER_KWH = 3.6e6
 """1 kWh expressed in joules."""
@@ -26,13 +21,3 @@ M_PER_KM = 1000.0
 
 W_PER_KW = 1000.0
 """1 kW expressed in watts."""
-
-
-def kmh_to_m_s(speed_kmh: float) -> float:
-    """Convert a speed from km/h to m/s."""
-    return speed_kmh / KMH_PER_M_S
-
-
-def rpm_to_rad_s(speed_rpm: float) -> float:
-    """Convert a rotational speed from rpm to rad/s."""
-    return speed_rpm / RPM_PER_RAD_S

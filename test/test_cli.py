@@ -86,6 +86,8 @@ def weak_vehicle(tmp_path: Path) -> str:
         (['--vehicle', '{weak}'], 'too weak for the cycle'),
         (['--vehicle', '{tmp}/missing.yaml'], 'cannot read'),
         (['--write-model', '{tmp}/model.txt'], 'must end in'),
+        (['--threshold-tol', '5'], 'threshold_tol = 5.0 is outside (0, 1)'),
+        (['--k-eps', '10'], 'k_eps) = 10.0 is outside [50, 1e+06]'),
         (['--cycle', 'ece15', '--eb-start', '0.05', '--eb-target', '0.95'],
          'the target or bounds cannot be met'),
     ],
@@ -151,3 +153,10 @@ def test_compare_all(capsys, tmp_path: Path) -> None:  # noqa: ANN001
     for name in ('TB-LP (price rule)', 'DP'):
         assert milp * (1 - 2e-4) <= rows[name]['fuel_g'] <= milp * 1.01
     assert (tmp_path / 'ece-15-compare-all.png').stat().st_size > 0
+
+
+def test_unwritable_output_folder_is_a_one_line_error(capsys) -> None:  # noqa: ANN001
+    code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--out', '/proc/hev-ems-test')
+    assert code == 2
+    assert err.strip() == 'hev-ems: error: cannot access /proc/hev-ems-test: No such file or ' \
+        'directory'

@@ -13,6 +13,7 @@ from hev_ems.bag import BagReader
 from hev_ems.bag.recorder import METADATA_NAME
 from hev_ems.cli import main
 from hev_ems.errors import ConfigError
+from hev_ems.results import energy_price
 
 
 def case(fuel_j: float, final_energy_j: float, horizon: int = 60, tol: float = 0.01
@@ -39,8 +40,8 @@ def test_gap_values_the_final_battery_at_the_offline_price() -> None:
 
 
 def test_energy_price_is_the_first_positive_finite_threshold() -> None:
-    assert tuning.energy_price((math.nan, -1.0, 0.0, 2.5, 3.0)) == 2.5
-    assert tuning.energy_price(()) == 0.0
+    assert energy_price((math.nan, -1.0, 0.0, 2.5, 3.0)) == 2.5
+    assert energy_price(()) == 0.0
 
 
 def test_table_grid_and_report() -> None:

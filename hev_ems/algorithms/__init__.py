@@ -1,1 +1,1 @@
-"""Strategies on the model: TB-LP, and the MILP and relaxed LP as references."""
+"""Strategies on the model: TB-LP; the MILP and relaxed LP as references; DP and ECMS."""

@@ -56,7 +56,7 @@ import numpy as np
 from hev_ems.errors import ConfigError
 from hev_ems.model import StepMaps, simulate
 from hev_ems.plant import PlantStep, check_energies, plant_values
-from hev_ems.problems import DEFAULT_SLACK_PENALTY
+from hev_ems.problems import DEFAULT_SLACK_PENALTY, objective_j
 from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult
 from hev_ems.solution import SolveStatus
 
@@ -245,6 +245,11 @@ def _controls(plant: PlantStep, grid: _Grid, options: DpOptions) -> _Controls:
         d_lo = np.ceil((drop - moved) / h - 1e-9)
         d_hi = np.floor((rise - moved) / h + 1e-9)
         width = int(np.max(d_hi - d_lo, initial=0.0)) + 1
+        if width > MAX_CONTROL_LEVELS:
+            raise ConfigError(
+                f'grid_points = {options.grid_points}: a step can move over {width} grid nodes '
+                f'(at most {MAX_CONTROL_LEVELS}); use fewer points or control_levels > 0'
+            )
         d = d_lo[:, None] + np.arange(width)[None, :]
         levels = np.where(d <= d_hi[:, None], -(moved[:, None] + h * d) / ts, np.nan)
         _, landing = _step_costs(plant, levels, options)
@@ -370,7 +375,7 @@ def dp(
     return StrategyResult(
         method='dp',
         status=SolveStatus.OPTIMAL if ok else SolveStatus.INFEASIBLE,
-        objective_j=traj.fuel_energy_j(maps.time_step_s) + opts.slack_penalty * slack_j,
+        objective_j=objective_j(out, maps.time_step_s, opts.slack_penalty),
         values=out,
         time_step_s=maps.time_step_s,
         solve_time_s=time.perf_counter() - started,

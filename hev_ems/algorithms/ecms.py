@@ -7,12 +7,12 @@ equivalent fuel power
 
     P_f + s P_i  (+ k_eps x unmet request, only where the vehicle is too weak)
 
-with the equivalence factor s [J of fuel per J of battery energy]. This module also holds the
-exact model of one step as a function of the motor power (:class:`PlantStep`), which the dynamic
-program (:mod:`hev_ems.algorithms.dp`) shares: with the engine supplying what the motor leaves
-of the request, P_f and P_i are piecewise affine in P_m, so the minimum lies at a breakpoint
-(:meth:`PlantStep.breakpoints_w`); the per-step LP vertices of :mod:`hev_ems.stepopt` contain
-the same optimum, which the tests check, with a brute-force search over P_m as well.
+with the equivalence factor s [J of fuel per J of battery energy], evaluated on the exact model
+of one step as a function of the motor power (:class:`hev_ems.plant.PlantStep`, shared with the
+dynamic program): P_f and P_i are piecewise affine in P_m, so the minimum lies at a breakpoint
+(:meth:`~hev_ems.plant.PlantStep.breakpoints_w`); the per-step LP vertices of
+:mod:`hev_ems.stepopt` contain the same optimum, which the tests check, with a brute-force
+search over P_m as well.
 
 Equivalence factor:
 
@@ -45,7 +45,7 @@ import numpy as np
 from hev_ems.errors import ConfigError
 from hev_ems.model import StepMaps, simulate
 from hev_ems.plant import PlantStep, StepPoint, check_energies, is_real, plant_values
-from hev_ems.problems import DEFAULT_SLACK_PENALTY
+from hev_ems.problems import DEFAULT_SLACK_PENALTY, objective_j
 from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult
 from hev_ems.solution import SolveStatus
 
@@ -344,12 +344,11 @@ def ecms(
     energy = traj.battery_energy_j[1:]
     tol = 1e-6 * max(1.0, abs(initial_energy_j))
     kept = bool(np.all(energy >= min_energy_j - tol) and np.all(energy <= max_energy_j + tol))
-    slack_j = unmet_j + float(values['terminal_slack_j'][0])
     return StrategyResult(
         method='ecms',
         status=SolveStatus.OPTIMAL if kept and unmet_j <= SLACK_TOLERANCE_J
         else SolveStatus.INFEASIBLE,
-        objective_j=traj.fuel_energy_j(maps.time_step_s) + opts.slack_penalty * slack_j,
+        objective_j=objective_j(values, maps.time_step_s, opts.slack_penalty),
         values=values,
         time_step_s=maps.time_step_s,
         solve_time_s=time.perf_counter() - started,

@@ -35,9 +35,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from hev_ems.backends import Backend
+from hev_ems.errors import ConfigError, SolverError
 from hev_ems.model import StepMaps
 from hev_ems.problems import (
     DEFAULT_SLACK_PENALTY,
+    MAX_SLACK_PENALTY,
+    MIN_SLACK_PENALTY,
     TERMINAL_SLACK_WEIGHT,
     EnergyProblem,
     Formulation,
@@ -45,7 +48,7 @@ from hev_ems.problems import (
     scheduled,
 )
 from hev_ems.results import SLACK_TOLERANCE_J, LpRecord, StrategyResult
-from hev_ems.segments import split_at_violations
+from hev_ems.segments import join_parts, split_at_violations
 from hev_ems.solution import LpSolution, SolveStatus
 from hev_ems.stepopt import Candidates, EngineMode, candidates
 
@@ -80,9 +83,11 @@ class TblpOptions:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.threshold_tol) and 0.0 < self.threshold_tol < 1.0):
-            raise ValueError(f'threshold_tol = {self.threshold_tol!r} is outside (0, 1)')
-        if not self.slack_penalty > 0.0:
-            raise ValueError(f'slack_penalty = {self.slack_penalty!r} must be positive')
+            raise ConfigError(f'threshold_tol = {self.threshold_tol!r} is outside (0, 1)')
+        if not (math.isfinite(self.slack_penalty)
+                and MIN_SLACK_PENALTY <= self.slack_penalty <= MAX_SLACK_PENALTY):
+            raise ConfigError(f'slack_penalty (k_eps) = {self.slack_penalty!r} is outside '
+                              f'[{MIN_SLACK_PENALTY:g}, {MAX_SLACK_PENALTY:g}]')
 
 
 PRICE_STEP = 1.25
@@ -326,7 +331,7 @@ def _tpbvp(
     """Algorithm 1 on one part: the chosen scheduled LP and its schedule.
 
     Raises:
-        BudgetExhaustedError: the deadline passed; ``run.best_partial`` holds the best feasible
+        BudgetExhaustedError: the deadline passed; ``run.search.best`` holds the best feasible
             schedule of this part, if any.
     """
     opts = run.options
@@ -420,6 +425,11 @@ def tblp(
     ) -> tuple[tuple[LpSolution, np.ndarray], np.ndarray]:
         window = maps if (start, stop) == (0, maps.steps) else maps.window(start, stop)
         sol, schedule = _tpbvp(run, window, (start, stop), e0, e1)
+        if not sol.has_solution:
+            raise SolverError(
+                f'TB-LP: the scheduled LP of steps [{start}, {stop}) has no solution '
+                f'({sol.status.value}); check the inputs (power request, speeds) of that part'
+            )
         if (start, stop) == (0, maps.steps):
             whole.append((sol, schedule))
         return (sol, schedule), np.asarray(sol.values['battery_energy_j'])
@@ -471,7 +481,7 @@ def tblp(
     for seg in segments:
         schedule[seg.start : seg.stop] = seg.result[1]
     spans = tuple((seg.start, seg.stop) for seg in segments)
-    values = _join([seg.result[0].values for seg in segments])
+    values = join_parts([seg.result[0].values for seg in segments])
     objective = float(sum(seg.result[0].objective for seg in segments))
     status = SolveStatus.OPTIMAL
     if opts.polish:
@@ -501,18 +511,3 @@ def tblp(
 
 def _copy(values: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {name: np.array(v, dtype=float) for name, v in values.items()}
-
-
-def _join(parts: list[Mapping[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """Concatenate the trajectories of consecutive parts."""
-    out: dict[str, np.ndarray] = {}
-    for name in parts[0]:
-        if name == 'battery_energy_j':
-            out[name] = np.concatenate(
-                [np.asarray(parts[0][name])[:1]] + [np.asarray(p[name])[1:] for p in parts]
-            )
-        elif name == 'terminal_slack_j':
-            out[name] = np.array(parts[-1][name], dtype=float)
-        else:
-            out[name] = np.concatenate([np.asarray(p[name]) for p in parts])
-    return out

@@ -27,7 +27,7 @@ import numpy as np
 from hev_ems.errors import SolverError
 from hev_ems.model import StepMaps, internal_battery_power_w, motor_electric_power_w, transmitted_w
 from hev_ems.problems import STEP_VARIABLES, TERMINAL_SLACK_WEIGHT, EnergyProblem, Kind
-from hev_ems.segments import split_at_violations
+from hev_ems.segments import join_parts, split_at_violations
 from hev_ems.solution import LpSolution, SolveStatus
 from hev_ems.stepopt import EngineMode, candidates, price_envelope
 
@@ -263,7 +263,7 @@ class FastBackend:
             )
             objective = sum(seg.result[1] for seg in segments)
             events = sum(seg.result[2] for seg in segments)
-            values = _concatenate([seg.result[0] for seg in segments])
+            values = join_parts([seg.result[0] for seg in segments])
             price = math.nan
         return LpSolution(
             status=SolveStatus.OPTIMAL,
@@ -274,18 +274,6 @@ class FastBackend:
             backend=self.name,
             energy_price=price,
         )
-
-
-def _concatenate(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    out: dict[str, np.ndarray] = {}
-    for name in parts[0]:
-        if name == 'battery_energy_j':
-            out[name] = np.concatenate([parts[0][name][:1]] + [p[name][1:] for p in parts])
-        elif name == 'terminal_slack_j':
-            out[name] = np.array([parts[-1][name][0]])
-        else:
-            out[name] = np.concatenate([p[name] for p in parts])
-    return out
 
 
 def _two_point(

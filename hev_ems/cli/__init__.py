@@ -9,18 +9,16 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
-from typing import Any
 
 from hev_ems import __version__
 from hev_ems.errors import HevEmsError
 
 EXIT_ERROR = 2
-EXIT_MISMATCH = 1
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command."""
-    from hev_ems.cli import offline
+    from hev_ems.cli import bags, offline, online, studies
 
     parser = argparse.ArgumentParser(
         prog='hev-ems',
@@ -29,23 +27,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--version', action='version', version=f'hev-ems {__version__}')
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
     sub.required = True
-    offline.register(sub)
-    for name in ('studies', 'online', 'bags'):
-        module = _optional_module(name)
-        if module is not None:
-            module.register(sub)
+    for module in (offline, studies, online, bags):
+        module.register(sub)
     return parser
-
-
-def _optional_module(name: str) -> Any:
-    import importlib
-
-    try:
-        return importlib.import_module(f'hev_ems.cli.{name}')
-    except ModuleNotFoundError as err:
-        if err.name == f'hev_ems.cli.{name}':
-            return None
-        raise
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -56,6 +40,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         status = args.handler(args)
     except HevEmsError as err:
         print(f'hev-ems: error: {err}', file=sys.stderr)
+        return EXIT_ERROR
+    except OSError as err:  # a file or folder the user named cannot be read or written
+        where = f' {err.filename}' if err.filename else ''
+        print(f'hev-ems: error: cannot access{where}: {err.strerror or err}', file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:
         print('hev-ems: interrupted', file=sys.stderr)

@@ -204,9 +204,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
             png=str(out / f'{stem}.png'),
             json=str(out / f'{stem}.json'),
         )
-        data['files'] = files
-        (out / f'{stem}.json').write_text(json.dumps(data, indent=2) + '\n', encoding='utf-8')
     data['files'] = files
+    if not args.no_files:
+        (out / f'{stem}.json').write_text(json.dumps(data, indent=2) + '\n', encoding='utf-8')
     if args.json:
         print_json(data)
     else:

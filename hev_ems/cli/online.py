@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ from hev_ems.cycles import load_cycle
 from hev_ems.errors import ConfigError
 from hev_ems.messages import diagnostic_values
 from hev_ems.progress import Progress
+from hev_ems.results import energy_price, fuel_at_target_j
 from hev_ems.simulation import PreviewParams
 from hev_ems.supervisor import SupervisorParams
 
@@ -62,8 +62,6 @@ def add_drive_args(p: argparse.ArgumentParser) -> None:
 def setup_from(args: argparse.Namespace) -> DriveSetup:
     """A drive setup from the arguments (validated)."""
     params = SupervisorParams().with_changes(**parse_set(args.set))
-    if args.dt is not None:
-        params = params.with_changes(time_step_s=args.dt)
     cycle = load_cycle(args.cycle, args.dt)
     if abs(cycle.time_step_s - params.time_step_s) > 1e-9:
         params = params.with_changes(time_step_s=cycle.time_step_s)
@@ -209,8 +207,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     offline = tblp(maps, FastBackend(), **bounds)  # type: ignore[arg-type]
     milp = solve_milp(maps, HighsBackend(time_limit_s=args.milp_time_limit), **bounds)
     distance = setup.cycle.distance_m
-    price = _energy_price(offline)
-    corrected = total.fuel_j + price * (e0 - total.final_energy_j)
+    corrected = fuel_at_target_j(total.fuel_j, total.final_energy_j, e0,
+                                 energy_price(offline.thresholds))
     report: dict[str, Any] = {
         'cycle': setup.cycle.name,
         'closed_loop_fuel_g': fuel_mass_g(total.fuel_j, vehicle),
@@ -246,12 +244,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
     else:
         print(_table(report))
     return 0
-
-
-def _energy_price(result: Any) -> float:
-    """The battery-energy price of an offline TB-LP result (J fuel per J battery)."""
-    prices = [t for t in result.thresholds if math.isfinite(t) and t > 0]
-    return float(prices[0]) if prices else 0.0
 
 
 def _table(r: dict[str, Any]) -> str:

@@ -5,13 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from hev_ems.algorithms.reference import solve_milp
-from hev_ems.algorithms.tblp import TblpOptions, ThresholdRule, engine_advantage_w, tblp
+from hev_ems.algorithms.tblp import ThresholdRule, engine_advantage_w, tblp
 from hev_ems.cli.common import (
     DEFAULT_OUT,
     Inputs,
@@ -29,8 +30,8 @@ from hev_ems.cli.offline import add_baseline_args, run_method, slug
 from hev_ems.errors import ConfigError
 from hev_ems.problems import Formulation, relaxed, scheduled
 from hev_ems.progress import Progress
-from hev_ems.report import fuel_l_per_100km, fuel_mass_g, summary
-from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult
+from hev_ems.report import summary
+from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult, energy_price, fuel_at_target_j
 from hev_ems.scenario import BatteryWindow
 from hev_ems.stepopt import EngineMode, candidates
 
@@ -101,11 +102,17 @@ def cmd_compare(args: argparse.Namespace) -> int:
     """``hev-ems compare``: the paper's Tables 1-2 on our vehicle (``--all``: every method)."""
     if args.all:
         return cmd_compare_all(args)
-    cases = {'inactive': 0.0, 'active': args.eb_min_active}
+    minimum = {'inactive': 0.0, 'active': args.eb_min_active}
+    cases: dict[str, BatteryWindow] = {}
+    for case, eb_min in minimum.items():  # both windows are checked before anything runs
+        try:
+            cases[case] = BatteryWindow(start_frac=args.eb_start, min_frac=eb_min, max_frac=1.0)
+        except ConfigError as err:
+            raise ConfigError(f'the {case} case (E_b,min = {eb_min:g}): {err}') from err
     report: dict[str, Any] = {'cycle': args.cycle, 'cases': {}}
     progress = Progress(len(cases) * 3, 'compare', enabled=not args.json)
-    for case, eb_min in cases.items():
-        window = BatteryWindow(start_frac=args.eb_start, min_frac=eb_min, max_frac=1.0)
+    for case, window in cases.items():
+        eb_min = window.min_frac
         inputs = load_inputs(args, window)
         runs: dict[str, StrategyResult] = {}
         runs['milp'] = solve_milp(
@@ -117,12 +124,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         )
         progress.update(note=f'{case}: MILP')
         for rule in (ThresholdRule.PRICE, ThresholdRule.PAPER):
-            opts = TblpOptions(
-                threshold_tol=args.threshold_tol,
-                rule=rule,
-                slack_penalty=args.k_eps,
-                formulation=Formulation(args.formulation),
-            )
+            opts = replace(tblp_options(args), rule=rule)
             runs[f'tblp-{rule.value}'] = tblp(
                 inputs.maps, lp_backend(args), options=opts, **inputs.bounds
             )
@@ -180,12 +182,11 @@ def cmd_compare_all(args: argparse.Namespace) -> int:
     progress.close()
     ref = runs['MILP']
     # The battery-energy price TB-LP found values a final-energy difference in fuel.
-    price_thresholds = runs['TB-LP (price rule)'].thresholds
-    price = float(price_thresholds[0]) if price_thresholds else math.nan
+    price = energy_price(runs['TB-LP (price rule)'].thresholds)
     target = inputs.bounds['target_energy_j']
     rows = []
     for label, res in runs.items():
-        corrected = res.fuel_j + price * (target - res.final_energy_j)
+        corrected = fuel_at_target_j(res.fuel_j, res.final_energy_j, target, price)
         rows.append(
             {
                 **summary(res, inputs.vehicle, inputs.cycle),
@@ -446,14 +447,18 @@ def cmd_jcurve(args: argparse.Namespace) -> int:
         res = tblp(
             maps,
             backend,
-            options=TblpOptions(
-                rule=rule, threshold_tol=args.threshold_tol, slack_penalty=args.k_eps
-            ),
+            options=replace(tblp_options(args), rule=rule),
             **b,
         )
         marks[f'TB-LP {rule.value} rule'] = res.objective_j
     if args.with_milp:
-        marks['MILP'] = solve_milp(maps, milp_backend(args), **b).objective_j
+        marks['MILP'] = solve_milp(
+            maps,
+            milp_backend(args),
+            formulation=Formulation(args.formulation),
+            slack_penalty=args.k_eps,
+            **b,
+        ).objective_j
     from hev_ems.plotting import plot_threshold_curve
 
     args.out.mkdir(parents=True, exist_ok=True)
@@ -502,6 +507,3 @@ def cmd_jcurve(args: argparse.Namespace) -> int:
             print(f'{name}: J = {value / 1e6:.4f} MJ')
         print(f'written: {png1}, {png2}')
     return 0
-
-
-__all__ = ['register', 'fuel_l_per_100km', 'fuel_mass_g']

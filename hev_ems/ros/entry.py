@@ -11,6 +11,7 @@ from hev_ems.ros import env
 env.configure()
 
 import rclpy  # noqa: E402
+from rclpy.exceptions import ParameterException  # noqa: E402
 
 from hev_ems.errors import HevEmsError  # noqa: E402
 
@@ -26,7 +27,9 @@ def create_node(factory: Callable[[], N], program: str, argv: Sequence[str] | No
     rclpy.init(args=list(argv) if argv is not None else sys.argv)
     try:
         return factory()
-    except HevEmsError as err:
+    except (HevEmsError, ParameterException) as err:
+        # ParameterException: a --ros-args value outside its descriptor's range or of the wrong
+        # type (rclpy checks them while the node declares its parameters).
         print(f'{program}: error: {err}', file=sys.stderr)
         rclpy.try_shutdown()
         return None

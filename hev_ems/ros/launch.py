@@ -13,7 +13,7 @@ from typing import Any
 
 from hev_ems.ros import env
 
-ENV = env.configure(private_domain=True)
+env.configure(private_domain=True)
 
 import rclpy  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
@@ -46,8 +46,9 @@ def start_supervisor(setup: DriveSetup, vehicle_file: Path | None,
     if vehicle_file is not None:
         args += ['-p', f'vehicle_config:={vehicle_file}']
     log_path.parent.mkdir(parents=True, exist_ok=True)
-    log = log_path.open('wb')
-    return subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
+    with log_path.open('wb') as log:  # the child keeps its own copy of the descriptor
+        return subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT,
+                                env=os.environ.copy())
 
 
 def stop(process: subprocess.Popen[bytes]) -> int:
@@ -78,12 +79,13 @@ def drive_over_dds(
         LaunchError: the supervisor did not subscribe in time or died.
     """
     process = start_supervisor(setup, vehicle_file, log_path)
-    rclpy.init()
     node = None
     executor = None
     try:
+        rclpy.init()
         node = VehicleSimNode(tap=tap, parameter_overrides=[
             Parameter('cycle', value=cycle_spec),
+            Parameter('time_step_s', value=float(setup.cycle.time_step_s)),
             Parameter('vehicle_config', value=str(vehicle_file) if vehicle_file else ''),
             Parameter('initial_energy_frac', value=float(setup.initial_energy_frac)),
             Parameter('preview_steps', value=int(setup.preview.steps)),
@@ -92,11 +94,15 @@ def drive_over_dds(
             Parameter('step_timeout_s', value=float(step_timeout_s)),
         ])
         executor, _ = spin_in_background(node)
-        if not node.wait_for_supervisor(STARTUP_TIMEOUT_S):
-            tail = log_path.read_text(errors='replace')[-2000:] if log_path.exists() else ''
-            raise LaunchError(f'the supervisor process did not connect within '
-                              f'{STARTUP_TIMEOUT_S:g} s (exit code {process.poll()}); log '
-                              f'{log_path}: {tail.strip().splitlines()[-1:] or "empty"}')
+        waited = 0.0
+        while not node.wait_for_supervisor(1.0):
+            waited += 1.0
+            if process.poll() is not None or waited >= STARTUP_TIMEOUT_S:
+                tail = log_path.read_text(errors='replace').strip().splitlines()[-1:]
+                state = (f'exited with status {process.returncode}' if process.poll() is not None
+                         else f'did not connect within {STARTUP_TIMEOUT_S:g} s')
+                raise LaunchError(f'the supervisor process {state}; last line of {log_path}: '
+                                  f'{tail[0] if tail else "(empty)"}')
         return node.run(progress)
     finally:
         if executor is not None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import queue
 import sys
 import threading
+import traceback
 from collections.abc import Sequence
 from dataclasses import fields
 from typing import Any
@@ -42,29 +43,32 @@ from hev_ems.ros.convert import message_class, to_plain, to_ros  # noqa: E402
 from hev_ems.ros.entry import create_node  # noqa: E402
 from hev_ems.runtime import Job, SupervisorRuntime  # noqa: E402
 from hev_ems.strategies import make_runtime  # noqa: E402
-from hev_ems.supervisor import SupervisorParams  # noqa: E402
+from hev_ems.supervisor import CHOICES, RANGES, SupervisorParams  # noqa: E402
 
 NODE_NAME = 'hev_ems_supervisor'
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 INPUTS = ('horizon/velocity', 'horizon/gear', 'horizon/power_request', 'battery_state')
 
-DESCRIPTIONS: dict[str, tuple[str, tuple[Any, ...] | None]] = {
-    'horizon_steps': ('steps planned ahead; a longer received horizon is cut', (1, 3600)),
-    'time_step_s': ('time step of the horizons [s]', (0.01, 60.0)),
-    'threshold_tol': ('TB-LP bisection tolerance [-]', (1e-9, 0.5)),
-    'threshold_rule': ('TB-LP threshold rule', ('price', 'paper')),
-    'time_budget_s': ('wall time allowed per step [s]', (0.001, 60.0)),
-    'min_energy_frac': ('E_b,min / capacity [-]', (0.0, 1.0)),
-    'max_energy_frac': ('E_b,max / capacity [-]', (0.0, 1.0)),
-    'target_mode': ('final-energy target of each horizon', ('fixed', 'reference')),
-    'target_frac': ('E_b,target / capacity (the reference in reference mode) [-]', (0.0, 1.0)),
-    'reference_time_constant_s': ('time constant of the reference mode [s]', (1.0, 1e6)),
-    'k_eps': ('slack penalty k_eps of Eq. (36) [J/J]', (1.0, 1e6)),
-    'backend': ('LP solver', ('fast', 'highs')),
-    'strategy': ('energy management strategy', ('tblp', 'ecms')),
-    'vehicle_config': ("vehicle YAML ('' = the package's config/vehicle.yaml)", None),
-    'max_input_age_s': ('inputs older than this on the ROS clock are stale [s]', (0.01, 3600.0)),
+DESCRIPTIONS = {
+    'horizon_steps': 'steps planned ahead; a longer received horizon is cut',
+    'time_step_s': 'time step of the horizons [s]',
+    'threshold_tol': 'TB-LP bisection tolerance [-]',
+    'threshold_rule': 'TB-LP threshold rule',
+    'time_budget_s': 'wall time allowed per step [s]',
+    'min_energy_frac': 'E_b,min / capacity [-]',
+    'max_energy_frac': 'E_b,max / capacity [-]',
+    'target_mode': 'final-energy target of each horizon',
+    'target_frac': 'E_b,target / capacity (the reference in reference mode) [-]',
+    'reference_time_constant_s': 'time constant of the reference mode [s]',
+    'k_eps': 'slack penalty k_eps of Eq. (36) [J/J]',
+    'backend': 'LP solver',
+    'strategy': 'energy management strategy',
+    'vehicle_config': "vehicle YAML ('' = the package's config/vehicle.yaml)",
+    'max_input_age_s': 'inputs older than this on the ROS clock are stale [s]',
 }
+"""Parameter descriptions; ranges and choices come from hev_ems.supervisor.RANGES / CHOICES."""
+
+MAX_INPUT_AGE_RANGE = (0.01, 3600.0)
 
 
 def defaults() -> dict[str, Any]:
@@ -77,15 +81,14 @@ def defaults() -> dict[str, Any]:
 
 
 def descriptor(name: str) -> ParameterDescriptor:
-    """Description and range of a parameter."""
-    text, span = DESCRIPTIONS.get(name, (name, None))
-    span = tuple(span) if span else ()
-    d = ParameterDescriptor(name=name, description=text)
-    if span and isinstance(span[0], str):
-        d.additional_constraints = 'one of: ' + ', '.join(str(s) for s in span)
-    elif span and isinstance(span[0], int) and isinstance(span[1], int):
+    """Description and range of a parameter (ranges from the core's one table)."""
+    d = ParameterDescriptor(name=name, description=DESCRIPTIONS.get(name, name))
+    span = MAX_INPUT_AGE_RANGE if name == 'max_input_age_s' else RANGES.get(name)
+    if name in CHOICES:
+        d.additional_constraints = 'one of: ' + ', '.join(CHOICES[name])
+    elif span is not None and isinstance(span[0], int) and isinstance(span[1], int):
         d.integer_range = [IntegerRange(from_value=span[0], to_value=span[1], step=1)]
-    elif span:
+    elif span is not None:
         d.floating_point_range = [FloatingPointRange(
             from_value=float(span[0]), to_value=float(span[1]), step=0.0)]
     return d
@@ -152,9 +155,10 @@ class SupervisorNode(Node):
             params_of(merged)
             if 'vehicle_config' in changes:
                 load_vehicle(str(changes['vehicle_config']) or None)
-            if float(merged['max_input_age_s']) < 0.01:
-                raise ConfigError(f'max_input_age_s = {merged["max_input_age_s"]!r} is below '
-                                  '0.01 s')
+            low, high = MAX_INPUT_AGE_RANGE
+            if not low <= float(merged['max_input_age_s']) <= high:
+                raise ConfigError(f'max_input_age_s = {merged["max_input_age_s"]!r} is outside '
+                                  f'[{low:g}, {high:g}] s')
         except (HevEmsError, TypeError, ValueError) as err:
             return SetParametersResult(successful=False, reason=str(err))
         with self._lock:
@@ -177,8 +181,15 @@ class SupervisorNode(Node):
     def _work(self) -> None:
         """Worker thread: one supervisor step per complete input set."""
         while (job := self._jobs.get()) is not None:
-            self._apply_pending()
-            for topic, plain in self.runtime.step(job, self.now_s()):
+            try:
+                self._apply_pending()
+                outputs = self.runtime.step(job, self.now_s())
+            except Exception:  # a bug must not stop the node for good; it is logged in full
+                self.get_logger().error('supervisor step failed:\n' + traceback.format_exc())
+                outputs = [('/diagnostics', msgs.diagnostics(
+                    self.now_s(), 'error', 'internal error (see the node log)',
+                    {'input_stamp': f'{job.battery_stamp_s:.9f}', 'error': 'internal error'}))]
+            for topic, plain in outputs:
                 self._pubs[topic].publish(to_ros(plain, msgs.TOPIC_TYPES[topic]))
 
     def destroy_node(self) -> None:

@@ -1,7 +1,8 @@
 """ROS 2 node ``hev_ems_vehicle_sim``: the simulated vehicle bus around :class:`BusSimulator`.
 
 Publishes ``/clock``, the three horizons and ``battery_state`` for each step, and applies the
-supervisor's ``engine_on`` / ``motor_power`` to the plant. Lock-step (default): simulated time
+supervisor's setpoints to the plant (those of its ``/diagnostics`` for the step, the same values
+it publishes on ``engine_on`` / ``motor_power``). Lock-step (default): simulated time
 advances only when the supervisor has answered the current step (its ``/diagnostics`` carries the
 battery stamp it planned with) or after ``step_timeout_s`` (a missed deadline: the previous
 setpoints are held). So a whole cycle runs as fast as the supervisor allows and gives the same
@@ -11,6 +12,7 @@ result every run. Without lock-step the bus runs in (scaled) real time and never
 from __future__ import annotations
 
 import json
+import math
 import sys
 import threading
 import time
@@ -60,7 +62,7 @@ class VehicleSimNode(Node):
     def __init__(self, tap: Tap | None = None, **kwargs: Any) -> None:
         super().__init__('hev_ems_vehicle_sim', **kwargs)
         p = {
-            'cycle': 'nedc', 'vehicle_config': '', 'initial_energy_frac': 0.5,
+            'cycle': 'nedc', 'time_step_s': 0.0, 'vehicle_config': '', 'initial_energy_frac': 0.5,
             'preview_steps': 300, 'preview_noise': 0.0, 'seed': 0, 'lockstep': True,
             'step_timeout_s': 5.0, 'startup_timeout_s': 60.0, 'real_time_factor': 1.0,
             'result_file': '',
@@ -71,7 +73,7 @@ class VehicleSimNode(Node):
         vehicle = load_vehicle(str(v['vehicle_config']) or None)
         self.bus = BusSimulator(
             vehicle=vehicle,
-            cycle=load_cycle(str(v['cycle'])),
+            cycle=load_cycle(str(v['cycle']), float(v['time_step_s']) or None),
             initial_energy_j=float(v['initial_energy_frac']) * vehicle.battery.energy_capacity_j,
             preview=PreviewParams(steps=int(v['preview_steps']), noise=float(v['preview_noise']),
                                   seed=int(v['seed'])),
@@ -82,6 +84,7 @@ class VehicleSimNode(Node):
         self._answered_stamp = ''
         self._engine_on = False
         self._motor_power_w = 0.0
+        self.bad_setpoints = 0
         self._log_time_ns = 0
         self._pubs = {t: self.create_publisher(message_class(msgs.TOPIC_TYPES[t]), t, QOS)
                       for t in msgs.INPUT_TOPICS}
@@ -103,15 +106,30 @@ class VehicleSimNode(Node):
             if self.tap is not None:
                 self._log_time_ns += 1  # keeps the recorded order of the outputs
                 self.tap(topic, plain, self._log_time_ns)
-            if topic == 'engine_on':
-                self._engine_on = bool(plain['data'])
-            elif topic == 'motor_power':
-                self._motor_power_w = float(plain['data'])
-            elif topic == '/diagnostics':
-                stamp = msgs.diagnostic_values(plain).get('input_stamp', '')
-                if stamp:
-                    self._answered_stamp = stamp
+            if topic == '/diagnostics':
+                self._on_answer(msgs.diagnostic_values(plain))
             self._cv.notify_all()
+
+    def _on_answer(self, values: dict[str, str]) -> None:
+        """A supervisor step's diagnostics: the setpoints it published, with its input stamp.
+
+        The setpoints are taken from here rather than from ``engine_on``/``motor_power``: DDS
+        keeps order within a topic, not across topics, and these belong to the stamped step.
+        Non-finite setpoints are ignored (counted), the previous ones held.
+        """
+        stamp = values.get('input_stamp', '')
+        if not stamp or 'motor_power_w' not in values:
+            return
+        try:
+            motor = float(values['motor_power_w'])
+        except ValueError:
+            motor = math.nan
+        if not math.isfinite(motor):
+            self.bad_setpoints += 1
+        else:
+            self._engine_on = values.get('engine_on') == 'true'
+            self._motor_power_w = motor
+        self._answered_stamp = stamp
 
     def _answer_check(self, stamp: str) -> Callable[[], bool]:
         return lambda: self._answered_stamp == stamp

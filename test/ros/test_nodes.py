@@ -140,6 +140,7 @@ BAD = [
     ('horizon/velocity', msgs.float_array([1.0, -2.0], 'v'), 'velocity: negative speed'),
     ('horizon/velocity', msgs.float_array([], 'v'), 'velocity: empty array'),
     ('horizon/gear', msgs.int_array([1, 7], 'g'), 'gear: unknown gear'),
+    ('horizon/power_request', msgs.float_array([1.7e308], 'p'), 'power_request: out of range'),
     ('battery_state', msgs.battery_state(float('nan'), 0.0, 5.76e6),
      'battery_state: percentage is NaN'),
 ]
