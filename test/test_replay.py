@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -247,9 +246,9 @@ def test_a_bag_without_hev_ems_metadata(tmp_path: Path,
 @pytest.mark.ros
 def test_play_feeds_a_live_supervisor_every_step(ece_bag: Path) -> None:
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
+    from hev_ems.ros.entry import spin_in_background
     from hev_ems.ros.play import BagPlayer, bag_inputs
     from hev_ems.ros.supervisor_node import SupervisorNode
 
@@ -262,11 +261,7 @@ def test_play_feeds_a_live_supervisor_every_step(ece_bag: Path) -> None:
     try:
         sup = SupervisorNode(parameter_overrides=[Parameter('use_sim_time', value=True)])
         player = BagPlayer()
-        executor = SingleThreadedExecutor()
-        executor.add_node(sup)
-        executor.add_node(player)
-        thread = threading.Thread(target=executor.spin, daemon=True)
-        thread.start()
+        executor, _ = spin_in_background(sup, player)
         try:
             assert player.wait_for_subscribers(20.0), 'the supervisor did not subscribe'
             assert player.play(items, rate=40.0) == 195

@@ -1,8 +1,9 @@
-"""Start-up shared by the node executables: rclpy.init and a one-line error for bad set-up."""
+"""Start-up shared by the node executables and tests: init, bad set-up, spinning in a thread."""
 
 from __future__ import annotations
 
 import sys
+import threading
 from collections.abc import Callable, Sequence
 from typing import TypeVar
 
@@ -12,6 +13,8 @@ env.configure()
 
 import rclpy  # noqa: E402
 from rclpy.exceptions import ParameterException  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
 
 from hev_ems.errors import HevEmsError  # noqa: E402
 
@@ -33,3 +36,13 @@ def create_node(factory: Callable[[], N], program: str, argv: Sequence[str] | No
         print(f'{program}: error: {err}', file=sys.stderr)
         rclpy.try_shutdown()
         return None
+
+
+def spin_in_background(*nodes: Node) -> tuple[SingleThreadedExecutor, threading.Thread]:
+    """Spin nodes on one executor in a daemon thread; ``executor.shutdown()`` stops it."""
+    executor = SingleThreadedExecutor()
+    for node in nodes:
+        executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, name='ros-executor', daemon=True)
+    thread.start()
+    return executor, thread

@@ -24,7 +24,6 @@ env.configure()
 
 import rclpy  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
@@ -32,6 +31,7 @@ from hev_ems import messages as msgs  # noqa: E402
 from hev_ems.bag import BagReader  # noqa: E402
 from hev_ems.errors import ConfigError, HevEmsError  # noqa: E402
 from hev_ems.ros.convert import message_class, to_ros  # noqa: E402
+from hev_ems.ros.entry import spin_in_background  # noqa: E402
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 DATA_TOPICS = tuple(t for t in msgs.INPUT_TOPICS if t != '/clock')
@@ -151,10 +151,7 @@ def run(path: str | Path, rate: float = 1.0, wait_timeout_s: float = 30.0) -> in
     items = bag_inputs(path)
     rclpy.init()
     node = BagPlayer()
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    thread = threading.Thread(target=executor.spin, name='player-executor', daemon=True)
-    thread.start()
+    executor, thread = spin_in_background(node)
     try:
         if not node.wait_for_subscribers(wait_timeout_s):
             raise PlayError(

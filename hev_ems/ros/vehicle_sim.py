@@ -26,7 +26,7 @@ from hev_ems.ros import env
 env.configure()
 
 import rclpy  # noqa: E402
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
+from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
@@ -34,7 +34,7 @@ from hev_ems import messages as msgs  # noqa: E402
 from hev_ems.config import load_vehicle  # noqa: E402
 from hev_ems.cycles import load_cycle  # noqa: E402
 from hev_ems.ros.convert import message_class, to_plain, to_ros  # noqa: E402
-from hev_ems.ros.entry import create_node  # noqa: E402
+from hev_ems.ros.entry import create_node, spin_in_background  # noqa: E402
 from hev_ems.simulation import BusSimulator, PreviewParams  # noqa: E402
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -180,15 +180,6 @@ class VehicleSimNode(Node):
             Path(str(self.values['result_file'])).write_text(
                 json.dumps(asdict(summary), indent=2) + '\n', encoding='utf-8')
         return summary
-
-
-def spin_in_background(node: Node) -> tuple[SingleThreadedExecutor, threading.Thread]:
-    """Spin a node on its own executor thread."""
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    thread = threading.Thread(target=executor.spin, name='bus-executor', daemon=True)
-    thread.start()
-    return executor, thread
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -11,7 +11,6 @@ from typing import Any
 import numpy as np
 import pytest
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -19,6 +18,7 @@ from hev_ems import messages as msgs
 from hev_ems.cycles import nedc
 from hev_ems.model import step_maps
 from hev_ems.ros.convert import message_class, to_plain, to_ros
+from hev_ems.ros.entry import spin_in_background
 from hev_ems.ros.supervisor_node import QOS, SupervisorNode
 from hev_ems.ros.vehicle_sim import VehicleSimNode
 
@@ -70,11 +70,7 @@ def graph(request: pytest.FixtureRequest) -> Iterator[tuple[SupervisorNode, Bus]
     overrides = getattr(request, 'param', [])
     sup = SupervisorNode(parameter_overrides=overrides)
     bus = Bus()
-    executor = SingleThreadedExecutor()
-    executor.add_node(sup)
-    executor.add_node(bus)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
+    executor, _ = spin_in_background(sup, bus)
     wait(lambda: all(p.get_subscription_count() > 0 for t, p in bus.pubs.items()
                      if t != '/clock'))
     wait(lambda: all(sup_pub.get_subscription_count() > 0
@@ -233,11 +229,7 @@ def test_closed_loop_with_the_bus_node() -> None:
     for _ in range(2):
         sup = SupervisorNode(parameter_overrides=[Parameter('use_sim_time', value=True)])
         sim = VehicleSimNode(parameter_overrides=[Parameter('cycle', value='ece15')])
-        executor = SingleThreadedExecutor()
-        executor.add_node(sup)
-        executor.add_node(sim)
-        thread = threading.Thread(target=executor.spin, daemon=True)
-        thread.start()
+        executor, _ = spin_in_background(sup, sim)
         try:
             assert sim.wait_for_supervisor(WAIT_S)
             results.append(sim.run())
