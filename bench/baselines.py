@@ -25,10 +25,10 @@ from hev_ems.algorithms.reference import solve_milp  # noqa: E402
 from hev_ems.algorithms.tblp import tblp  # noqa: E402
 from hev_ems.backends.fast import FastBackend  # noqa: E402
 from hev_ems.backends.highs import HighsBackend  # noqa: E402
-from hev_ems.config import load_vehicle  # noqa: E402
-from hev_ems.cycles import load_cycle  # noqa: E402
-from hev_ems.model import step_maps  # noqa: E402
 from hev_ems.platform_info import cpu_model  # noqa: E402
+from hev_ems.powertrain.config import load_vehicle  # noqa: E402
+from hev_ems.powertrain.cycles import load_cycle  # noqa: E402
+from hev_ems.powertrain.model import step_maps  # noqa: E402
 from hev_ems.results import energy_price, fuel_at_target_j  # noqa: E402
 
 CYCLES = ('nedc', 'ece15', 'eudc', 'nedc-hilly', 'synthetic-1', 'synthetic-2')

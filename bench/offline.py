@@ -38,10 +38,10 @@ from hev_ems.algorithms.reference import solve_milp
 from hev_ems.algorithms.tblp import tblp
 from hev_ems.backends.fast import FastBackend
 from hev_ems.backends.highs import HighsBackend
-from hev_ems.config import load_vehicle
-from hev_ems.cycles import nedc
-from hev_ems.model import StepMaps, step_maps
 from hev_ems.platform_info import cpu_model  # noqa: E402
+from hev_ems.powertrain.config import load_vehicle
+from hev_ems.powertrain.cycles import nedc
+from hev_ems.powertrain.model import StepMaps, step_maps
 from hev_ems.report import fuel_mass_g
 from hev_ems.results import StrategyResult
 

@@ -28,12 +28,12 @@ sys.path.insert(0, str(ROOT))
 
 from hev_ems.algorithms.reference import solve_milp  # noqa: E402
 from hev_ems.backends.highs import HighsBackend  # noqa: E402
-from hev_ems.closed_loop import DriveSetup, drive  # noqa: E402
-from hev_ems.config import load_vehicle  # noqa: E402
-from hev_ems.cycles import nedc  # noqa: E402
-from hev_ems.model import step_maps  # noqa: E402
+from hev_ems.online.closed_loop import DriveSetup, drive  # noqa: E402
+from hev_ems.online.supervisor import SupervisorParams  # noqa: E402
 from hev_ems.platform_info import cpu_model  # noqa: E402
-from hev_ems.supervisor import SupervisorParams  # noqa: E402
+from hev_ems.powertrain.config import load_vehicle  # noqa: E402
+from hev_ems.powertrain.cycles import nedc  # noqa: E402
+from hev_ems.powertrain.model import step_maps  # noqa: E402
 
 HORIZONS = (30, 60, 120, 300)
 

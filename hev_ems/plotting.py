@@ -11,8 +11,8 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from hev_ems.cycles import Cycle  # noqa: E402
-from hev_ems.model import StepMaps  # noqa: E402
+from hev_ems.powertrain.cycles import Cycle  # noqa: E402
+from hev_ems.powertrain.model import StepMaps  # noqa: E402
 from hev_ems.results import StrategyResult  # noqa: E402
 from hev_ems.units import KMH_PER_M_S, W_PER_KW  # noqa: E402
 

@@ -42,7 +42,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from hev_ems.model import StepMaps
+from hev_ems.powertrain.model import StepMaps
 
 DEFAULT_SLACK_PENALTY = 100.0
 """k_eps [-]: joules of objective per joule of unmet request (Eq. 36).

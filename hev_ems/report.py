@@ -9,9 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from hev_ems.config import VehicleParams
-from hev_ems.cycles import Cycle
-from hev_ems.model import StepMaps
+from hev_ems.powertrain.config import VehicleParams
+from hev_ems.powertrain.cycles import Cycle
+from hev_ems.powertrain.model import StepMaps
 from hev_ems.results import StrategyResult
 from hev_ems.units import G_PER_KG, L_PER_M3, M_PER_KM
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from hev_ems.model import (
+from hev_ems.powertrain.model import (
     StepMaps,
     internal_battery_power_w,
     motor_electric_power_w,
@@ -140,8 +140,8 @@ def candidates(maps: StepMaps, mode: EngineMode, slack_penalty: float) -> Candid
 
     The tables of a cycle are computed once per (maps, mode, k_eps) and kept in a small cache
     shared by the fast backend and TB-LP's price rule; a window of the maps
-    (:meth:`~hev_ems.model.StepMaps.window`) gets a slice of its root's tables. The arrays are
-    read-only.
+    (:meth:`~hev_ems.powertrain.model.StepMaps.window`) gets a slice of its root's tables. The
+    arrays are read-only.
     """
     root, offset = maps.origin if maps.origin is not None else (maps, 0)
     key = (id(root), EngineMode(mode), float(slack_penalty))

@@ -11,9 +11,9 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
 os.environ.setdefault('MPLBACKEND', 'Agg')
 
-from hev_ems.config import VehicleParams, load_vehicle  # noqa: E402
-from hev_ems.cycles import ece15, eudc, nedc  # noqa: E402
-from hev_ems.model import StepMaps, step_maps  # noqa: E402
+from hev_ems.powertrain.config import VehicleParams, load_vehicle  # noqa: E402
+from hev_ems.powertrain.cycles import ece15, eudc, nedc  # noqa: E402
+from hev_ems.powertrain.model import StepMaps, step_maps  # noqa: E402
 
 
 @pytest.fixture(scope='session')

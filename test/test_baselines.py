@@ -20,10 +20,10 @@ from hev_ems.algorithms.ecms import (
 )
 from hev_ems.algorithms.reference import solve_milp, solve_relaxed
 from hev_ems.backends.highs import HighsBackend
-from hev_ems.cycles import ece15
 from hev_ems.errors import ConfigError
-from hev_ems.model import StepMaps, simulate
-from hev_ems.plant import PlantStep
+from hev_ems.powertrain.cycles import ece15
+from hev_ems.powertrain.model import StepMaps, simulate
+from hev_ems.powertrain.plant import PlantStep
 from hev_ems.problems import DEFAULT_SLACK_PENALTY
 from hev_ems.report import write_csv
 from hev_ems.results import StrategyResult

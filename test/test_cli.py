@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from hev_ems.cli import main
-from hev_ems.config import default_config_path
+from hev_ems.powertrain.config import default_config_path
 
 JSON_KEYS = {'status', 'objective', 'fuel_g', 'fuel_l_per_100km', 'solve_time_s', 'lp_solves',
              'engine_starts', 'eb_final_frac', 'mip_gap'}

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import yaml
 
-from hev_ems.config import default_config_path, load_vehicle, vehicle_from_dict
-from hev_ems.cycles import ece15, eudc, load_cycle, nedc, read_csv, resample
 from hev_ems.errors import ConfigError, CycleError
+from hev_ems.powertrain.config import default_config_path, load_vehicle, vehicle_from_dict
+from hev_ems.powertrain.cycles import ece15, eudc, load_cycle, nedc, read_csv, resample
 from hev_ems.units import KMH_PER_M_S
 
 

@@ -12,10 +12,10 @@ from hypothesis import strategies as st
 from hev_ems.algorithms.tblp import TblpOptions, ThresholdRule, tblp
 from hev_ems.backends.fast import FastBackend
 from hev_ems.backends.highs import HighsBackend
-from hev_ems.config import VehicleParams
-from hev_ems.cycles import Cycle, hilly_nedc, synthetic
 from hev_ems.errors import SolverError
-from hev_ems.model import step_maps, transmitted_w
+from hev_ems.powertrain.config import VehicleParams
+from hev_ems.powertrain.cycles import Cycle, hilly_nedc, synthetic
+from hev_ems.powertrain.model import step_maps, transmitted_w
 from hev_ems.problems import milp, relaxed, scheduled
 from hev_ems.results import SLACK_TOLERANCE_J
 from hev_ems.solution import SolveStatus

@@ -17,7 +17,7 @@ from hypothesis.extra import numpy as hnp
 
 from hev_ems.algorithms.tblp import tblp
 from hev_ems.backends.fast import FastBackend
-from hev_ems.model import StepMaps
+from hev_ems.powertrain.model import StepMaps
 from hev_ems.problems import relaxed, scheduled
 from hev_ems.stepopt import (
     EngineMode,

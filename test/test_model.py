@@ -7,10 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hev_ems.config import VehicleParams
-from hev_ems.cycles import Cycle, nedc
 from hev_ems.errors import CycleError, InfeasibleError
-from hev_ems.model import (
+from hev_ems.powertrain.config import VehicleParams
+from hev_ems.powertrain.cycles import Cycle, nedc
+from hev_ems.powertrain.model import (
     check_drivable,
     choose_gears,
     internal_battery_power_w,

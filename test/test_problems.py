@@ -9,8 +9,8 @@ import pytest
 
 from hev_ems.algorithms.reference import solve_milp, solve_relaxed
 from hev_ems.backends.highs import HighsBackend
-from hev_ems.cycles import Cycle
-from hev_ems.model import required_input_w, simulate, step_maps, transmitted_w
+from hev_ems.powertrain.cycles import Cycle
+from hev_ems.powertrain.model import required_input_w, simulate, step_maps, transmitted_w
 from hev_ems.problems import Formulation, Kind, milp, relaxed, scheduled
 from hev_ems.solution import SolveStatus
 

@@ -18,9 +18,9 @@ from hev_ems.bag import BagReader, BagWriter, read_bag
 from hev_ems.bag.recorder import METADATA_NAME
 from hev_ems.cli import main
 from hev_ems.cli.bags import BAG_SPECS, BagSpec, readme, recorded, replay_bag, write_bag
-from hev_ems.closed_loop import DriveSetup, VirtualClock, replay
-from hev_ems.cycles import nedc
-from hev_ems.model import step_maps
+from hev_ems.online.closed_loop import DriveSetup, VirtualClock, replay
+from hev_ems.powertrain.cycles import nedc
+from hev_ems.powertrain.model import step_maps
 
 REPO = Path(__file__).resolve().parents[1]
 BAGS = sorted((REPO / 'bags').glob('*.mcap'))

@@ -10,10 +10,10 @@ from hypothesis import strategies as st
 from hev_ems.algorithms.tblp import tblp
 from hev_ems.backends.fast import FastBackend
 from hev_ems.errors import ConfigError, HevEmsError, SolverError
-from hev_ems.model import simulate
+from hev_ems.online.supervisor import Horizon, Supervisor, SupervisorParams
+from hev_ems.powertrain.model import simulate
 from hev_ems.results import StrategyResult
 from hev_ems.solution import SolveStatus
-from hev_ems.supervisor import Horizon, Supervisor, SupervisorParams
 
 
 def horizon_at(maps, k: int, h: int, energy: float) -> Horizon:  # noqa: ANN001
@@ -206,8 +206,8 @@ def test_closed_loop_short_cycle(vehicle, nedc_maps, capacity) -> None:  # noqa:
 
 def test_ecms_strategy_in_the_runtime(vehicle, capacity) -> None:  # noqa: ANN001
     """strategy: ecms runs causal ECMS through the same runtime and messages as TB-LP."""
-    from hev_ems.closed_loop import DriveSetup, drive
-    from hev_ems.cycles import eudc
+    from hev_ems.online.closed_loop import DriveSetup, drive
+    from hev_ems.powertrain.cycles import eudc
 
     base = SupervisorParams(strategy='ecms')
     res = drive(DriveSetup(vehicle=vehicle, cycle=eudc(), params=base))
@@ -221,7 +221,7 @@ def test_ecms_strategy_in_the_runtime(vehicle, capacity) -> None:  # noqa: ANN00
 
 
 def test_input_rule_counts_stale_missing_and_unequal() -> None:
-    from hev_ems.inputs import InputAssembler, Kind
+    from hev_ems.online.inputs import InputAssembler, Kind
 
     a = InputAssembler(gear_count=5, capacity_j=1e6, max_input_age_s=2.0)
     assert a.offer_horizon(Kind.VELOCITY, [1.0, 2.0], now_s=10.0) is None

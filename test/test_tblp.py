@@ -14,8 +14,8 @@ from hev_ems.algorithms.reference import solve_milp, solve_relaxed
 from hev_ems.algorithms.tblp import TblpOptions, ThresholdRule, tblp
 from hev_ems.backends.fast import FastBackend
 from hev_ems.backends.highs import HighsBackend
-from hev_ems.cycles import synthetic
-from hev_ems.model import simulate, step_maps
+from hev_ems.powertrain.cycles import synthetic
+from hev_ems.powertrain.model import simulate, step_maps
 from hev_ems.solution import SolveStatus
 
 
@@ -46,7 +46,7 @@ def test_paper_rule_is_algorithm_1(nedc_maps, capacity) -> None:  # noqa: ANN001
 
 @pytest.mark.parametrize('name', ['ece15', 'synthetic-3'])
 def test_tblp_close_to_milp_on_short_cycles(name: str, vehicle, capacity) -> None:  # noqa: ANN001
-    from hev_ems.cycles import ece15
+    from hev_ems.powertrain.cycles import ece15
 
     cyc = ece15() if name == 'ece15' else synthetic(3, duration_s=300)
     maps = step_maps(vehicle, cyc)
@@ -80,7 +80,7 @@ def test_price_rule_beats_paper_rule_on_nedc(nedc_maps, capacity) -> None:  # no
 @pytest.mark.parametrize(('which', 'cycle'), [('lower', 'eudc'), ('upper', 'synthetic-1'),
                                              ('both', 'synthetic-1')])
 def test_mpbvp_keeps_both_bounds(vehicle, capacity, which: str, cycle: str) -> None:  # noqa: ANN001
-    from hev_ems.cycles import load_cycle
+    from hev_ems.powertrain.cycles import load_cycle
 
     maps = step_maps(vehicle, load_cycle(cycle))
     if cycle == 'synthetic-1':
@@ -115,7 +115,7 @@ def test_infeasible_upper_bound_agrees_with_milp(nedc_maps, capacity) -> None:  
 
 
 def test_unreachable_target_is_reported(vehicle, capacity) -> None:  # noqa: ANN001
-    from hev_ems.cycles import ece15
+    from hev_ems.powertrain.cycles import ece15
 
     maps = step_maps(vehicle, ece15())
     res = tblp(maps, FastBackend(), **bounds(capacity, 0.1, 0.0, 1.0, target=0.95))

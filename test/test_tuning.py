@@ -8,11 +8,11 @@ from pathlib import Path
 
 import pytest
 
-from hev_ems import tuning
 from hev_ems.bag import BagReader
 from hev_ems.bag.recorder import METADATA_NAME
 from hev_ems.cli import main
 from hev_ems.errors import ConfigError
+from hev_ems.online import tuning
 from hev_ems.results import energy_price
 
 
@@ -59,7 +59,7 @@ def test_table_grid_and_report() -> None:
 
 
 def test_offline_reference_falls_back_to_tblp_at_the_milp_time_limit(ece_bag: Path) -> None:
-    from hev_ems.closed_loop import DriveSetup
+    from hev_ems.online.closed_loop import DriveSetup
 
     setup = DriveSetup.from_metadata(BagReader(ece_bag).metadata()[METADATA_NAME])
     milp = tuning.offline_optimum(setup)

@@ -39,7 +39,8 @@ constraints", Oil Gas Sci. Technol.; unlike there, the line itself is not a node
 A target the battery cannot reach from E_0 is lowered to the reachable maximum and the
 shortfall reported as terminal slack.
 
-The policy is then simulated forward on the exact model (:func:`hev_ems.model.simulate`): at
+The policy is then simulated forward on the exact model
+(:func:`hev_ems.powertrain.model.simulate`): at
 the actual, continuous state of every step the same control set is searched again against the
 interpolated J_k+1, and the fuel reported is that of the simulation.
 """
@@ -54,8 +55,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from hev_ems.errors import ConfigError
-from hev_ems.model import StepMaps, simulate
-from hev_ems.plant import PlantStep, check_energies, plant_values
+from hev_ems.powertrain.model import StepMaps, simulate
+from hev_ems.powertrain.plant import PlantStep, check_energies, plant_values
 from hev_ems.problems import DEFAULT_SLACK_PENALTY, objective_j
 from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult
 from hev_ems.solution import SolveStatus

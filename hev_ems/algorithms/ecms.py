@@ -8,9 +8,10 @@ equivalent fuel power
     P_f + s P_i  (+ k_eps x unmet request, only where the vehicle is too weak)
 
 with the equivalence factor s [J of fuel per J of battery energy], evaluated on the exact model
-of one step as a function of the motor power (:class:`hev_ems.plant.PlantStep`, shared with the
+of one step as a function of the motor power (:class:`hev_ems.powertrain.plant.PlantStep`, shared
+with the
 dynamic program): P_f and P_i are piecewise affine in P_m, so the minimum lies at a breakpoint
-(:meth:`~hev_ems.plant.PlantStep.breakpoints_w`); the per-step LP vertices of
+(:meth:`~hev_ems.powertrain.plant.PlantStep.breakpoints_w`); the per-step LP vertices of
 :mod:`hev_ems.stepopt` contain the same optimum, which the tests check, with a brute-force
 search over P_m as well.
 
@@ -43,8 +44,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from hev_ems.errors import ConfigError
-from hev_ems.model import StepMaps, simulate
-from hev_ems.plant import PlantStep, StepPoint, check_energies, is_real, plant_values
+from hev_ems.powertrain.model import StepMaps, simulate
+from hev_ems.powertrain.plant import PlantStep, StepPoint, check_energies, is_real, plant_values
 from hev_ems.problems import DEFAULT_SLACK_PENALTY, objective_j
 from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult
 from hev_ems.solution import SolveStatus

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from hev_ems.backends import Backend
-from hev_ems.model import StepMaps
+from hev_ems.powertrain.model import StepMaps
 from hev_ems.problems import DEFAULT_SLACK_PENALTY, EnergyProblem, Formulation, milp, relaxed
 from hev_ems.results import LpRecord, StrategyResult
 

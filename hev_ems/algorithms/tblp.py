@@ -36,7 +36,7 @@ import numpy as np
 
 from hev_ems.backends import Backend
 from hev_ems.errors import ConfigError, SolverError
-from hev_ems.model import StepMaps
+from hev_ems.powertrain.model import StepMaps
 from hev_ems.problems import (
     DEFAULT_SLACK_PENALTY,
     MAX_SLACK_PENALTY,

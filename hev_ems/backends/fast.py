@@ -25,7 +25,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hev_ems.errors import SolverError
-from hev_ems.model import StepMaps, internal_battery_power_w, motor_electric_power_w, transmitted_w
+from hev_ems.powertrain.model import (
+    StepMaps,
+    internal_battery_power_w,
+    motor_electric_power_w,
+    transmitted_w,
+)
 from hev_ems.problems import STEP_VARIABLES, TERMINAL_SLACK_WEIGHT, EnergyProblem, Kind
 from hev_ems.segments import join_parts, split_at_violations
 from hev_ems.solution import LpSolution, SolveStatus

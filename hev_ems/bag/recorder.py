@@ -18,7 +18,8 @@ class Recorder:
 
     Args:
         path: the .mcap file to write.
-        metadata: what produced the bag (see :meth:`hev_ems.closed_loop.DriveSetup.metadata`).
+        metadata: what produced the bag (see
+        :meth:`hev_ems.online.closed_loop.DriveSetup.metadata`).
     """
 
     def __init__(self, path: str | Path, metadata: dict[str, str]) -> None:

@@ -1,7 +1,7 @@
 """Bag sub-commands: ``bag info``, ``bags regenerate``, ``replay``, ``play`` and ``tune``.
 
 The committed bags in ``bags/`` are closed-loop drives recorded in process with a virtual clock
-(:func:`hev_ems.closed_loop.drive`), so ``make bags`` rewrites them byte for byte and ``make
+(:func:`hev_ems.online.closed_loop.drive`), so ``make bags`` rewrites them byte for byte and ``make
 test`` replays each of them against the current supervisor.
 """
 
@@ -22,14 +22,14 @@ import numpy as np
 from hev_ems.bag import BagError, BagReader, bag_info, format_info
 from hev_ems.bag.recorder import METADATA_NAME, Recorder
 from hev_ems.cli.common import DEFAULT_OUT, float_list, info, positive, print_json
-from hev_ems.closed_loop import DriveSetup, Mismatch, VirtualClock, drive, replay
-from hev_ems.config import load_vehicle
-from hev_ems.cycles import load_cycle
 from hev_ems.errors import ConfigError
+from hev_ems.online.closed_loop import DriveSetup, Mismatch, VirtualClock, drive, replay
+from hev_ems.online.simulation import PreviewParams
+from hev_ems.online.supervisor import SupervisorParams
+from hev_ems.powertrain.config import load_vehicle
+from hev_ems.powertrain.cycles import load_cycle
 from hev_ems.progress import Progress
 from hev_ems.report import fuel_mass_g
-from hev_ems.simulation import PreviewParams
-from hev_ems.supervisor import SupervisorParams
 
 TRANSPORT = 'none'
 TIMING = 'virtual'
@@ -361,7 +361,7 @@ def int_list(text: str) -> list[int]:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     """``hev-ems tune FILE``: the closed-loop sweep against the offline optimum."""
-    from hev_ems import tuning
+    from hev_ems.online import tuning
     from hev_ems.plotting import plot_tuning
 
     reader = BagReader(args.file)

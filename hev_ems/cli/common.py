@@ -12,12 +12,12 @@ from typing import Any
 
 from hev_ems.algorithms.tblp import TblpOptions, ThresholdRule
 from hev_ems.backends import Backend, BackendName, make_backend
-from hev_ems.config import VehicleParams, load_vehicle
-from hev_ems.cycles import Cycle, load_cycle
 from hev_ems.errors import ConfigError
-from hev_ems.model import StepMaps, check_drivable, step_maps
+from hev_ems.powertrain.config import VehicleParams, load_vehicle
+from hev_ems.powertrain.cycles import Cycle, load_cycle
+from hev_ems.powertrain.model import StepMaps, check_drivable, step_maps
+from hev_ems.powertrain.scenario import BatteryWindow, EnergyBounds
 from hev_ems.problems import DEFAULT_SLACK_PENALTY, Formulation
-from hev_ems.scenario import BatteryWindow, EnergyBounds
 
 DEFAULT_OUT = Path('hev-ems-output')
 

@@ -11,15 +11,15 @@ from typing import Any
 import numpy as np
 
 from hev_ems.cli.common import add_vehicle_args, info, positive, print_json
-from hev_ems.closed_loop import DriveSetup, VirtualClock, drive, summarize_outputs
-from hev_ems.config import load_vehicle
-from hev_ems.cycles import load_cycle
 from hev_ems.errors import ConfigError
 from hev_ems.messages import diagnostic_values
+from hev_ems.online.closed_loop import DriveSetup, VirtualClock, drive, summarize_outputs
+from hev_ems.online.simulation import PreviewParams
+from hev_ems.online.supervisor import SupervisorParams
+from hev_ems.powertrain.config import load_vehicle
+from hev_ems.powertrain.cycles import load_cycle
 from hev_ems.progress import Progress
 from hev_ems.results import energy_price, fuel_at_target_j
-from hev_ems.simulation import PreviewParams
-from hev_ems.supervisor import SupervisorParams
 
 DEFAULT_DEMO_OUT = Path('demo-output')
 
@@ -183,7 +183,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from hev_ems.algorithms.tblp import tblp
     from hev_ems.backends.fast import FastBackend
     from hev_ems.backends.highs import HighsBackend
-    from hev_ems.model import step_maps
+    from hev_ems.powertrain.model import step_maps
     from hev_ems.report import fuel_l_per_100km, fuel_mass_g
 
     setup = setup_from(args)

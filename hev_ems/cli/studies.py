@@ -28,11 +28,11 @@ from hev_ems.cli.common import (
 )
 from hev_ems.cli.offline import add_baseline_args, run_method, slug
 from hev_ems.errors import ConfigError
+from hev_ems.powertrain.scenario import BatteryWindow
 from hev_ems.problems import Formulation, relaxed, scheduled
 from hev_ems.progress import Progress
 from hev_ems.report import summary
 from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult, energy_price, fuel_at_target_j
-from hev_ems.scenario import BatteryWindow
 from hev_ems.stepopt import EngineMode, candidates
 
 PAPER_TABLES = {

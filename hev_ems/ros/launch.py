@@ -18,8 +18,8 @@ env.configure(private_domain=True)
 import rclpy  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from hev_ems.closed_loop import DriveSetup  # noqa: E402
 from hev_ems.errors import HevEmsError  # noqa: E402
+from hev_ems.online.closed_loop import DriveSetup  # noqa: E402
 from hev_ems.ros.entry import spin_in_background  # noqa: E402
 from hev_ems.ros.vehicle_sim import SimSummary, Tap, VehicleSimNode  # noqa: E402
 

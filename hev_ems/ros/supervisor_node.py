@@ -5,7 +5,8 @@ Subscriptions (relative names, remappable): ``horizon/velocity`` (Float64MultiAr
 ``battery_state`` (BatteryState: energy = percentage x capacity). Publications: ``engine_on``
 (Bool), ``motor_power`` (Float64, W), ``plan/battery_energy`` (Float64MultiArray, J, H+1
 values), ``/diagnostics`` (DiagnosticArray). When a step runs is decided by
-:class:`hev_ems.inputs.InputAssembler` (see its docstring). Subscription callbacks only validate
+:class:`hev_ems.online.inputs.InputAssembler` (see its docstring). Subscription callbacks only
+validate
 and store; the solve runs on a worker thread, so the executor keeps taking messages while TB-LP
 works. Parameters come from ``config/supervisor.yaml`` and may change at run time.
 """
@@ -37,13 +38,13 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from hev_ems import messages as msgs  # noqa: E402
-from hev_ems.config import default_config_path, load_vehicle, read_yaml  # noqa: E402
 from hev_ems.errors import ConfigError, HevEmsError  # noqa: E402
+from hev_ems.online.runtime import Job, SupervisorRuntime  # noqa: E402
+from hev_ems.online.strategies import make_runtime  # noqa: E402
+from hev_ems.online.supervisor import CHOICES, RANGES, SupervisorParams  # noqa: E402
+from hev_ems.powertrain.config import default_config_path, load_vehicle, read_yaml  # noqa: E402
 from hev_ems.ros.convert import message_class, to_plain, to_ros  # noqa: E402
 from hev_ems.ros.entry import create_node  # noqa: E402
-from hev_ems.runtime import Job, SupervisorRuntime  # noqa: E402
-from hev_ems.strategies import make_runtime  # noqa: E402
-from hev_ems.supervisor import CHOICES, RANGES, SupervisorParams  # noqa: E402
 
 NODE_NAME = 'hev_ems_supervisor'
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -66,7 +67,8 @@ DESCRIPTIONS = {
     'vehicle_config': "vehicle YAML ('' = the package's config/vehicle.yaml)",
     'max_input_age_s': 'inputs older than this on the ROS clock are stale [s]',
 }
-"""Parameter descriptions; ranges and choices come from hev_ems.supervisor.RANGES / CHOICES."""
+"""Parameter descriptions; ranges and choices come from hev_ems.online.supervisor.RANGES /
+CHOICES."""
 
 MAX_INPUT_AGE_RANGE = (0.01, 3600.0)
 

@@ -31,11 +31,11 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from hev_ems import messages as msgs  # noqa: E402
-from hev_ems.config import load_vehicle  # noqa: E402
-from hev_ems.cycles import load_cycle  # noqa: E402
+from hev_ems.online.simulation import BusSimulator, PreviewParams  # noqa: E402
+from hev_ems.powertrain.config import load_vehicle  # noqa: E402
+from hev_ems.powertrain.cycles import load_cycle  # noqa: E402
 from hev_ems.ros.convert import message_class, to_plain, to_ros  # noqa: E402
 from hev_ems.ros.entry import create_node, spin_in_background  # noqa: E402
-from hev_ems.simulation import BusSimulator, PreviewParams  # noqa: E402
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 Tap = Callable[[str, dict[str, Any], int], None]

@@ -15,8 +15,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from hev_ems import messages as msgs
-from hev_ems.cycles import nedc
-from hev_ems.model import step_maps
+from hev_ems.powertrain.cycles import nedc
+from hev_ems.powertrain.model import step_maps
 from hev_ems.ros.convert import message_class, to_plain, to_ros
 from hev_ems.ros.entry import spin_in_background
 from hev_ems.ros.supervisor_node import QOS, SupervisorNode
@@ -92,7 +92,7 @@ def wait(predicate: Any, timeout_s: float = WAIT_S) -> None:
 
 @functools.cache
 def nedc_maps():  # noqa: ANN201
-    from hev_ems.config import load_vehicle
+    from hev_ems.powertrain.config import load_vehicle
 
     return step_maps(load_vehicle(), nedc())
 

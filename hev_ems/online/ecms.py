@@ -13,7 +13,13 @@ from collections.abc import Callable
 import numpy as np
 
 from hev_ems.algorithms.ecms import EcmsController, EcmsOptions
-from hev_ems.supervisor import Diagnostics, Horizon, StepOutput, Supervisor, bound_violation_j
+from hev_ems.online.supervisor import (
+    Diagnostics,
+    Horizon,
+    StepOutput,
+    Supervisor,
+    bound_violation_j,
+)
 
 
 def ecms_step(supervisor: Supervisor) -> Callable[[Horizon], StepOutput]:

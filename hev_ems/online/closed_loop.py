@@ -18,13 +18,13 @@ import numpy as np
 
 from hev_ems import __version__
 from hev_ems import messages as msgs
-from hev_ems.config import VehicleParams, vehicle_from_dict
-from hev_ems.cycles import Cycle
 from hev_ems.errors import ConfigError
-from hev_ems.runtime import SupervisorRuntime
-from hev_ems.simulation import BusSimulator, PreviewParams
-from hev_ems.strategies import make_runtime
-from hev_ems.supervisor import SupervisorParams
+from hev_ems.online.runtime import SupervisorRuntime
+from hev_ems.online.simulation import BusSimulator, PreviewParams
+from hev_ems.online.strategies import make_runtime
+from hev_ems.online.supervisor import SupervisorParams
+from hev_ems.powertrain.config import VehicleParams, vehicle_from_dict
+from hev_ems.powertrain.cycles import Cycle
 
 Tap = Callable[[str, dict[str, Any], int], None]
 """(topic, plain message, log time [ns, simulated clock]) for every message of a drive."""

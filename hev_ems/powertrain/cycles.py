@@ -3,7 +3,7 @@
 A :class:`Cycle` holds N+1 speed samples at t = k dt and, for each of the N intervals
 [t_k, t_k+1], the engaged gear (0: clutch disengaged or neutral, the engine cannot drive) and the
 road grade. The power request of an interval follows from its mean speed and its acceleration,
-see :func:`hev_ems.model.power_request_w`.
+see :func:`hev_ems.powertrain.model.power_request_w`.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ class Cycle:
         time_step_s: sampling time Ts [s].
         speed_m_s: vehicle speed at t = k Ts, k = 0..N [m/s] (N+1 samples).
         gear: engaged gear in each interval, 0 = disengaged [-] (N values), or None to let
-            :func:`hev_ems.model.choose_gears` pick gears.
+            :func:`hev_ems.powertrain.model.choose_gears` pick gears.
         grade_rad: road grade in each interval [rad] (N values).
     """
 

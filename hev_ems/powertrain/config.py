@@ -1,7 +1,7 @@
 """Vehicle parameters: frozen dataclasses, validation, and the one place YAML is read into them.
 
 All values are SI. Speed-dependent maps are small tables over a speed grid, linearly interpolated
-(and held constant outside the grid), see :mod:`hev_ems.model`.
+(and held constant outside the grid), see :mod:`hev_ems.powertrain.model`.
 """
 
 from __future__ import annotations
@@ -346,11 +346,11 @@ def default_config_path(filename: str = DEFAULT_VEHICLE_FILE) -> Path:
     Raises:
         ConfigError: the file is in none of these places.
     """
-    here = Path(__file__).resolve().parent.parent / 'config' / filename
+    package = Path(__file__).resolve().parents[1]  # hev_ems/, from hev_ems/powertrain/
+    here = package.parent / 'config' / filename
     if here.is_file():
         return here
     prefixes = [Path(p) for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
-    package = Path(__file__).resolve().parent
     if len(package.parents) > 3:  # <prefix>/lib/pythonX.Y/site-packages/hev_ems
         prefixes.append(package.parents[3])
     candidates = [prefix / 'share' / 'hev_ems' / 'config' / filename for prefix in prefixes]

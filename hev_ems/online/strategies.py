@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from hev_ems.config import VehicleParams
-from hev_ems.runtime import SupervisorRuntime
-from hev_ems.supervisor import Supervisor, SupervisorParams
+from hev_ems.online.runtime import SupervisorRuntime
+from hev_ems.online.supervisor import Supervisor, SupervisorParams
+from hev_ems.powertrain.config import VehicleParams
 
 
 def make_runtime(
@@ -14,7 +14,7 @@ def make_runtime(
     supervisor = Supervisor(vehicle, params)
     runtime = SupervisorRuntime(supervisor=supervisor, max_input_age_s=max_input_age_s)
     if params.strategy == 'ecms':
-        from hev_ems.online_ecms import ecms_step
+        from hev_ems.online.ecms import ecms_step
 
         runtime.strategy_step = ecms_step(supervisor)
     return runtime

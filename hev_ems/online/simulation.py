@@ -1,6 +1,7 @@
 """The simulated vehicle bus (pure core): preview horizons, the plant, and the run's totals.
 
-The plant is the exact piecewise-affine model (:func:`hev_ems.model.simulate`): the motor
+The plant is the exact piecewise-affine model (:func:`hev_ems.powertrain.model.simulate`): the
+motor
 follows its setpoint within its limits, the engine (when the supervisor turns it on) supplies the
 rest of the request within its limits, the brakes absorb any surplus, and what neither can
 deliver is counted as unmet demand. Fuel and battery energy integrate with the model's losses.
@@ -20,11 +21,11 @@ from typing import Any
 import numpy as np
 
 from hev_ems import messages as msgs
-from hev_ems.config import VehicleParams
-from hev_ems.cycles import Cycle
 from hev_ems.errors import ConfigError
-from hev_ems.model import StepMaps, simulate, step_maps
-from hev_ems.supervisor import Horizon
+from hev_ems.online.supervisor import Horizon
+from hev_ems.powertrain.config import VehicleParams
+from hev_ems.powertrain.cycles import Cycle
+from hev_ems.powertrain.model import StepMaps, simulate, step_maps
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)

@@ -28,9 +28,9 @@ from hev_ems.algorithms.reference import solve_milp
 from hev_ems.algorithms.tblp import tblp
 from hev_ems.backends.fast import FastBackend
 from hev_ems.backends.highs import HighsBackend
-from hev_ems.closed_loop import DriveSetup, drive
 from hev_ems.errors import ConfigError
-from hev_ems.model import step_maps
+from hev_ems.online.closed_loop import DriveSetup, drive
+from hev_ems.powertrain.model import step_maps
 from hev_ems.report import fuel_mass_g
 from hev_ems.results import energy_price, fuel_at_target_j
 from hev_ems.solution import SolveStatus

@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hev_ems.cycles import MAX_SPEED_M_S
-from hev_ems.supervisor import Horizon
+from hev_ems.online.supervisor import Horizon
+from hev_ems.powertrain.cycles import MAX_SPEED_M_S
 
 
 class Kind(enum.Enum):

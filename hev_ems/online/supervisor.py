@@ -42,16 +42,16 @@ import numpy as np
 
 from hev_ems.algorithms.tblp import TblpOptions, ThresholdRule, tblp
 from hev_ems.backends import Backend, BackendName, make_backend
-from hev_ems.config import VehicleParams
 from hev_ems.errors import ConfigError, CycleError, HevEmsError
-from hev_ems.model import (
+from hev_ems.powertrain.config import VehicleParams
+from hev_ems.powertrain.model import (
     StepMaps,
     maps_from_signals,
     required_input_w,
     simulate,
     transmitted_w,
 )
-from hev_ems.plant import is_real
+from hev_ems.powertrain.plant import is_real
 from hev_ems.problems import DEFAULT_SLACK_PENALTY, MAX_SLACK_PENALTY, MIN_SLACK_PENALTY
 from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult
 from hev_ems.solution import SolveStatus

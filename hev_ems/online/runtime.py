@@ -1,7 +1,8 @@
 """The supervisor node's behaviour without ROS: inputs in, output messages out (plain data).
 
 :class:`SupervisorRuntime` is what the ROS node wraps and what replay drives directly: it
-validates and assembles the input messages (:mod:`hev_ems.inputs`), runs a supervisor step, and
+validates and assembles the input messages (:mod:`hev_ems.online.inputs`), runs a supervisor step,
+and
 builds the messages the node publishes, diagnostics included. Replaying a bag through it without
 DDS therefore reproduces the node's outputs.
 """
@@ -14,8 +15,8 @@ from typing import Any
 
 from hev_ems import messages as msgs
 from hev_ems.errors import HevEmsError
-from hev_ems.inputs import InputAssembler, Kind
-from hev_ems.supervisor import Horizon, StepOutput, Supervisor
+from hev_ems.online.inputs import InputAssembler, Kind
+from hev_ems.online.supervisor import Horizon, StepOutput, Supervisor
 
 _HORIZON_TOPICS = {
     'horizon/velocity': Kind.VELOCITY,
@@ -91,7 +92,7 @@ class SupervisorRuntime:
         return None
 
     def ready(self, now_s: float) -> tuple[Job | None, list[str]]:
-        """A job if the input rule allows a step now (see :mod:`hev_ems.inputs`)."""
+        """A job if the input rule allows a step now (see :mod:`hev_ems.online.inputs`)."""
         age = self.assembler.input_age_s(now_s)
         horizon, notes = self.assembler.ready(now_s)
         if horizon is None:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from hev_ems.errors import ConfigError
-from hev_ems.model import PlantTrajectory, StepMaps, required_input_w, transmitted_w
+from hev_ems.powertrain.model import PlantTrajectory, StepMaps, required_input_w, transmitted_w
 
 ENGINE_ON_TOLERANCE_W = 1e-6
 """The engine starts only for a shortfall above this: round-off at the engine-off boundary."""
@@ -51,8 +51,8 @@ class PlantStep:
     """The exact model of every step as a function of the motor power alone (N steps).
 
     The engine, where it must run, supplies what the motor leaves of the request, as in
-    :func:`hev_ems.model.simulate`; so P_f and P_i are piecewise-affine functions of P_m on the
-    feasible range [motor_lowest_w, motor_highest_w]. Shared by DP and ECMS.
+    :func:`hev_ems.powertrain.model.simulate`; so P_f and P_i are piecewise-affine functions of
+    P_m on the feasible range [motor_lowest_w, motor_highest_w]. Shared by DP and ECMS.
 
     Attributes:
         time_step_s: Ts [s].
@@ -92,7 +92,7 @@ class PlantStep:
 
     @classmethod
     def from_maps(cls, maps: StepMaps) -> PlantStep:
-        """Gather the per-step data of :class:`~hev_ems.model.StepMaps`."""
+        """Gather the per-step data of :class:`~hev_ems.powertrain.model.StepMaps`."""
         demand = required_input_w(maps.power_request_w, maps.final_drive_efficiency)
         p_e_max = np.where(maps.engine_available, maps.engine_max_power_w, 0.0)
         need = demand - transmitted_w(p_e_max, maps.gearbox_efficiency)

@@ -1,6 +1,7 @@
 """Piecewise-affine parallel-HEV model, Eqs. (1)-(20) of Robuschi, Salazar et al. (the paper).
 
-Data flow: a :class:`~hev_ems.cycles.Cycle` and a :class:`~hev_ems.config.VehicleParams` give,
+Data flow: a :class:`~hev_ems.powertrain.cycles.Cycle` and a
+:class:`~hev_ems.powertrain.config.VehicleParams` give,
 through longitudinal dynamics, the exogenous power request and shaft speeds of every interval,
 and from the speed-dependent maps the per-step coefficients and bounds (:class:`StepMaps`) that
 the problem builders and the plant simulation use.
@@ -15,9 +16,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from hev_ems.config import VehicleParams
-from hev_ems.cycles import Cycle
 from hev_ems.errors import CycleError, InfeasibleError
+from hev_ems.powertrain.config import VehicleParams
+from hev_ems.powertrain.cycles import Cycle
 
 SPEED_EPS_M_S = 1e-6
 """Below this mean speed the vehicle is at standstill: no rolling resistance, engine off."""
