@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +12,8 @@ HERE = Path(__file__).resolve().parent
 
 def main() -> int:
     args = sys.argv[1:]
+    # Every optimal result must pass the plant check (issue 9): a failure stops that benchmark.
+    os.environ['HEV_EMS_STRICT_PLANT_CHECK'] = '1'
     status = 0
     for script in ('offline.py', 'online.py', 'baselines.py'):
         print(f'\n=== bench/{script} {" ".join(args)}', flush=True)

@@ -23,3 +23,11 @@ class InfeasibleError(HevEmsError, RuntimeError):
 
 class SolverError(HevEmsError, RuntimeError):
     """A solver failed in a way the algorithm cannot recover from."""
+
+
+class PlantCheckError(AssertionError):
+    """An optimal result fails the plant check in strict mode (tests and benchmarks).
+
+    Deliberately not a :class:`HevEmsError`: it marks a broken invariant, a bug, so that no
+    handler for user errors (the CLI's one-line errors, the supervisor's fallbacks) hides it.
+    """

@@ -27,10 +27,17 @@ battery_energy_j      E_b         battery energy, N+1 values (Eqs. 24-25)
 terminal_slack_j      eps_T       shortfall of the final energy, 1 value (0 in the MILP)
 ====================  ==========  ==============================================
 
-The objective is sum_k (P_f[k] + k_eps eps[k]) Ts + k_T eps_T (Eqs. 23 and 36), k_T = k_eps / 10
-(:data:`TERMINAL_SLACK_WEIGHT`). The terminal
-condition E_b[N] + eps_T = E_b,target allows no surplus, but since Eq. (13) is an inequality the
-battery may always dissipate energy, so it is equivalent to E_b[N] >= E_b,target - eps_T.
+The objective is sum_k (P_f[k] + k_eps eps[k]) Ts + k_T eps_T - delta E_b[N] (Eqs. 23 and 36),
+k_T = k_eps / 10 (:data:`TERMINAL_SLACK_WEIGHT`), delta = :data:`TIE_BREAK_PRICE`.
+
+Final energy (:class:`FinalEnergy`): by default ``at-least``, E_b[N] + eps_T >= E_b,target: the
+battery ends with at least the target, so a depletion that no vehicle can reach ends above the
+target instead of "dissipating" the surplus. Eq. (13) is an inequality, so an LP could always
+throw battery energy away where it has no price; the tie-break delta (a joule left in the
+battery is worth a millionth of a joule of fuel) makes every such waste strictly worse, so the
+optimum keeps the loss relations tight. ``exact`` is the paper's Eq. (25), E_b[N] + eps_T =
+E_b,target: physical only where the target is reachable without dissipation, which the plant
+check (:mod:`hev_ems.powertrain.plant_check`) verifies.
 """
 
 from __future__ import annotations
@@ -67,7 +74,24 @@ ends short of the target and still meets the request: otherwise not driving woul
 cheaper way to save battery energy. k_T = 10 still exceeds every battery-energy price.
 """
 
+TIE_BREAK_PRICE = 1e-6
+"""delta [-]: joules of objective saved per joule left in the battery at the end.
+
+Far below every battery-energy price the model produces (2-6 J/J) and every fuel difference
+worth a decision, but above the solvers' dual tolerances: among plans of equal fuel the one that
+wastes no battery energy wins, so a plan never dissipates energy where the energy is free.
+"""
+
 INF = math.inf
+
+
+class FinalEnergy(enum.Enum):
+    """The final-energy condition, Eq. (25) or its physical relaxation."""
+
+    AT_LEAST = 'at-least'
+    """E_b[N] >= E_b,target (default): a surplus the cycle cannot use stays in the battery."""
+    EXACT = 'exact'
+    """E_b[N] = E_b,target, Eq. (25): physical only where no dissipation is needed."""
 
 
 class Formulation(enum.Enum):
@@ -152,6 +176,7 @@ class EnergyProblem:
         min_energy_j: path lower bound on E_b[1..N] [J] (-inf: ignored, as in a TPBVP).
         max_energy_j: path upper bound on E_b[1..N] [J] (+inf: ignored).
         schedule: engine on/off per step (SCHEDULED only).
+        final_energy: E_b[N] >= target (default) or = target (Eq. 25).
         slack_penalty: k_eps [-] (Eq. 36).
         big_m_w: M of Eq. (3) [W] (big-M form only; default sup |P_e| over the cycle).
     """
@@ -164,6 +189,7 @@ class EnergyProblem:
     min_energy_j: float = -INF
     max_energy_j: float = INF
     schedule: np.ndarray | None = None
+    final_energy: FinalEnergy = FinalEnergy.AT_LEAST
     slack_penalty: float = DEFAULT_SLACK_PENALTY
     big_m_w: float | None = None
     _lp: list[LinearProgram] = field(default_factory=list, repr=False)
@@ -217,12 +243,14 @@ def objective_j(values: Mapping[str, np.ndarray], time_step_s: float,
                 slack_penalty: float) -> float:
     """The objective of Eqs. (23) and (36) for given trajectories [J].
 
-    sum (P_f + k_eps eps) Ts + k_T eps_T, k_T = k_eps x TERMINAL_SLACK_WEIGHT: what the LPs
-    minimise, so strategies that are not LPs (DP, ECMS) report comparable objectives.
+    sum (P_f + k_eps eps) Ts + k_T eps_T - delta E_b[N], k_T = k_eps x TERMINAL_SLACK_WEIGHT,
+    delta = TIE_BREAK_PRICE: what the LPs minimise, so strategies that are not LPs (DP, ECMS)
+    report comparable objectives.
     """
     per_step = np.sum(values['fuel_power_w']) + slack_penalty * np.sum(values['slack_power_w'])
     terminal = slack_penalty * TERMINAL_SLACK_WEIGHT * float(values['terminal_slack_j'][0])
-    return float(per_step * time_step_s + terminal)
+    kept = TIE_BREAK_PRICE * float(values['battery_energy_j'][-1])
+    return float(per_step * time_step_s + terminal - kept)
 
 
 def milp(maps: StepMaps, **kwargs: object) -> EnergyProblem:
@@ -502,12 +530,13 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         0.0,
         [('battery_energy_j', 1.0, 1), ('battery_energy_j', -1.0, 0), ('internal_power_w', dt, 0)],
     )
-    # Eq. (25): E_b[N] + eps_T = E_b,target
+    # Eq. (25): E_b[N] + eps_T = E_b,target, or >= (FinalEnergy.AT_LEAST)
+    exact = problem.final_energy is FinalEnergy.EXACT
     asm.add(
         'terminal',
         1,
         problem.target_energy_j,
-        problem.target_energy_j,
+        problem.target_energy_j if exact else INF,
         [('battery_energy_j', 1.0, n), ('terminal_slack_j', 1.0, 0)],
     )
 
@@ -531,6 +560,7 @@ def _build(problem: EnergyProblem) -> LinearProgram:
     cost['fuel_power_w'][:] = dt  # Eq. (23)
     cost['slack_power_w'][:] = problem.slack_penalty * dt  # Eq. (36)
     cost['terminal_slack_j'][:] = problem.slack_penalty * TERMINAL_SLACK_WEIGHT
+    cost['battery_energy_j'][n] = -TIE_BREAK_PRICE
 
     integrality = None
     if problem.kind is Kind.MILP:

@@ -3,12 +3,20 @@
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from hev_ems.errors import PlantCheckError
+from hev_ems.powertrain.model import StepMaps
+from hev_ems.powertrain.plant_check import PlantCheck, realise
+from hev_ems.problems import FinalEnergy, objective_j
 from hev_ems.solution import SolveStatus
+
+STRICT_PLANT_CHECK_ENV = 'HEV_EMS_STRICT_PLANT_CHECK'
+"""Set to 1 (the tests and benchmarks do) to raise instead of flagging a failed plant check."""
 
 SLACK_TOLERANCE_J = 1e-2
 """Slack energy up to this much counts as zero (solver round-off) [J]."""
@@ -65,6 +73,8 @@ class StrategyResult:
         mip_gap: relative MIP gap (MILP only).
         dual_bound_j: MILP dual bound [J].
         backend: solver backend name.
+        plant_check: the trajectory re-simulated through the exact plant (None for a
+            relaxation, which is a bound, not a trajectory).
     """
 
     method: str
@@ -80,6 +90,7 @@ class StrategyResult:
     mip_gap: float = math.nan
     dual_bound_j: float = math.nan
     backend: str = ''
+    plant_check: PlantCheck | None = None
 
     @property
     def ok(self) -> bool:
@@ -123,6 +134,57 @@ class StrategyResult:
     def final_energy_j(self) -> float:
         """E_b[N] [J]."""
         return float(self.values['battery_energy_j'][-1]) if self.values else math.nan
+
+
+def realised(
+    result: StrategyResult,
+    maps: StepMaps,
+    *,
+    initial_energy_j: float,
+    target_energy_j: float,
+    min_energy_j: float = -math.inf,
+    max_energy_j: float = math.inf,
+    final_energy: FinalEnergy = FinalEnergy.AT_LEAST,
+    slack_penalty: float,
+) -> StrategyResult:
+    """The result with its trajectory realised on the exact plant and checked.
+
+    The realised trajectory replaces the solver's (the same up to the tolerances where the check
+    passes, see :mod:`hev_ems.powertrain.plant_check`) and the objective is recomputed from it
+    (:func:`~hev_ems.problems.objective_j`). A result that fails the check is flagged
+    NOT_REALIZABLE instead of OPTIMAL (with :data:`STRICT_PLANT_CHECK_ENV` set, the check
+    raises instead). A result without trajectories is returned unchanged.
+
+    Raises:
+        PlantCheckError: strict mode, and an OPTIMAL result fails the check.
+    """
+    if not result.values:
+        return result
+    values, check = realise(
+        maps,
+        result.values,
+        initial_energy_j=initial_energy_j,
+        target_energy_j=target_energy_j,
+        min_energy_j=min_energy_j,
+        max_energy_j=max_energy_j,
+        exact_final=final_energy is FinalEnergy.EXACT,
+    )
+    values['terminal_slack_j'] = np.asarray(result.values['terminal_slack_j'], dtype=float)
+    for name, extra in result.values.items():  # e.g. ECMS's equivalence factor
+        values.setdefault(name, extra)
+    status = result.status
+    if status is SolveStatus.OPTIMAL and not check.ok:
+        if os.environ.get(STRICT_PLANT_CHECK_ENV) == '1':
+            raise PlantCheckError(f'{result.method} ({result.backend}): the optimal result '
+                                  f'fails the plant check: {check.reason()}')
+        status = SolveStatus.NOT_REALIZABLE
+    return replace(
+        result,
+        status=status,
+        values=values,
+        objective_j=objective_j(values, maps.time_step_s, slack_penalty),
+        plant_check=check,
+    )
 
 
 def energy_price(thresholds: Sequence[float]) -> float:

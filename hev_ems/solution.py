@@ -20,6 +20,9 @@ class SolveStatus(enum.Enum):
     ITERATION_LIMIT = 'iteration_limit'
     INTERRUPTED = 'interrupted'
     ERROR = 'error'
+    NOT_REALIZABLE = 'not_realizable'
+    """A solution no vehicle can drive: it fails the plant check
+    (:mod:`hev_ems.powertrain.plant_check`), e.g. it throws battery energy away."""
 
 
 @dataclass(frozen=True, kw_only=True, slots=True, eq=False)

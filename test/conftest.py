@@ -10,6 +10,9 @@ import pytest
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
 os.environ.setdefault('MPLBACKEND', 'Agg')
+# Every optimal result of the suite (and of the processes it starts) must pass the plant check:
+# a failure raises PlantCheckError instead of being flagged (issue 9).
+os.environ['HEV_EMS_STRICT_PLANT_CHECK'] = '1'
 
 from hev_ems.powertrain.config import VehicleParams, load_vehicle  # noqa: E402
 from hev_ems.powertrain.cycles import ece15, eudc, nedc  # noqa: E402

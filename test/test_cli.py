@@ -86,7 +86,7 @@ def weak_vehicle(tmp_path: Path) -> str:
         (['--vehicle', '{weak}'], 'too weak for the cycle'),
         (['--vehicle', '{tmp}/missing.yaml'], 'cannot read'),
         (['--write-model', '{tmp}/model.txt'], 'must end in'),
-        (['--threshold-tol', '5'], 'threshold_tol = 5.0 is outside (0, 1)'),
+        (['--threshold-tol', '5'], 'threshold_tol = 5.0 is outside [1e-09, 0.5]'),
         (['--k-eps', '10'], 'k_eps) = 10.0 is outside [50, 1e+06]'),
         (['--cycle', 'ece15', '--eb-start', '0.05', '--eb-target', '0.95'],
          'the target or bounds cannot be met'),

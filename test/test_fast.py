@@ -24,7 +24,7 @@ REL = 1e-6
 
 
 def assert_same(fast, ref, maps, target: float) -> None:  # noqa: ANN001
-    """Objective within 1e-6 relative, final energy on target, constraints satisfied."""
+    """Objective within 1e-6 relative, the same final energy, constraints satisfied."""
     assert fast.ok and ref.ok
     assert fast.objective == pytest.approx(ref.objective, rel=REL, abs=1e-3)
     dt = maps.time_step_s
@@ -32,7 +32,9 @@ def assert_same(fast, ref, maps, target: float) -> None:  # noqa: ANN001
     assert (fast.slack_j(dt) > SLACK_TOLERANCE_J) == (ref.slack_j(dt) > SLACK_TOLERANCE_J)
     v = fast.values
     e = v['battery_energy_j']
-    assert e[-1] + v['terminal_slack_j'][0] == pytest.approx(target, abs=1e-6 * max(1, target))
+    tol = 1e-6 * max(1, target)
+    assert e[-1] + v['terminal_slack_j'][0] >= target - tol  # E_N >= target (FinalEnergy)
+    assert e[-1] == pytest.approx(ref.values['battery_energy_j'][-1], abs=tol + 1e-3)
     scale = 1e-9 * max(1.0, float(np.max(np.abs(maps.power_request_w))))
     np.testing.assert_allclose(np.diff(e), -v['internal_power_w'] * dt, atol=1e-6)
     assert np.all(v['final_drive_power_w'] + v['slack_power_w'] >= maps.power_request_w - scale)

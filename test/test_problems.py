@@ -11,7 +11,7 @@ from hev_ems.algorithms.reference import solve_milp, solve_relaxed
 from hev_ems.backends.highs import HighsBackend
 from hev_ems.powertrain.cycles import Cycle
 from hev_ems.powertrain.model import required_input_w, simulate, step_maps, transmitted_w
-from hev_ems.problems import Formulation, Kind, milp, relaxed, scheduled
+from hev_ems.problems import TIE_BREAK_PRICE, Formulation, Kind, milp, relaxed, scheduled
 from hev_ems.solution import SolveStatus
 
 
@@ -35,10 +35,11 @@ def test_one_step_charge_sustaining_has_hand_computed_optimum(vehicle) -> None: 
     for form in Formulation:
         sol = hb.solve(milp(m, initial_energy_j=1e6, target_energy_j=1e6, formulation=form))
         assert sol.ok
-        assert sol.objective == pytest.approx(fuel_milp, rel=1e-7)
+        # the objective also rewards the energy left, delta E_N (the tie-break)
+        assert sol.objective == pytest.approx(fuel_milp - TIE_BREAK_PRICE * 1e6, rel=1e-7)
         assert sol.values['motor_power_w'][0] == pytest.approx(p_m, rel=1e-6)
         rlx = hb.solve(relaxed(m, initial_energy_j=1e6, target_energy_j=1e6, formulation=form))
-        assert rlx.objective == pytest.approx(fuel_relaxed, rel=1e-7)
+        assert rlx.objective == pytest.approx(fuel_relaxed - TIE_BREAK_PRICE * 1e6, rel=1e-7)
         assert rlx.values['engine_on'][0] == pytest.approx(p_e / m.engine_max_power_w[0], rel=1e-6)
 
 
@@ -93,7 +94,8 @@ def test_relaxations_hold_with_equality_at_the_optimum(ece_maps, capacity) -> No
     np.testing.assert_allclose(v['motor_electric_w'], traj.motor_electric_power_w, **tol)
     np.testing.assert_allclose(v['internal_power_w'], traj.internal_battery_power_w, **tol)
     # The exact model driven by the MILP's setpoints uses the same fuel and meets the request.
-    assert traj.fuel_energy_j(m.time_step_s) == pytest.approx(sol.objective, rel=1e-7)
+    kept = TIE_BREAK_PRICE * v['battery_energy_j'][-1]
+    assert traj.fuel_energy_j(m.time_step_s) - kept == pytest.approx(sol.objective, rel=1e-7)
     assert np.all(traj.unmet_power_w < 1e-3)
     np.testing.assert_allclose(traj.battery_energy_j, v['battery_energy_j'], atol=1e-2)
 

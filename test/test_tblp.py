@@ -95,7 +95,7 @@ def test_mpbvp_keeps_both_bounds(vehicle, capacity, which: str, cycle: str) -> N
     e = res.values['battery_energy_j']
     assert e.min() >= lo * capacity - 1.0
     assert e.max() <= hi * capacity + 1.0
-    assert e[-1] == pytest.approx(0.5 * capacity, abs=1.0)
+    assert e[-1] >= 0.5 * capacity - 1.0  # at least the target (the rest from regeneration)
     assert len(res.segments) >= 2
     assert res.objective_j >= free.objective_j
     ref = solve_milp(maps, HighsBackend(time_limit_s=30, mip_rel_gap=1e-3),

@@ -58,7 +58,7 @@ from hev_ems.errors import ConfigError
 from hev_ems.powertrain.model import StepMaps, simulate
 from hev_ems.powertrain.plant import PlantStep, check_energies, plant_values
 from hev_ems.problems import DEFAULT_SLACK_PENALTY, objective_j
-from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult
+from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult, realised
 from hev_ems.solution import SolveStatus
 
 DEFAULT_GRID_POINTS = 1601
@@ -373,7 +373,7 @@ def dp(
     tol = 1e-6 * max(1.0, abs(initial_energy_j))
     kept = bool(np.all(energy >= min_energy_j - tol) and np.all(energy <= max_energy_j + tol))
     ok = kept and slack_j <= SLACK_TOLERANCE_J
-    return StrategyResult(
+    result = StrategyResult(
         method='dp',
         status=SolveStatus.OPTIMAL if ok else SolveStatus.INFEASIBLE,
         objective_j=objective_j(out, maps.time_step_s, opts.slack_penalty),
@@ -383,6 +383,15 @@ def dp(
         lp_solves=0,
         segments=((0, maps.steps),),
         backend='numpy',
+    )
+    return realised(
+        result,
+        maps,
+        initial_energy_j=initial_energy_j,
+        target_energy_j=target_energy_j,
+        min_energy_j=min_energy_j,
+        max_energy_j=max_energy_j,
+        slack_penalty=opts.slack_penalty,
     )
 
 

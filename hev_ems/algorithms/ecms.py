@@ -47,7 +47,7 @@ from hev_ems.errors import ConfigError
 from hev_ems.powertrain.model import StepMaps, simulate
 from hev_ems.powertrain.plant import PlantStep, StepPoint, check_energies, is_real, plant_values
 from hev_ems.problems import DEFAULT_SLACK_PENALTY, objective_j
-from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult
+from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult, realised
 from hev_ems.solution import SolveStatus
 
 # --- ECMS ------------------------------------------------------------------------------------
@@ -345,7 +345,7 @@ def ecms(
     energy = traj.battery_energy_j[1:]
     tol = 1e-6 * max(1.0, abs(initial_energy_j))
     kept = bool(np.all(energy >= min_energy_j - tol) and np.all(energy <= max_energy_j + tol))
-    return StrategyResult(
+    result = StrategyResult(
         method='ecms',
         status=SolveStatus.OPTIMAL if kept and unmet_j <= SLACK_TOLERANCE_J
         else SolveStatus.INFEASIBLE,
@@ -357,6 +357,15 @@ def ecms(
         segments=((0, maps.steps),),
         thresholds=(opts.factor,),
         backend='numpy',
+    )
+    return realised(
+        result,
+        maps,
+        initial_energy_j=initial_energy_j,
+        target_energy_j=target_energy_j,
+        min_energy_j=min_energy_j,
+        max_energy_j=max_energy_j,
+        slack_penalty=opts.slack_penalty,
     )
 
 

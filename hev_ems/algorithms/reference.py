@@ -10,8 +10,16 @@ import numpy as np
 
 from hev_ems.backends import Backend
 from hev_ems.powertrain.model import StepMaps
-from hev_ems.problems import DEFAULT_SLACK_PENALTY, EnergyProblem, Formulation, milp, relaxed
-from hev_ems.results import LpRecord, StrategyResult
+from hev_ems.problems import (
+    DEFAULT_SLACK_PENALTY,
+    EnergyProblem,
+    FinalEnergy,
+    Formulation,
+    Kind,
+    milp,
+    relaxed,
+)
+from hev_ems.results import LpRecord, StrategyResult, realised
 
 
 def _run(
@@ -29,7 +37,7 @@ def _run(
         solve_time_s=sol.solve_time_s,
         iterations=sol.iterations,
     )
-    return StrategyResult(
+    result = StrategyResult(
         method=method,
         status=sol.status,
         objective_j=sol.objective,
@@ -43,6 +51,18 @@ def _run(
         dual_bound_j=sol.dual_bound,
         backend=backend.name,
     )
+    if problem.kind is Kind.RELAXED:
+        return result  # a bound, not a trajectory
+    return realised(
+        result,
+        problem.maps,
+        initial_energy_j=problem.initial_energy_j,
+        target_energy_j=problem.target_energy_j,
+        min_energy_j=problem.min_energy_j,
+        max_energy_j=problem.max_energy_j,
+        final_energy=problem.final_energy,
+        slack_penalty=problem.slack_penalty,
+    )
 
 
 def bounded_problem(
@@ -53,6 +73,7 @@ def bounded_problem(
     target_energy_j: float,
     min_energy_j: float,
     max_energy_j: float,
+    final_energy: FinalEnergy = FinalEnergy.AT_LEAST,
     formulation: Formulation = Formulation.HULL,
     slack_penalty: float = DEFAULT_SLACK_PENALTY,
 ) -> EnergyProblem:
@@ -64,6 +85,7 @@ def bounded_problem(
         target_energy_j=target_energy_j,
         min_energy_j=min_energy_j,
         max_energy_j=max_energy_j,
+        final_energy=final_energy,
         formulation=formulation,
         slack_penalty=slack_penalty,
     )

@@ -43,11 +43,12 @@ from hev_ems.problems import (
     MIN_SLACK_PENALTY,
     TERMINAL_SLACK_WEIGHT,
     EnergyProblem,
+    FinalEnergy,
     Formulation,
     relaxed,
     scheduled,
 )
-from hev_ems.results import SLACK_TOLERANCE_J, LpRecord, StrategyResult
+from hev_ems.results import SLACK_TOLERANCE_J, LpRecord, StrategyResult, realised
 from hev_ems.segments import join_parts, split_at_violations
 from hev_ems.solution import LpSolution, SolveStatus
 from hev_ems.stepopt import Candidates, EngineMode, candidates
@@ -58,6 +59,11 @@ class ThresholdRule(enum.Enum):
 
     PAPER = 'paper'
     PRICE = 'price'
+
+
+THRESHOLD_TOL_RANGE = (1e-9, 0.5)
+"""Allowed threshold tolerance [-] (CLI, node parameter and TblpOptions alike): finer ones
+cannot be met in double precision on long cycles, and buy nothing a user could see."""
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -82,8 +88,10 @@ class TblpOptions:
     max_parts: int | None = None
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.threshold_tol) and 0.0 < self.threshold_tol < 1.0):
-            raise ConfigError(f'threshold_tol = {self.threshold_tol!r} is outside (0, 1)')
+        low, high = THRESHOLD_TOL_RANGE
+        if not (math.isfinite(self.threshold_tol) and low <= self.threshold_tol <= high):
+            raise ConfigError(f'threshold_tol = {float(self.threshold_tol)!r} is outside '
+                              f'[{low:g}, {high:g}]')
         if not (math.isfinite(self.slack_penalty)
                 and MIN_SLACK_PENALTY <= self.slack_penalty <= MAX_SLACK_PENALTY):
             raise ConfigError(f'slack_penalty (k_eps) = {self.slack_penalty!r} is outside '
@@ -211,6 +219,8 @@ def _paper_rule(search: _Search, b_rlx: np.ndarray, tol: float) -> tuple[np.ndar
     low, high = 0.0, float(np.max(b_rlx, initial=0.0))
     while high - low > tol / 2.0:
         mid = 0.5 * (low + high)
+        if not low < mid < high:  # the bracket is as narrow as floating point allows
+            break
         if search.evaluate(b_rlx >= mid, mid):
             low = mid
         else:
@@ -270,6 +280,8 @@ def _price_rule(
     if math.isfinite(low) and math.isfinite(high):
         while high - low > tol * high:
             mid = 0.5 * (low + high)
+            if not low < mid < high:  # the bracket is as narrow as floating point allows
+                break
             if feasible(mid):
                 high = mid
             else:
@@ -327,6 +339,7 @@ def _tpbvp(
     segment: tuple[int, int],
     initial_energy_j: float,
     final_energy_j: float,
+    final_energy: FinalEnergy,
 ) -> tuple[LpSolution, np.ndarray]:
     """Algorithm 1 on one part: the chosen scheduled LP and its schedule.
 
@@ -338,6 +351,7 @@ def _tpbvp(
     common = dict(
         initial_energy_j=initial_energy_j,
         target_energy_j=final_energy_j,
+        final_energy=final_energy,
         slack_penalty=opts.slack_penalty,
         formulation=opts.formulation,
     )
@@ -382,6 +396,7 @@ def tblp(
     target_energy_j: float,
     min_energy_j: float = -math.inf,
     max_energy_j: float = math.inf,
+    final_energy: FinalEnergy = FinalEnergy.AT_LEAST,
     options: TblpOptions | None = None,
     deadline: float | None = None,
     price_hint: float | None = None,
@@ -396,6 +411,8 @@ def tblp(
         target_energy_j: E_b,target [J].
         min_energy_j: path lower bound (Eq. 20) [J].
         max_energy_j: path upper bound (Eq. 20) [J].
+        final_energy: E_b[N] >= target (default) or = target (Eq. 25); an inner MPBVP part
+            always ends exactly at its bound.
         options: TB-LP parameters.
         deadline: ``clock()`` value after which no new LP is started (anytime use).
             Then the best complete plan found so far is returned with status TIME_LIMIT: the
@@ -424,7 +441,8 @@ def tblp(
         start: int, stop: int, e0: float, e1: float
     ) -> tuple[tuple[LpSolution, np.ndarray], np.ndarray]:
         window = maps if (start, stop) == (0, maps.steps) else maps.window(start, stop)
-        sol, schedule = _tpbvp(run, window, (start, stop), e0, e1)
+        final = final_energy if stop == maps.steps else FinalEnergy.EXACT
+        sol, schedule = _tpbvp(run, window, (start, stop), e0, e1, final)
         if not sol.has_solution:
             raise SolverError(
                 f'TB-LP: the scheduled LP of steps [{start}, {stop}) has no solution '
@@ -440,7 +458,7 @@ def tblp(
         objective: float,
         segments: tuple[tuple[int, int], ...],
     ) -> StrategyResult:
-        return StrategyResult(
+        result = StrategyResult(
             method='tblp',
             status=status,
             objective_j=objective,
@@ -452,6 +470,16 @@ def tblp(
             segments=segments,
             thresholds=tuple(run.thresholds),
             backend=backend.name,
+        )
+        return realised(
+            result,
+            maps,
+            initial_energy_j=initial_energy_j,
+            target_energy_j=target_energy_j,
+            min_energy_j=min_energy_j,
+            max_energy_j=max_energy_j,
+            final_energy=final_energy,
+            slack_penalty=opts.slack_penalty,
         )
 
     try:
@@ -492,6 +520,7 @@ def tblp(
             target_energy_j=target_energy_j,
             min_energy_j=min_energy_j,
             max_energy_j=max_energy_j,
+            final_energy=final_energy,
             slack_penalty=opts.slack_penalty,
             formulation=opts.formulation,
         )

@@ -12,15 +12,26 @@ envelopes' breakpoints. Sorting all breakpoints gives the exact lambda* where S 
 required use, and mixing the one step that switches there meets the final energy exactly. By LP
 duality this is the LP optimum (the same as HiGHS's, up to degenerate ties), not an
 approximation. Where even lambda = k_T leaves the target unreached the terminal
-slack absorbs the rest; where lambda = 0 leaves energy unused, it is dissipated (Eq. 13 is an
-inequality), as the LP allows.
+slack absorbs the rest. With the default final condition E_N >= target the price never falls
+below the tie-break delta (:data:`~hev_ems.problems.TIE_BREAK_PRICE`): where that leaves more
+energy than the target, the battery ends above it, every relation tight. Only the paper's
+exact condition (or an inner split point) can ask for less energy than the cheapest tight plan
+leaves; then the rest is dissipated (Eq. 13 is an inequality), as the LP allows, and the plant
+check (:mod:`hev_ems.powertrain.plant_check`) tells whether braking can realise it.
+
+Path bounds: the splitting (:func:`~hev_ems.segments.split_at_violations`) is exact when every
+split point is met and the battery keeps its bounds at every step, the last included. The joined
+trajectory is integrated again from E_0 and checked; a problem where a split point would need
+slack (a shortfall at a bound, i.e. a schedule or window that cannot keep the bounds) is handed
+to HiGHS, so both backends return the same status and optimum on every problem.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -31,13 +42,33 @@ from hev_ems.powertrain.model import (
     motor_electric_power_w,
     transmitted_w,
 )
-from hev_ems.problems import STEP_VARIABLES, TERMINAL_SLACK_WEIGHT, EnergyProblem, Kind
-from hev_ems.segments import join_parts, split_at_violations
+from hev_ems.problems import (
+    STEP_VARIABLES,
+    TERMINAL_SLACK_WEIGHT,
+    TIE_BREAK_PRICE,
+    EnergyProblem,
+    FinalEnergy,
+    Kind,
+)
+from hev_ems.segments import Segment, join_parts, split_at_violations
 from hev_ems.solution import LpSolution, SolveStatus
 from hev_ems.stepopt import EngineMode, candidates, price_envelope
 
 PATH_TOLERANCE_J = 1e-6
-"""Violations of the path bounds up to this size are accepted [J]."""
+"""Violations of the path bounds up to this size are accepted [J], plus
+:data:`PATH_TOLERANCE_REL` of the bounds' magnitude (round-off of the energy integration)."""
+
+PATH_TOLERANCE_REL = 1e-9
+"""Far tighter than HiGHS's feasibility tolerance, so that the fast backend never accepts a
+violation that HiGHS would call infeasible: borderline problems go to HiGHS (:func:`_joined`)."""
+
+
+def path_tolerance_j(problem: EnergyProblem) -> float:
+    """The accepted violation of the path bounds of a problem [J]."""
+    scale = max(abs(problem.min_energy_j) if math.isfinite(problem.min_energy_j) else 0.0,
+                abs(problem.max_energy_j) if math.isfinite(problem.max_energy_j) else 0.0,
+                abs(problem.initial_energy_j))
+    return PATH_TOLERANCE_J + PATH_TOLERANCE_REL * scale
 
 
 LP_FIELDS = STEP_VARIABLES
@@ -225,6 +256,7 @@ class FastBackend:
                 backend=self.name,
             )
         penalty = tables.penalty
+        at_least = problem.final_energy is FinalEnergy.AT_LEAST
         if not problem.has_path_bounds:
             values, objective, price, events = _two_point(
                 stack,
@@ -235,6 +267,7 @@ class FastBackend:
                 problem.initial_energy_j,
                 problem.target_energy_j,
                 TERMINAL_SLACK_WEIGHT,
+                at_least=at_least,
             )
         else:
 
@@ -244,7 +277,7 @@ class FastBackend:
                 # A split point is a hard path bound in the LP: a shortfall there costs as much
                 # as unmet request, so the part meets it wherever the request allows; only the
                 # last part ends at the (soft) target.
-                weight = TERMINAL_SLACK_WEIGHT if stop == n else 1.0
+                last = stop == n
                 vals, obj, _, ev = _two_point(
                     stack,
                     penalty,
@@ -253,7 +286,9 @@ class FastBackend:
                     modes[start:stop],
                     e0,
                     e1,
-                    weight,
+                    TERMINAL_SLACK_WEIGHT if last else 1.0,
+                    at_least=at_least and last,
+                    tie_break=TIE_BREAK_PRICE if last else 0.0,
                 )
                 return (vals, obj, ev), vals['battery_energy_j']
 
@@ -264,11 +299,14 @@ class FastBackend:
                 problem.target_energy_j,
                 problem.min_energy_j,
                 problem.max_energy_j,
-                PATH_TOLERANCE_J,
+                path_tolerance_j(problem),
             )
+            joined = _joined(segments, problem)
+            if joined is None:
+                return self._exact(problem, started)
+            values = joined
             objective = sum(seg.result[1] for seg in segments)
             events = sum(seg.result[2] for seg in segments)
-            values = join_parts([seg.result[0] for seg in segments])
             price = math.nan
         return LpSolution(
             status=SolveStatus.OPTIMAL,
@@ -281,6 +319,40 @@ class FastBackend:
         )
 
 
+    def _exact(self, problem: EnergyProblem, started: float) -> LpSolution:
+        """Solve with HiGHS where splitting cannot be exact (a split point needs slack)."""
+        from hev_ems.backends.highs import HighsBackend  # only for these rare problems
+
+        sol = HighsBackend().solve(problem)
+        return replace(sol, solve_time_s=time.perf_counter() - started, backend=self.name)
+
+
+def _joined(segments: list[Segment[Any]], problem: EnergyProblem) -> dict[str, np.ndarray] | None:
+    """The parts joined into one trajectory, or None where that is not the LP optimum.
+
+    The parts' P_i are integrated again from E_0, so the trajectory satisfies Eq. (24) by
+    construction; it is the optimum only if every split point was met (no shortfall in an inner
+    part) and the battery keeps its bounds at every step, the last one included.
+    """
+    parts = [seg.result[0] for seg in segments]
+    inner_shortfall = sum(float(p['terminal_slack_j'][0]) for p in parts[:-1])
+    tolerance = path_tolerance_j(problem)
+    if inner_shortfall > tolerance:
+        return None
+    values = join_parts(parts)
+    dt = problem.maps.time_step_s
+    energy = problem.initial_energy_j - np.concatenate(
+        ([0.0], np.cumsum(values['internal_power_w'] * dt))
+    )
+    path = energy[1:]
+    if (np.any(path < problem.min_energy_j - tolerance)
+            or np.any(path > problem.max_energy_j + tolerance)):
+        return None
+    values['battery_energy_j'] = energy
+    values['terminal_slack_j'] = np.array([float(parts[-1]['terminal_slack_j'][0])])
+    return values
+
+
 def _two_point(
     stack: _ModeTable,
     penalty: float,
@@ -290,10 +362,16 @@ def _two_point(
     initial_energy_j: float,
     target_energy_j: float,
     terminal_weight: float,
+    *,
+    at_least: bool = False,
+    tie_break: float = TIE_BREAK_PRICE,
 ) -> tuple[dict[str, np.ndarray], float, float, int]:
     """Solve one two-point problem exactly; returns values, objective, lambda*, event count.
 
     The final-energy shortfall costs ``terminal_weight`` x k_eps per joule, which caps lambda.
+    With ``at_least`` the final condition is E_N >= target: lambda* >= ``tie_break`` (the
+    objective's reward per joule left, delta), and a surplus stays in the battery. Otherwise
+    E_N = target: a surplus that no tight plan can use is dissipated.
     """
     max_price = penalty * terminal_weight
     n = maps.steps
@@ -307,15 +385,22 @@ def _two_point(
     theta = 0.0
     waste = 0.0
     events = 0
-    if use0 <= required:
+    ev_price = stack.event_price[modes, rows].ravel()
+    width = stack.width
+    flat = np.flatnonzero(ev_price <= max_price)
+    flat = flat[np.argsort(ev_price[flat], kind='stable')]  # ties keep each step's order
+    use = use0 + np.cumsum(stack.event_use[modes, rows].ravel()[flat])  # decreasing
+    # With E_N >= target every move the price delta makes is taken, wherever that ends.
+    free = int(np.searchsorted(ev_price[flat], tie_break, side='right')) if at_least else 0
+    if at_least and (free == 0 and use0 <= required or free and use[free - 1] <= required):
+        price = tie_break
+        events = free
+        if free:
+            choice = np.bincount(flat[:free] // width, minlength=n)
+    elif use0 <= required:
         price = 0.0
         waste = required - use0
     else:
-        ev_price = stack.event_price[modes, rows].ravel()
-        width = stack.width
-        flat = np.flatnonzero(ev_price <= max_price)
-        flat = flat[np.argsort(ev_price[flat], kind='stable')]  # ties keep each step's order
-        use = use0 + np.cumsum(stack.event_use[modes, rows].ravel()[flat])  # decreasing
         applied = int(np.searchsorted(-use, -required, side='left'))  # first use <= required
         if applied == flat.size:
             # even lambda = k_T leaves the target unmet: the terminal slack takes the rest
@@ -343,5 +428,6 @@ def _two_point(
     objective = float(
         np.sum(values['fuel_power_w'] + penalty * values['slack_power_w']) * dt
         + max_price * values['terminal_slack_j'][0]
+        - tie_break * energy[-1]
     )
     return values, objective, price, events

@@ -40,7 +40,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from hev_ems.algorithms.tblp import TblpOptions, ThresholdRule, tblp
+from hev_ems.algorithms.tblp import THRESHOLD_TOL_RANGE, TblpOptions, ThresholdRule, tblp
 from hev_ems.backends import Backend, BackendName, make_backend
 from hev_ems.errors import ConfigError, CycleError, HevEmsError
 from hev_ems.powertrain.config import VehicleParams
@@ -78,7 +78,7 @@ STRATEGIES = ('tblp', 'ecms')
 RANGES: dict[str, tuple[float, float]] = {
     'horizon_steps': (1, MAX_HORIZON_STEPS),
     'time_step_s': (0.01, 60.0),
-    'threshold_tol': (1e-9, 0.5),
+    'threshold_tol': THRESHOLD_TOL_RANGE,
     'time_budget_s': (0.001, 60.0),
     'min_energy_frac': (0.0, 1.0),
     'max_energy_frac': (0.0, 1.0),

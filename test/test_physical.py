@@ -1,0 +1,227 @@
+"""Physical validity (issue 9): every trajectory passes the plant check, both backends agree."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
+
+from hev_ems.algorithms.dp import dp
+from hev_ems.algorithms.ecms import EcmsMode, EcmsOptions, best_constant_factor, ecms
+from hev_ems.algorithms.reference import solve_milp
+from hev_ems.algorithms.tblp import TblpOptions, tblp
+from hev_ems.backends.fast import FastBackend
+from hev_ems.backends.highs import HighsBackend
+from hev_ems.errors import ConfigError, PlantCheckError
+from hev_ems.powertrain.config import VehicleParams
+from hev_ems.powertrain.cycles import Cycle
+from hev_ems.powertrain.model import choose_gears, step_maps
+from hev_ems.powertrain.plant_check import realise
+from hev_ems.problems import FinalEnergy, relaxed, scheduled
+from hev_ems.results import STRICT_PLANT_CHECK_ENV
+from hev_ems.solution import SolveStatus
+
+
+def _bounds(capacity: float, start: float, target: float, low: float = 0.0,
+            high: float = 1.0) -> dict[str, float]:
+    return dict(initial_energy_j=start * capacity, target_energy_j=target * capacity,
+                min_energy_j=low * capacity, max_energy_j=high * capacity)
+
+
+def test_unreachable_depletion_ends_above_the_target_with_every_method(
+    ece_maps, capacity: float  # noqa: ANN001
+) -> None:
+    """Issue 9, case 1: 0.9 -> 0.1 on ECE-15 cannot be driven; every method ends at ~0.83."""
+    b = _bounds(capacity, 0.9, 0.1)
+    results = {
+        'tblp fast': tblp(ece_maps, FastBackend(), **b),
+        'tblp highs': tblp(ece_maps, HighsBackend(), **b),
+        'milp': solve_milp(ece_maps, HighsBackend(), **b),
+        'dp': dp(ece_maps, **b),
+        'ecms': ecms(ece_maps, options=EcmsOptions(
+            mode=EcmsMode.CONSTANT, factor=best_constant_factor(ece_maps, **b)), **b),
+    }
+    reference = results['dp']
+    for name, res in results.items():
+        assert res.ok, name
+        assert res.plant_check is not None and res.plant_check.ok, name
+        assert res.final_energy_j > 0.5 * capacity, name  # far above the target: no waste
+        assert res.final_energy_j == pytest.approx(reference.final_energy_j,
+                                                   abs=0.005 * capacity), name
+        assert res.fuel_j == pytest.approx(reference.fuel_j, rel=0.005, abs=0.005 * 1e6), name
+        # no step holds more internal battery power than its motor and auxiliaries draw
+        assert res.plant_check.realised_waste_j < 1.0, name
+
+
+def test_exact_final_energy_is_flagged_where_it_needs_dissipation(
+    ece_maps, capacity: float, monkeypatch: pytest.MonkeyPatch  # noqa: ANN001
+) -> None:
+    monkeypatch.delenv(STRICT_PLANT_CHECK_ENV)
+    b = _bounds(capacity, 0.9, 0.1)
+    for res in (tblp(ece_maps, FastBackend(), final_energy=FinalEnergy.EXACT, **b),
+                tblp(ece_maps, HighsBackend(), final_energy=FinalEnergy.EXACT, **b),
+                solve_milp(ece_maps, HighsBackend(), final_energy=FinalEnergy.EXACT, **b)):
+        assert res.status is SolveStatus.NOT_REALIZABLE and not res.ok
+        assert res.plant_check is not None and not res.plant_check.ok
+        assert 'thrown away' in res.plant_check.reason()
+
+
+def test_strict_mode_raises_on_an_optimal_result_that_fails(
+    ece_maps, capacity: float  # noqa: ANN001
+) -> None:
+    with pytest.raises(PlantCheckError, match='fails the plant check'):
+        tblp(ece_maps, FastBackend(), final_energy=FinalEnergy.EXACT,
+             **_bounds(capacity, 0.9, 0.1))
+
+
+def test_exact_final_energy_where_it_is_reachable(nedc_maps, capacity: float) -> None:  # noqa: ANN001
+    b = _bounds(capacity, 0.5, 0.45, 0.2, 0.8)
+    res = tblp(nedc_maps, FastBackend(), final_energy=FinalEnergy.EXACT, **b)
+    assert res.ok and res.plant_check is not None and res.plant_check.ok
+    assert res.final_energy_j == pytest.approx(0.45 * capacity, abs=1.0)
+    at_least = tblp(nedc_maps, FastBackend(), **b)
+    assert at_least.fuel_j == pytest.approx(res.fuel_j, rel=1e-9)  # the energy has a price
+
+
+def test_plant_check_catches_waste_fuel_and_bound_errors(ece_maps, capacity: float) -> None:  # noqa: ANN001
+    b = _bounds(capacity, 0.5, 0.5, 0.2, 0.8)
+    res = tblp(ece_maps, FastBackend(), **b)
+    kwargs = dict(initial_energy_j=b['initial_energy_j'], target_energy_j=b['target_energy_j'],
+                  min_energy_j=b['min_energy_j'], max_energy_j=b['max_energy_j'])
+    _, good = realise(ece_maps, res.values, **kwargs)
+    assert good.ok and good.power_residual_w < 1e-6 and good.energy_residual_j < 1e-3
+    standstill = int(np.flatnonzero(ece_maps.speed_m_s < 1e-6)[3])
+    wasted = {k: np.array(v, dtype=float) for k, v in res.values.items()}
+    wasted['internal_power_w'][standstill] += 2000.0  # 2 kW from the battery into nothing
+    wasted['battery_energy_j'][standstill + 1:] -= 2000.0 * ece_maps.time_step_s
+    _, bad = realise(ece_maps, wasted, **kwargs)
+    assert not bad.ok and bad.power_residual_w == pytest.approx(2000.0, rel=1e-6)
+    fuel = {k: np.array(v, dtype=float) for k, v in res.values.items()}
+    fuel['fuel_power_w'][np.argmax(fuel['fuel_power_w'])] *= 0.9
+    assert not realise(ece_maps, fuel, **kwargs)[1].ok
+    narrow = dict(kwargs, max_energy_j=float(np.max(res.values['battery_energy_j'])) - 10.0)
+    out_of_bounds = realise(ece_maps, res.values, **narrow)[1]
+    assert out_of_bounds.bound_violation_j == pytest.approx(10.0)
+    assert not out_of_bounds.ok  # 10 J > 1 J + 1e-6 x 0.8 x 5.76 MJ
+
+
+def test_split_point_needing_slack_is_infeasible_on_both_backends(
+    vehicle: VehicleParams, capacity: float
+) -> None:
+    """Issue 9, case 2: a narrow window that the auxiliaries leave at the first standstill."""
+    t = np.arange(601.0)
+    speed = np.where(t < 10, 0.0, np.minimum((t - 10) * 1.1, 33.0))
+    speed[250:280] = np.linspace(33.0, 0.0, 30)
+    speed[280:300] = 0.0
+    speed[300:] = np.minimum((t[300:] - 300) * 1.1, 33.0)
+    cyc = Cycle(name='high-speed', time_step_s=1.0, speed_m_s=speed,
+                gear=np.zeros(600, dtype=int), grade_rad=np.zeros(600))
+    cyc = dataclasses.replace(cyc, gear=choose_gears(cyc, vehicle))
+    maps = step_maps(vehicle, cyc)
+    b = _bounds(capacity, 0.3, 0.35, 0.3, 0.35)
+    problems = [relaxed(maps, **b), scheduled(maps, maps.engine_available, **b)]
+    for prob in problems:
+        fast, ref = FastBackend().solve(prob), HighsBackend().solve(prob)
+        assert fast.status is ref.status, prob.kind
+    assert problems and FastBackend().solve(problems[0]).status is SolveStatus.INFEASIBLE
+    res = tblp(maps, FastBackend(), **b)
+    assert not res.ok and res.status is SolveStatus.INFEASIBLE
+
+
+def test_threshold_tolerance_has_the_node_range() -> None:
+    for bad in (1e-300, 0.0, 0.9, math.nan):
+        with pytest.raises(ConfigError, match=r'threshold_tol = .* is outside \[1e-09, 0.5\]'):
+            TblpOptions(threshold_tol=bad)
+
+
+@st.composite
+def bounded_case(draw):  # noqa: ANN001, ANN201
+    n = draw(st.integers(5, 40))
+    accel = np.array(draw(st.lists(st.floats(-3.0, 2.0), min_size=n, max_size=n)))
+    speed = np.clip(np.concatenate(([0.0], np.cumsum(accel))), 0.0, 35.0)
+    stops = np.array(draw(st.lists(st.booleans(), min_size=n + 1, max_size=n + 1)))
+    speed[stops & (speed < 3.0)] = 0.0  # standstills: the auxiliaries drain the battery there
+    gear = np.array(draw(st.lists(st.integers(0, 5), min_size=n, max_size=n)))
+    gear = np.where(draw(st.booleans()), gear, 0)  # 0: the gear rule chooses
+    hill = draw(st.floats(-0.06, 0.06))
+    grade = hill * np.sin(np.arange(n) * draw(st.floats(0.05, 0.6)))
+    scale = draw(st.floats(0.6, 1.6))
+    aux = draw(st.floats(0.0, 3000.0))
+    capacity = draw(st.sampled_from([2e5, 1e6, 5.76e6]))
+    low = draw(st.floats(0.0, 0.6))
+    width = draw(st.floats(0.02, 1.0 - low))
+    start = draw(st.floats(low, low + width))
+    target = draw(st.floats(0.0, 1.0))  # anywhere: depletions that need dissipation too
+    exact = draw(st.booleans())
+    seed = draw(st.integers(0, 2**16))
+    return speed, gear, grade, scale, aux, capacity, low, width, start, target, exact, seed
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(case=bounded_case())
+def test_hypothesis_backends_agree_and_trajectories_are_physical(
+    case, vehicle: VehicleParams  # noqa: ANN001
+) -> None:
+    speed, gear, grade, scale, aux, capacity, low, width, start, target, exact, seed = case
+    veh = dataclasses.replace(
+        vehicle,
+        motor=dataclasses.replace(vehicle.motor, max_power_w=vehicle.motor.max_power_w * scale),
+        battery=dataclasses.replace(vehicle.battery, auxiliary_power_w=aux,
+                                    energy_capacity_j=capacity),
+    )
+    cyc = Cycle(name='random', time_step_s=1.0, speed_m_s=speed, gear=gear, grade_rad=grade)
+    if not gear.any():
+        cyc = dataclasses.replace(cyc, gear=choose_gears(cyc, veh))
+    maps = step_maps(veh, cyc)
+    final = FinalEnergy.EXACT if exact else FinalEnergy.AT_LEAST
+    b = dict(initial_energy_j=start * capacity,
+             target_energy_j=min(max(target, low), low + width) * capacity,
+             min_energy_j=low * capacity, max_energy_j=(low + width) * capacity,
+             final_energy=final)
+    rng = np.random.default_rng(seed)
+    schedule = rng.random(maps.steps) < rng.random()
+    fast, highs = FastBackend(), HighsBackend(warm_start=False)
+    tol = 1e-6 * capacity + 1e-3
+    for prob in (relaxed(maps, **b), scheduled(maps, schedule, **b),
+                 scheduled(maps, maps.engine_available, **b)):
+        a, r = fast.solve(prob), highs.solve(prob)
+        assert a.status is r.status, (prob.kind, a.status, r.status)
+        event(f'{prob.kind.value}: {r.status.value}')
+        if not r.ok:
+            continue
+        assert a.objective == pytest.approx(r.objective, rel=1e-6, abs=1e-3)
+        e = np.asarray(a.values['battery_energy_j'])
+        np.testing.assert_allclose(np.diff(e), -a.values['internal_power_w'], atol=1e-6)  # Eq. 24
+        assert e[0] == b['initial_energy_j']
+        assert np.all(e[1:] >= b['min_energy_j'] - tol)
+        assert np.all(e[1:] <= b['max_energy_j'] + tol)
+        assert e[-1] + a.values['terminal_slack_j'][0] >= b['target_energy_j'] - tol
+        if prob.kind.value == 'scheduled':  # a plan (b_e fixed): it must drive on the plant
+            for values in (a.values, r.values):
+                check = realise(maps, values, initial_energy_j=b['initial_energy_j'],
+                                target_energy_j=b['target_energy_j'],
+                                min_energy_j=b['min_energy_j'], max_energy_j=b['max_energy_j'],
+                                exact_final=exact)[1]
+                # E_N >= target never needs dissipation; the exact Eq. (25) may (then it fails)
+                assert check.ok or (exact and check.realised_waste_j > 1.0), check
+    # Every strategy: a result that says optimal passed the plant check (strict mode raises else)
+    # and keeps the bounds at every step, the last one included.
+    if not exact:
+        plain = {k: v for k, v in b.items() if k != 'final_energy'}
+        results = [tblp(maps, fast, **b), solve_milp(maps, highs, time_limit_s=10.0, **b),
+                   ecms(maps, **plain)]
+        try:
+            results.append(dp(maps, **plain))
+        except ConfigError:  # a window a few joules wide: no grid of 1601 points fits
+            event('dp: grid refused')
+        for res in results:
+            event(f'{res.method}: {res.status.value}')
+            if res.ok:
+                assert res.plant_check is not None and res.plant_check.ok
+                e = res.values['battery_energy_j']
+                assert np.all(e[1:] >= b['min_energy_j'] - tol)
+                assert np.all(e[1:] <= b['max_energy_j'] + tol)
