@@ -23,3 +23,7 @@ class InfeasibleError(HevEmsError, RuntimeError):
 
 class SolverError(HevEmsError, RuntimeError):
     """A solver failed in a way the algorithm cannot recover from."""
+
+
+class OutputError(HevEmsError, OSError):
+    """An output file or folder the user named cannot be created or written."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from hev_ems import __version__
 from hev_ems.errors import HevEmsError
@@ -16,11 +17,26 @@ from hev_ems.errors import HevEmsError
 EXIT_ERROR = 2
 
 
+class UsageError(HevEmsError):
+    """The command line does not parse (unknown option, missing or malformed argument)."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (``hev-ems: error: ...``), not a usage block.
+
+    Sub-command parsers are of the same class (argparse creates them with ``type(self)``).
+    """
+
+    def error(self, message: str) -> NoReturn:
+        """Raise the parse error for :func:`main` to print as one line."""
+        raise UsageError(f'{message} (see {self.prog} --help)')
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command."""
     from hev_ems.cli import bags, offline, online, studies
 
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog='hev-ems',
         description='Fuel-optimal energy management of a parallel HEV with TB-LP.',
     )
@@ -35,20 +51,26 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``hev-ems``; returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
     try:
+        args = parser.parse_args(argv)
         status = args.handler(args)
+    except SystemExit as done:  # --help and --version print and exit 0
+        return done.code if isinstance(done.code, int) else 0 if done.code is None else 1
     except HevEmsError as err:
-        print(f'hev-ems: error: {err}', file=sys.stderr)
-        return EXIT_ERROR
+        return _error(str(err))
     except OSError as err:  # a file or folder the user named cannot be read or written
         where = f' {err.filename}' if err.filename else ''
-        print(f'hev-ems: error: cannot access{where}: {err.strerror or err}', file=sys.stderr)
-        return EXIT_ERROR
+        return _error(f'cannot access{where}: {err.strerror or err}')
     except KeyboardInterrupt:
         print('hev-ems: interrupted', file=sys.stderr)
         return 130
     return int(status or 0)
+
+
+def _error(message: str) -> int:
+    """Print one error line (a multi-line message, e.g. from the YAML parser, is joined)."""
+    print(f'hev-ems: error: {" ".join(message.split())}', file=sys.stderr)
+    return EXIT_ERROR
 
 
 if __name__ == '__main__':

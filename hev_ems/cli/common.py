@@ -5,16 +5,24 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import shutil
 import sys
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from hev_ems.algorithms.tblp import TblpOptions, ThresholdRule
 from hev_ems.backends import Backend, BackendName, make_backend
-from hev_ems.errors import ConfigError
+from hev_ems.errors import ConfigError, OutputError
+from hev_ems.online.supervisor import RANGES
 from hev_ems.powertrain.config import VehicleParams, load_vehicle
-from hev_ems.powertrain.cycles import Cycle, load_cycle
+from hev_ems.powertrain.cycles import TIME_STEP_RANGE_S, Cycle, load_cycle
 from hev_ems.powertrain.model import StepMaps, check_drivable, step_maps
 from hev_ems.powertrain.scenario import BatteryWindow, EnergyBounds
 from hev_ems.problems import DEFAULT_SLACK_PENALTY, Formulation
@@ -38,6 +46,28 @@ def positive(text: str) -> float:
     value = fraction(text)
     if value <= 0.0:
         raise argparse.ArgumentTypeError(f'{text!r} must be positive')
+    return value
+
+
+def threshold_tol(text: str) -> float:
+    """Argparse type: a TB-LP tolerance in the range of the node's ``threshold_tol`` parameter.
+
+    Finer tolerances than about 1e-16 cannot be met by a bisection in floating point (it would
+    never end), so the CLI, the node and ``--set`` accept the same range.
+    """
+    value = fraction(text)
+    low, high = RANGES['threshold_tol']
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f'{text} is outside [{low:g}, {high:g}]')
+    return value
+
+
+def time_step(text: str) -> float:
+    """Argparse type: a sampling time in the range a cycle allows [s], checked before sampling."""
+    value = fraction(text)
+    low, high = TIME_STEP_RANGE_S
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f'{text} is outside [{low:g}, {high:g}] s')
     return value
 
 
@@ -71,7 +101,7 @@ def add_vehicle_args(p: argparse.ArgumentParser, cycle: bool = True) -> None:
         )
         p.add_argument(
             '--dt',
-            type=positive,
+            type=time_step,
             default=None,
             help="sampling time [s] (default: the cycle's own, 1 s for built-ins)",
         )
@@ -109,10 +139,11 @@ def add_solver_args(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         '--threshold-tol',
-        type=positive,
+        type=threshold_tol,
         default=1e-3,
         help='bisection tolerance: Delta b_tol (paper rule) or relative price '
-        'bracket (price rule) (default 1e-3)',
+        f'bracket (price rule), in [{RANGES["threshold_tol"][0]:g}, '
+        f'{RANGES["threshold_tol"][1]:g}] (default 1e-3)',
     )
     g.add_argument(
         '--formulation',
@@ -200,10 +231,135 @@ def milp_backend(args: argparse.Namespace) -> Backend:
     )
 
 
+def finite(value: Any) -> Any:
+    """``value`` with every NaN or infinity replaced by None (JSON null), numpy scalars as floats.
+
+    JSON has no NaN: Python's ``NaN`` token is rejected by strict parsers.
+    """
+    if isinstance(value, dict):
+        return {k: finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite(v) for v in value]
+    if isinstance(value, bool) or value is None or isinstance(value, (str, int)):
+        return value
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def json_text(data: Any) -> str:
+    """Strict JSON of ``data`` (non-finite numbers as null), indented, with a final newline."""
+    return json.dumps(finite(data), indent=2, allow_nan=False) + '\n'
+
+
 def print_json(data: Any) -> None:
     """One JSON object on stdout."""
-    json.dump(data, sys.stdout, indent=2, sort_keys=False)
-    sys.stdout.write('\n')
+    sys.stdout.write(json_text(data))
+
+
+def write_json(path: Path, data: Any) -> None:
+    """Write ``data`` as strict JSON (see :func:`json_text`)."""
+    path.write_text(json_text(data), encoding='utf-8')
+
+
+def prepare_folder(folder: Path, option: str = '--out', named: Path | None = None) -> Path:
+    """Create an output folder and check that files can be written in it, before computing.
+
+    Args:
+        folder: the folder.
+        option: the command-line option that named it, for the message.
+        named: what the option named, if not the folder itself (a file in it).
+
+    Raises:
+        OutputError: the folder cannot be created or written.
+    """
+    what = f'{option} {named if named is not None else folder}'
+    where = '' if named is None else f' {folder}'
+    if folder.exists() and not folder.is_dir():
+        raise OutputError(f'{what}: {folder} is a file, not a folder')
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as err:
+        raise OutputError(
+            f'{what}: cannot write in the folder{where}: {err.strerror or err}'
+        ) from err
+    return folder
+
+
+def prepare_file(path: Path, option: str, suffix: str | None = None) -> Path:
+    """Check an output file's name and that its folder can be written, before computing.
+
+    Raises:
+        ConfigError: the name does not end in ``suffix``.
+        OutputError: the path is a folder, or its folder cannot be created or written.
+    """
+    if suffix is not None and path.suffix != suffix:
+        raise ConfigError(f'{option} {path}: the file name must end in {suffix}')
+    if path.is_dir():
+        raise OutputError(f'{option} {path}: is a folder, expected a file name')
+    prepare_folder(path.parent, option, named=path)
+    return path
+
+
+class OutputSet:
+    """Output files written as one set: under temporary names, renamed only when all are done.
+
+    So a failure or an interrupt never leaves a new CSV beside an older PNG and JSON of the
+    same names. Use as a context manager: on an exception the temporary files are removed.
+    """
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self._pending: list[tuple[Path, Path]] = []
+
+    def path(self, name: str) -> Path:
+        """A temporary path for the file ``name`` in the folder (same suffix, hidden)."""
+        final = self.folder / name
+        temp = self.folder / f'.{final.stem}.{os.getpid()}.partial{final.suffix}'
+        self._pending.append((temp, final))
+        return temp
+
+    def commit(self) -> None:
+        """Rename every temporary file to its final name."""
+        for temp, final in self._pending:
+            os.replace(temp, final)
+        self._pending.clear()
+
+    def discard(self) -> None:
+        """Remove the temporary files."""
+        for temp, _ in self._pending:
+            temp.unlink(missing_ok=True)
+        self._pending.clear()
+
+    def __enter__(self) -> OutputSet:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.discard()
+
+
+@contextmanager
+def temporary_file(path: Path) -> Iterator[Path]:
+    """A temporary path in a fresh hidden folder beside ``path``, with the same file name.
+
+    On success the file is moved to ``path`` (replacing an older one only then); on any
+    exception, including KeyboardInterrupt, the temporary folder is removed. The file keeps its
+    name while written, so names it stores inside itself (a bag's rosbag2 record) are right.
+    """
+    folder = Path(tempfile.mkdtemp(prefix=f'.{path.name}.', suffix='.partial', dir=path.parent))
+    try:
+        temp = folder / path.name
+        yield temp
+        os.replace(temp, path)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def info(message: str, quiet: bool = False) -> None:

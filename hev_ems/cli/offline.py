@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -16,14 +15,18 @@ from hev_ems.backends.highs import WRITE_SUFFIXES
 from hev_ems.cli.common import (
     DEFAULT_OUT,
     Inputs,
+    OutputSet,
     add_battery_args,
     add_solver_args,
     add_vehicle_args,
     load_inputs,
     lp_backend,
     milp_backend,
+    prepare_file,
+    prepare_folder,
     print_json,
     tblp_options,
+    write_json,
 )
 from hev_ems.errors import ConfigError, InfeasibleError
 from hev_ems.problems import EnergyProblem, Formulation, scheduled
@@ -169,6 +172,11 @@ def cmd_solve(args: argparse.Namespace) -> int:
             f'--write-model {args.write_model}: the file name must end in '
             f'{" or ".join(WRITE_SUFFIXES)}'
         )
+    if args.write_model is not None:
+        prepare_file(args.write_model, '--write-model')
+    out: Path = args.out
+    if not args.no_files:
+        prepare_folder(out)
     inputs = load_inputs(args)
     result = run_method(args.method, inputs, args)
     data = summary(result, inputs.vehicle, inputs.cycle)
@@ -182,23 +190,6 @@ def cmd_solve(args: argparse.Namespace) -> int:
         files['model'] = str(args.write_model)
     if not args.no_files:
         stem = f'{slug(inputs.cycle.name)}-{args.method}'
-        out: Path = args.out
-        write_csv(out / f'{stem}.csv', result, inputs.maps, inputs.cycle)
-        from hev_ems.plotting import plot_solution
-
-        title = (
-            f'{inputs.cycle.name}: {args.method}, fuel {data["fuel_g"]:.1f} g '
-            f'({data["fuel_l_per_100km"]:.2f} l/100 km)'
-        )
-        plot_solution(
-            out / f'{stem}.png',
-            result,
-            inputs.maps,
-            inputs.cycle,
-            inputs.vehicle.battery.energy_capacity_j,
-            (inputs.window.min_frac, inputs.window.max_frac),
-            title,
-        )
         files.update(
             csv=str(out / f'{stem}.csv'),
             png=str(out / f'{stem}.png'),
@@ -206,7 +197,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
         )
     data['files'] = files
     if not args.no_files:
-        (out / f'{stem}.json').write_text(json.dumps(data, indent=2) + '\n', encoding='utf-8')
+        _write_files(out, stem, result, inputs, args, data)
     if args.json:
         print_json(data)
     else:
@@ -214,6 +205,38 @@ def cmd_solve(args: argparse.Namespace) -> int:
     if result.status is SolveStatus.INFEASIBLE:
         raise InfeasibleError(_no_solution(result, args.method))
     return 0
+
+
+def _write_files(
+    out: Path,
+    stem: str,
+    result: StrategyResult,
+    inputs: Inputs,
+    args: argparse.Namespace,
+    data: dict[str, Any],
+) -> None:
+    """The CSV, PNG and JSON of one result, as one set (all new, or none replaced)."""
+    from hev_ems.plotting import plot_solution
+
+    def fmt(value: float | None, spec: str) -> str:
+        return 'n/a' if value is None else format(value, spec)
+
+    title = (
+        f'{inputs.cycle.name}: {args.method}, fuel {fmt(data["fuel_g"], ".1f")} g '
+        f'({fmt(data["fuel_l_per_100km"], ".2f")} l/100 km)'
+    )
+    with OutputSet(out) as files:
+        write_csv(files.path(f'{stem}.csv'), result, inputs.maps, inputs.cycle)
+        plot_solution(
+            files.path(f'{stem}.png'),
+            result,
+            inputs.maps,
+            inputs.cycle,
+            inputs.vehicle.battery.energy_capacity_j,
+            (inputs.window.min_frac, inputs.window.max_frac),
+            title,
+        )
+        write_json(files.path(f'{stem}.json'), data)
 
 
 def _no_solution(result: StrategyResult, method: str) -> str:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -16,23 +15,28 @@ from hev_ems.algorithms.tblp import ThresholdRule, engine_advantage_w, tblp
 from hev_ems.cli.common import (
     DEFAULT_OUT,
     Inputs,
+    OutputSet,
     add_battery_args,
     add_solver_args,
     add_vehicle_args,
     float_list,
+    fraction,
     load_inputs,
     lp_backend,
     milp_backend,
+    prepare_folder,
     print_json,
     tblp_options,
+    write_json,
 )
-from hev_ems.cli.offline import add_baseline_args, run_method, slug
-from hev_ems.errors import ConfigError
+from hev_ems.cli.offline import _no_solution, add_baseline_args, run_method, slug
+from hev_ems.errors import ConfigError, InfeasibleError
 from hev_ems.powertrain.scenario import BatteryWindow
 from hev_ems.problems import Formulation, relaxed, scheduled
 from hev_ems.progress import Progress
 from hev_ems.report import summary
 from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult, energy_price, fuel_at_target_j
+from hev_ems.solution import SolveStatus
 from hev_ems.stepopt import EngineMode, candidates
 
 PAPER_TABLES = {
@@ -50,9 +54,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser('compare', help="TB-LP against the MILP for the paper's two cases")
     add_vehicle_args(p)
     add_solver_args(p)
-    p.add_argument('--eb-start', type=float, default=0.5, help='E_b,0 = E_b,target (default 0.5)')
     p.add_argument(
-        '--eb-min-active', type=float, default=0.4, help='E_b,min of the active case (default 0.4)'
+        '--eb-start', type=fraction, default=0.5, help='E_b,0 = E_b,target (default 0.5)'
+    )
+    p.add_argument(
+        '--eb-min-active',
+        type=fraction,
+        default=0.4, help='E_b,min of the active case (default 0.4)'
     )
     p.add_argument(
         '--all',
@@ -60,7 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help='MILP, TB-LP, DP, ECMS and the relaxed-LP lower bound on one battery '
         'window (--eb-start, --eb-min), one table and one PNG',
     )
-    p.add_argument('--eb-min', type=float, default=0.0, help='E_b,min for --all (default 0)')
+    p.add_argument('--eb-min', type=fraction, default=0.0, help='E_b,min for --all (default 0)')
     add_baseline_args(p)
     p.add_argument('--json', action='store_true')
     p.add_argument('--out', type=Path, default=DEFAULT_OUT)
@@ -109,6 +117,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
             cases[case] = BatteryWindow(start_frac=args.eb_start, min_frac=eb_min, max_frac=1.0)
         except ConfigError as err:
             raise ConfigError(f'the {case} case (E_b,min = {eb_min:g}): {err}') from err
+    if not args.no_files:
+        prepare_folder(args.out)
     report: dict[str, Any] = {'cycle': args.cycle, 'cases': {}}
     progress = Progress(len(cases) * 3, 'compare', enabled=not args.json)
     for case, window in cases.items():
@@ -122,6 +132,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
             slack_penalty=args.k_eps,
             **inputs.bounds,
         )
+        _check_reference(runs['milp'], f'compare, {case} case (E_b,min = {eb_min:g})', progress)
         progress.update(note=f'{case}: MILP')
         for rule in (ThresholdRule.PRICE, ThresholdRule.PAPER):
             opts = replace(tblp_options(args), rule=rule)
@@ -149,9 +160,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     else:
         print(_compare_table(report))
     if not args.no_files:
-        args.out.mkdir(parents=True, exist_ok=True)
         path = args.out / 'compare.json'
-        path.write_text(json.dumps(report, indent=2) + '\n', encoding='utf-8')
+        with OutputSet(args.out) as files:
+            write_json(files.path(path.name), report)
         if not args.json:
             print(f'\nwritten: {path}')
     return 0
@@ -171,6 +182,8 @@ ALL_METHODS: tuple[tuple[str, str, dict[str, str]], ...] = (
 def cmd_compare_all(args: argparse.Namespace) -> int:
     """``hev-ems compare --all``: every strategy on one cycle and battery window."""
     window = BatteryWindow(start_frac=args.eb_start, min_frac=args.eb_min, max_frac=1.0)
+    if not args.no_files:
+        prepare_folder(args.out)
     inputs = load_inputs(args, window)
     cap = inputs.vehicle.battery.energy_capacity_j
     progress = Progress(len(ALL_METHODS), 'compare --all', enabled=not args.json)
@@ -178,6 +191,8 @@ def cmd_compare_all(args: argparse.Namespace) -> int:
     for label, method, overrides in ALL_METHODS:
         run_args = argparse.Namespace(**{**vars(args), **overrides})
         runs[label] = run_method(method, inputs, run_args)
+        if method == 'milp':
+            _check_reference(runs[label], 'compare --all', progress)
         progress.update(note=label)
     progress.close()
     ref = runs['MILP']
@@ -226,34 +241,48 @@ def cmd_compare_all(args: argparse.Namespace) -> int:
                 f'{"-" if d is None or r["method"] == "MILP" else f"{d:+.3f}%":>10}'
                 f'{"-" if c is None or r["method"] == "MILP" else f"{c:+.3f}%":>10}'
                 f'{r["engine_starts"] if r["engine_starts"] is not None else "-":>8}'
-                f'{r["eb_final_frac"]:>8.4f}{r["solve_time_s"]:>10.3f}  {r["status"]}'
+                f'{_g(r["eb_final_frac"], ".4f"):>8}{r["solve_time_s"]:>10.3f}  {r["status"]}'
             )
         print(
             f'"at E_tgt": the final-energy difference valued at the battery-energy price '
-            f'TB-LP found ({price:.3f} J of fuel per J).'
+            f'TB-LP found ({_g(price if math.isfinite(price) else None, ".3f")} J of fuel '
+            'per J).'
         )
     if not args.no_files:
         from hev_ems.plotting import plot_battery_traces
 
-        args.out.mkdir(parents=True, exist_ok=True)
         traces = {
             label: res.values['battery_energy_j']
             for label, res in runs.items()
             if res.has_solution
         }
-        png = plot_battery_traces(
-            args.out / f'{slug(inputs.cycle.name)}-compare-all.png',
-            traces,
-            inputs.maps.time_step_s,
-            cap,
-            (window.min_frac, window.max_frac),
-            f'{inputs.cycle.name}: battery energy of every strategy',
-        )
-        path = args.out / f'{slug(inputs.cycle.name)}-compare-all.json'
-        path.write_text(json.dumps(report, indent=2) + '\n', encoding='utf-8')
+        stem = slug(inputs.cycle.name)
+        png, path = args.out / f'{stem}-compare-all.png', args.out / f'{stem}-compare-all.json'
+        with OutputSet(args.out) as files:
+            plot_battery_traces(
+                files.path(png.name),
+                traces,
+                inputs.maps.time_step_s,
+                cap,
+                (window.min_frac, window.max_frac),
+                f'{inputs.cycle.name}: battery energy of every strategy',
+            )
+            write_json(files.path(path.name), report)
         if not args.json:
             print(f'written: {png}, {path}')
     return 0
+
+
+def _check_reference(milp: StrategyResult, what: str, progress: Progress) -> None:
+    """Stop when the MILP, the reference of a comparison, has no slack-free solution.
+
+    Raises:
+        InfeasibleError: it is infeasible, needs slack, or found no solution in time.
+    """
+    if milp.has_solution and milp.status is not SolveStatus.INFEASIBLE:
+        return
+    progress.close()
+    raise InfeasibleError(f'{what}: nothing to compare against: {_no_solution(milp, "milp")}')
 
 
 def _diff_pct(res: StrategyResult, ref: StrategyResult) -> float | None:
@@ -297,7 +326,7 @@ def _compare_table(report: dict[str, Any]) -> str:
         )
         gap = m['milp']['mip_gap']
         lines.append(
-            f'{"MILP fuel / gap / status":<28}{m["milp"]["fuel_g"]:.1f} g, '
+            f'{"MILP fuel / gap / status":<28}{_g(m["milp"]["fuel_g"], ".1f")} g, '
             f'{"n/a" if gap is None else f"{100 * gap:.4f} %"}, {m["milp"]["status"]}'
         )
         lines.append('')
@@ -313,6 +342,8 @@ def _machine() -> str:
 
 def cmd_scan(args: argparse.Namespace) -> int:
     """``hev-ems scan``: fuel against Delta E_b (Fig. 12)."""
+    if not args.no_files:
+        prepare_folder(args.out)
     base = load_inputs(args)
     rows: list[dict[str, Any]] = []
     progress = Progress(len(args.targets), 'scan', enabled=not args.json)
@@ -381,24 +412,25 @@ def cmd_scan(args: argparse.Namespace) -> int:
     if not args.no_files:
         from hev_ems.plotting import plot_scan
 
-        args.out.mkdir(parents=True, exist_ok=True)
         fuel = {'TB-LP': [_nan(r['tblp']['fuel_g']) for r in rows]}
         if args.with_milp:
             fuel['MILP'] = [_nan(r['milp']['fuel_g']) for r in rows]
-        png = plot_scan(
-            args.out / 'scan.png',
-            args.targets,
-            fuel,
-            f'{base.cycle.name}: fuel against the battery target',
-        )
-        (args.out / 'scan.json').write_text(json.dumps(report, indent=2) + '\n', encoding='utf-8')
+        png = args.out / 'scan.png'
+        with OutputSet(args.out) as files:
+            plot_scan(
+                files.path(png.name),
+                args.targets,
+                fuel,
+                f'{base.cycle.name}: fuel against the battery target',
+            )
+            write_json(files.path('scan.json'), report)
         if not args.json:
             print(f'written: {png}, {args.out / "scan.json"}')
     return 0
 
 
-def _g(value: float | None) -> str:
-    return 'n/a' if value is None else f'{value:.2f}'
+def _g(value: float | None, spec: str = '.2f') -> str:
+    return 'n/a' if value is None else format(value, spec)
 
 
 def _nan(value: float | None) -> float:
@@ -407,9 +439,10 @@ def _nan(value: float | None) -> float:
 
 def cmd_jcurve(args: argparse.Namespace) -> int:
     """``hev-ems jcurve``: J(b_th) and J(lambda) of the whole-cycle TPBVP."""
-    inputs = load_inputs(args)
     if args.points < 2:
         raise ConfigError(f'--points = {args.points} must be at least 2')
+    prepare_folder(args.out)
+    inputs = load_inputs(args)
     backend = lp_backend(args)
     b = inputs.bounds
     common = dict(
@@ -442,6 +475,12 @@ def cmd_jcurve(args: argparse.Namespace) -> int:
     rows = slice(0, maps.steps)
     j_pr, ok_pr = curve([engine_advantage_w(tables, rows, p) < 0.0 for p in prices])
     progress.close()
+    if not (ok_th.any() or ok_pr.any()):
+        raise InfeasibleError(
+            f'jcurve: none of the {th.size} thresholds and {prices.size} prices gives a schedule '
+            'that meets the request and the battery target without slack; the target or '
+            'bounds cannot be met'
+        )
     marks: dict[str, float] = {}
     for rule in ThresholdRule:
         res = tblp(
@@ -459,28 +498,13 @@ def cmd_jcurve(args: argparse.Namespace) -> int:
             slack_penalty=args.k_eps,
             **b,
         ).objective_j
+    # A method without a solution (e.g. the MILP at its time limit) has no mark.
+    shown = {name: value for name, value in marks.items() if math.isfinite(value)}
     from hev_ems.plotting import plot_threshold_curve
 
-    args.out.mkdir(parents=True, exist_ok=True)
     stem = slug(inputs.cycle.name)
-    png1 = plot_threshold_curve(
-        args.out / f'{stem}-jcurve-threshold.png',
-        th,
-        j_th,
-        ok_th,
-        marks,
-        'threshold b_th on b_e^rlx',
-        f'{inputs.cycle.name}: J(b_th)',
-    )
-    png2 = plot_threshold_curve(
-        args.out / f'{stem}-jcurve-price.png',
-        prices,
-        j_pr,
-        ok_pr,
-        marks,
-        'battery-energy price lambda [-]',
-        f'{inputs.cycle.name}: J(lambda), price rule',
-    )
+    png1 = args.out / f'{stem}-jcurve-threshold.png'
+    png2 = args.out / f'{stem}-jcurve-price.png'
     data = {
         'threshold': th.tolist(),
         'objective_threshold': j_th.tolist(),
@@ -491,19 +515,43 @@ def cmd_jcurve(args: argparse.Namespace) -> int:
         'marks': marks,
         'files': [str(png1), str(png2)],
     }
-    (args.out / f'{stem}-jcurve.json').write_text(json.dumps(data) + '\n', encoding='utf-8')
+    with OutputSet(args.out) as files:
+        plot_threshold_curve(
+            files.path(png1.name),
+            th,
+            j_th,
+            ok_th,
+            shown,
+            'threshold b_th on b_e^rlx',
+            f'{inputs.cycle.name}: J(b_th)',
+        )
+        plot_threshold_curve(
+            files.path(png2.name),
+            prices,
+            j_pr,
+            ok_pr,
+            shown,
+            'battery-energy price lambda [-]',
+            f'{inputs.cycle.name}: J(lambda), price rule',
+        )
+        write_json(files.path(f'{stem}-jcurve.json'), data)
     if args.json:
         print_json(data)
     else:
-        best = float(np.min(np.where(ok_th, j_th, np.inf)))
         print(
-            f'J(b_th): {ok_th.sum()} of {th.size} thresholds feasible; best J {best / 1e6:.4f} MJ'
+            f'J(b_th): {ok_th.sum()} of {th.size} thresholds feasible; best J '
+            f'{_best_mj(j_th, ok_th)}'
         )
         print(
             f'J(lambda): {ok_pr.sum()} of {prices.size} prices feasible; best J '
-            f'{float(np.min(np.where(ok_pr, j_pr, np.inf))) / 1e6:.4f} MJ'
+            f'{_best_mj(j_pr, ok_pr)}'
         )
         for name, value in marks.items():
-            print(f'{name}: J = {value / 1e6:.4f} MJ')
+            print(f'{name}: J = {value / 1e6:.4f} MJ' if name in shown else f'{name}: no solution')
         print(f'written: {png1}, {png2}')
     return 0
+
+
+def _best_mj(objective_j: np.ndarray, feasible: np.ndarray) -> str:
+    """The lowest feasible J in MJ, or n/a."""
+    return f'{objective_j[feasible].min() / 1e6:.4f} MJ' if feasible.any() else 'n/a'

@@ -40,7 +40,7 @@ def _check_range(
         left = '(' if low_open else '['
         right = ')' if high_open else ']'
         raise ConfigError(
-            f'{field} = {value!r} is outside the allowed range {left}{low}, {high}{right}'
+            f'{field} = {value} is outside the allowed range {left}{low}, {high}{right}'
         )
 
 
@@ -70,8 +70,8 @@ def _check_speed_table(field: str, speeds: Sequence[float]) -> None:
     for i in range(1, len(speeds)):
         if speeds[i] <= speeds[i - 1]:
             raise ConfigError(
-                f'{field} must increase strictly: {field}[{i}] = {speeds[i]!r} '
-                f'after {speeds[i - 1]!r}'
+                f'{field} must increase strictly: {field}[{i}] = {speeds[i]} '
+                f'after {speeds[i - 1]}'
             )
 
 
@@ -300,22 +300,27 @@ def _build_section(name: str, cls: type, data: Any) -> Any:
     unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ConfigError(f'{name} has unknown field(s) {unknown}; known: {sorted(fields)}')
+    missing = sorted(
+        f.name
+        for f in dataclasses.fields(cls)
+        if f.name not in data and f.default is dataclasses.MISSING
+    )
+    if missing:
+        raise ConfigError(f'{name} is missing field(s) {missing}')
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
         field = f'{name}.{key}'
-        if isinstance(value, list):
+        table = str(fields[key].type).startswith('tuple')  # a per-speed table or the gear ratios
+        if table and isinstance(value, list):
             kwargs[key] = tuple(_number(f'{field}[{i}]', v) for i, v in enumerate(value))
+        elif table:
+            raise ConfigError(f'{field} = {value!r} must be a list of numbers')
+        elif isinstance(value, (list, Mapping)):
+            raise ConfigError(f'{field} = {value!r} must be a number, not a '
+                              f'{"list" if isinstance(value, list) else "mapping"}')
         else:
             kwargs[key] = _number(field, value)
-    try:
-        return cls(**kwargs)
-    except TypeError as err:
-        missing = sorted(
-            f.name
-            for f in dataclasses.fields(cls)
-            if f.name not in kwargs and f.default is dataclasses.MISSING
-        )
-        raise ConfigError(f'{name} is missing field(s) {missing}') from err
+    return cls(**kwargs)
 
 
 def vehicle_from_dict(data: Mapping[str, Any]) -> VehicleParams:
@@ -367,6 +372,11 @@ def read_yaml(path: Path) -> Any:
         text = Path(path).read_text(encoding='utf-8')
     except OSError as err:
         raise ConfigError(f'cannot read {path}: {err.strerror or err}') from err
+    except UnicodeDecodeError as err:
+        bad = err.object[err.start : err.start + 1]
+        raise ConfigError(
+            f'{path} is not UTF-8 text (byte {err.start} is {bad!r}); a YAML file must be UTF-8'
+        ) from err
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as err:

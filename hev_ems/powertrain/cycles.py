@@ -29,6 +29,35 @@ GRADE_PERCENT_COLUMNS = ('grade_pct', 'grade_percent')
 MAX_SPEED_M_S = 100.0
 """Speeds above 360 km/h are rejected as a unit mistake."""
 
+TIME_STEP_RANGE_S = (1e-3, 60.0)
+"""Allowed sampling times [s]."""
+
+MAX_STEPS = 10_000_000
+"""Most intervals a cycle may have (about 1 GB of arrays for the model; a unit mistake)."""
+
+
+def check_time_step(time_step_s: float) -> None:
+    """Raise unless ``time_step_s`` lies in :data:`TIME_STEP_RANGE_S` (checked before sampling).
+
+    Raises:
+        CycleError: it does not.
+    """
+    low, high = TIME_STEP_RANGE_S
+    if not (math.isfinite(time_step_s) and low <= time_step_s <= high):
+        raise CycleError(f'time_step_s = {time_step_s} is outside [{low:g}, {high:g}] s')
+
+
+def _check_steps(name: str, duration_s: float, time_step_s: float) -> int:
+    """The number of whole steps of ``time_step_s`` in ``duration_s``, checked before sampling."""
+    check_time_step(time_step_s)
+    steps = math.floor(duration_s / time_step_s + 1e-9)
+    if steps > MAX_STEPS:
+        raise CycleError(
+            f'{name}: {duration_s:g} s at a time step of {time_step_s:g} s would be {steps} '
+            f'steps, more than {MAX_STEPS}; use a longer time step'
+        )
+    return steps
+
 
 @dataclass(frozen=True, kw_only=True, slots=True, eq=False)
 class Cycle:
@@ -50,8 +79,7 @@ class Cycle:
     grade_rad: np.ndarray
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.time_step_s) and 1e-3 <= self.time_step_s <= 60.0):
-            raise CycleError(f'time_step_s = {self.time_step_s!r} is outside [0.001, 60] s')
+        check_time_step(self.time_step_s)
         speed = np.asarray(self.speed_m_s, dtype=float)
         if speed.ndim != 1 or speed.size < 2:
             raise CycleError(
@@ -63,7 +91,7 @@ class Cycle:
         bad = np.flatnonzero((speed < 0.0) | (speed > MAX_SPEED_M_S))
         if bad.size:
             raise CycleError(
-                f'cycle {self.name!r}: speed {speed[bad[0]]!r} m/s at sample {bad[0]} is outside '
+                f'cycle {self.name!r}: speed {speed[bad[0]]} m/s at sample {bad[0]} is outside '
                 f'[0, {MAX_SPEED_M_S}] m/s'
             )
         n = speed.size - 1
@@ -73,7 +101,7 @@ class Cycle:
         bad = np.flatnonzero(~np.isfinite(grade) | (np.abs(grade) > 0.5))
         if bad.size:
             raise CycleError(
-                f'cycle {self.name!r}: grade {grade[bad[0]]!r} rad at interval {bad[0]} is '
+                f'cycle {self.name!r}: grade {grade[bad[0]]} rad at interval {bad[0]} is '
                 'outside [-0.5, 0.5] rad'
             )
         object.__setattr__(self, 'speed_m_s', speed)
@@ -187,6 +215,7 @@ def _from_phases(
     knots_t = np.concatenate(([0.0], np.cumsum(durations)))
     knots_v = np.concatenate(([0.0], ends_kmh)) / KMH_PER_M_S
     total = knots_t[-1]
+    _check_steps(name, total, time_step_s)
     steps = round(total / time_step_s)
     if not math.isclose(steps * time_step_s, total, rel_tol=1e-9):
         raise CycleError(
@@ -226,6 +255,7 @@ def synthetic(seed: int, duration_s: float = 900.0, time_step_s: float = 1.0) ->
     Trips of random cruise speed (15-110 km/h), acceleration (0.3-1.2 m/s2), deceleration
     (0.5-1.5 m/s2) and cruise time, separated by stops; used to test beyond the NEDC.
     """
+    _check_steps(f'synthetic-{seed}', duration_s, time_step_s)
     rng = np.random.default_rng(seed)
     knots_t = [0.0]
     knots_v = [0.0]
@@ -344,16 +374,16 @@ def read_csv(path: str | Path, time_step_s: float | None = None) -> Cycle:
     speed = column(speed_col) if speed_col else column(kmh_col) / KMH_PER_M_S  # type: ignore[arg-type]
     negative = np.flatnonzero(speed < 0.0)
     if negative.size:
-        raise CycleError(f'{file} line {negative[0] + 2}: negative speed {speed[negative[0]]!r}')
+        raise CycleError(f'{file} line {negative[0] + 2}: negative speed {speed[negative[0]]}')
     steps = np.diff(time)
     if np.any(steps <= 0.0):
         bad = int(np.flatnonzero(steps <= 0.0)[0])
-        raise CycleError(f'{file} line {bad + 3}: time does not increase ({time[bad + 1]!r} s)')
+        raise CycleError(f'{file} line {bad + 3}: time does not increase ({time[bad + 1]} s)')
     gear_col = _pick(header, GEAR_COLUMNS)
     gear = column(gear_col) if gear_col else None
     if gear is not None and (np.any(gear != np.round(gear)) or np.any(gear < 0)):
         bad = int(np.flatnonzero((gear != np.round(gear)) | (gear < 0))[0])
-        raise CycleError(f'{file} line {bad + 2}: gear {gear[bad]!r} is not an integer >= 0')
+        raise CycleError(f'{file} line {bad + 2}: gear {gear[bad]} is not an integer >= 0')
     grade_col = _pick(header, GRADE_COLUMNS)
     pct_col = _pick(header, GRADE_PERCENT_COLUMNS)
     if grade_col:
@@ -390,9 +420,7 @@ def resample_samples(
     time_step_s: float,
 ) -> Cycle:
     """Resample speed linearly, and hold gear and grade, at a new time step [s]."""
-    if not (math.isfinite(time_step_s) and time_step_s > 0.0):
-        raise CycleError(f'time_step_s = {time_step_s!r} must be positive')
-    steps = int(math.floor(time_s[-1] / time_step_s + 1e-9))
+    steps = _check_steps(name, float(time_s[-1]), time_step_s)
     if steps < 1:
         raise CycleError(
             f'{name} lasts {time_s[-1]:g} s, shorter than one step of {time_step_s} s'
@@ -423,6 +451,8 @@ def load_cycle(spec: str, time_step_s: float | None = None) -> Cycle:
     Raises:
         CycleError: the name is unknown and no such file exists, or the file is invalid.
     """
+    if time_step_s is not None:
+        check_time_step(time_step_s)
     key = spec.strip().lower()
     if key in BUILTIN_CYCLES:
         make = BUILTIN_CYCLES[key]
