@@ -306,7 +306,19 @@ def replay_bag(path: Path, overrides: Mapping[str, object] | None = None) -> Mis
         ConfigError: an override is invalid.
     """
     reader = BagReader(path)
-    return replay(_setup_of(reader, overrides or {}), recorded(reader))
+    return _replayable(path, replay(_setup_of(reader, overrides or {}), recorded(reader)))
+
+
+def _replayable(path: Path, m: Mismatch) -> Mismatch:
+    """``m``, unless the bag recorded no step: then nothing was compared.
+
+    Raises:
+        BagError: the bag holds no recorded setpoints.
+    """
+    if m.steps_recorded == 0:
+        raise BagError(f'bag {str(path)!r} holds no recorded steps (no engine_on messages), so '
+                       'there is nothing to compare a replay with')
+    return m
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -317,7 +329,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     reader = BagReader(args.file)
     setup = _setup_of(reader, overrides)
     started = time.perf_counter()
-    m = replay(setup, recorded(reader))
+    m = _replayable(args.file, replay(setup, recorded(reader)))
     wall = time.perf_counter() - started
     driven_s = m.steps_recorded * setup.params.time_step_s
     if args.json:

@@ -6,11 +6,8 @@ import argparse
 import json
 import math
 import os
-import shutil
 import sys
 import tempfile
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -343,23 +340,6 @@ class OutputSet:
             self.commit()
         else:
             self.discard()
-
-
-@contextmanager
-def temporary_file(path: Path) -> Iterator[Path]:
-    """A temporary path in a fresh hidden folder beside ``path``, with the same file name.
-
-    On success the file is moved to ``path`` (replacing an older one only then); on any
-    exception, including KeyboardInterrupt, the temporary folder is removed. The file keeps its
-    name while written, so names it stores inside itself (a bag's rosbag2 record) are right.
-    """
-    folder = Path(tempfile.mkdtemp(prefix=f'.{path.name}.', suffix='.partial', dir=path.parent))
-    try:
-        temp = folder / path.name
-        yield temp
-        os.replace(temp, path)
-    finally:
-        shutil.rmtree(folder, ignore_errors=True)
 
 
 def info(message: str, quiet: bool = False) -> None:

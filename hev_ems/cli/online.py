@@ -3,14 +3,24 @@
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from hev_ems.cli.common import add_vehicle_args, info, positive, print_json
+from hev_ems.cli.common import (
+    OutputSet,
+    add_vehicle_args,
+    fraction,
+    info,
+    positive,
+    prepare_file,
+    prepare_folder,
+    print_json,
+    write_json,
+)
 from hev_ems.errors import ConfigError
 from hev_ems.messages import diagnostic_values
 from hev_ems.online.closed_loop import DriveSetup, VirtualClock, drive, summarize_outputs
@@ -18,6 +28,7 @@ from hev_ems.online.simulation import PreviewParams
 from hev_ems.online.supervisor import SupervisorParams
 from hev_ems.powertrain.config import load_vehicle
 from hev_ems.powertrain.cycles import load_cycle
+from hev_ems.powertrain.model import check_drivable, step_maps
 from hev_ems.progress import Progress
 from hev_ems.results import energy_price, fuel_at_target_j
 
@@ -40,17 +51,19 @@ def parse_set(items: list[str]) -> dict[str, object]:
             out[name] = kind(text) if kind is not bool else text.lower() in ('1', 'true', 'yes')
         except ValueError as err:
             raise ConfigError(f'--set {item!r}: {text!r} is not a {kind.__name__}') from err
+        if isinstance(out[name], float) and not math.isfinite(out[name]):  # type: ignore[arg-type]
+            raise ConfigError(f'--set {item!r}: {text!r} is not a finite number')
     return out
 
 
 def add_drive_args(p: argparse.ArgumentParser) -> None:
     """Arguments that define a closed-loop drive."""
     add_vehicle_args(p)
-    p.add_argument('--initial-frac', type=float, default=0.5,
+    p.add_argument('--initial-frac', type=fraction, default=0.5,
                    help='battery energy at the start, fraction of the capacity (default 0.5)')
     p.add_argument('--preview-steps', type=int, default=300,
                    help='length of the horizons the bus publishes (default 300)')
-    p.add_argument('--preview-noise', type=float, default=0.0,
+    p.add_argument('--preview-noise', type=fraction, default=0.0,
                    help='relative preview noise at the far end of the horizon (default 0)')
     p.add_argument('--seed', type=int, default=0, help='seed of the preview noise')
     p.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
@@ -60,15 +73,22 @@ def add_drive_args(p: argparse.ArgumentParser) -> None:
 
 
 def setup_from(args: argparse.Namespace) -> DriveSetup:
-    """A drive setup from the arguments (validated)."""
+    """A drive setup from the arguments (validated).
+
+    Raises:
+        HevEmsError: an argument is invalid, or the vehicle cannot drive the cycle (as
+            ``solve`` checks it: a drive would only count fallbacks).
+    """
     params = SupervisorParams().with_changes(**parse_set(args.set))
     cycle = load_cycle(args.cycle, args.dt)
     if abs(cycle.time_step_s - params.time_step_s) > 1e-9:
         params = params.with_changes(time_step_s=cycle.time_step_s)
     if not 0.0 <= args.initial_frac <= 1.0:
-        raise ConfigError(f'--initial-frac = {args.initial_frac!r} is outside [0, 1]')
+        raise ConfigError(f'--initial-frac = {args.initial_frac} is outside [0, 1]')
+    vehicle = load_vehicle(args.vehicle)
+    check_drivable(step_maps(vehicle, cycle))
     return DriveSetup(
-        vehicle=load_vehicle(args.vehicle), cycle=cycle, params=params,
+        vehicle=vehicle, cycle=cycle, params=params,
         initial_energy_frac=args.initial_frac,
         preview=PreviewParams(steps=args.preview_steps, noise=args.preview_noise,
                               seed=args.seed),
@@ -130,8 +150,6 @@ class _Collector:
 def _recorder(path: Path | None, setup: DriveSetup, transport: str, timing: str) -> Any:
     if path is None:
         return None
-    if path.suffix != '.mcap':
-        raise ConfigError(f'--bag/--out {path}: the file name must end in .mcap')
     from hev_ems.bag.recorder import Recorder
 
     return Recorder(path, setup.metadata(transport=transport, timing=timing))
@@ -145,6 +163,7 @@ def run_drive(args: argparse.Namespace, setup: DriveSetup, transport: str, bag: 
     progress = Progress(setup.cycle.steps, f'{setup.cycle.name} closed loop', enabled=not quiet)
     started = time.perf_counter()
     total: Any
+    ok = False
     try:
         if transport == 'dds':
             from hev_ems.ros.launch import drive_over_dds
@@ -156,16 +175,20 @@ def run_drive(args: argparse.Namespace, setup: DriveSetup, transport: str, bag: 
         else:
             total = drive(setup, tap=collector, clock=VirtualClock() if virtual else None,
                           progress=lambda k, n: progress.update())
+        ok = True
     finally:
         progress.close()
-        if recorder is not None:
+        if recorder is not None and ok:
             recorder.close()
+        elif recorder is not None:  # an interrupted drive leaves an older bag as it was
+            recorder.abort()
     return total, collector, time.perf_counter() - started
 
 
 def cmd_record(args: argparse.Namespace) -> int:
     """``hev-ems record``."""
     setup = setup_from(args)
+    prepare_file(args.out, '--out', suffix='.mcap')
     total, collector, wall = run_drive(args, setup, args.transport, args.out,
                                        args.virtual_clock, args.out.parent, quiet=False)
     s = summarize_outputs(collector.diagnostics)
@@ -187,8 +210,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from hev_ems.report import fuel_l_per_100km, fuel_mass_g
 
     setup = setup_from(args)
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    out: Path = prepare_folder(args.out)
+    if args.bag is not None:
+        prepare_file(args.bag, '--bag', suffix='.mcap')
     started = time.perf_counter()
     info(f'starting hev_ems_supervisor and hev_ems_vehicle_sim over DDS (log: '
          f'{out / "supervisor.log"})', args.json)
@@ -220,8 +244,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         'milp_fuel_g': fuel_mass_g(milp.fuel_j, vehicle),
         'milp_status': milp.status.value,
         'milp_gap': milp.mip_gap,
-        'gap_to_milp_pct': (total.fuel_j / milp.fuel_j - 1.0) * 100.0,
-        'gap_to_milp_corrected_pct': (corrected / milp.fuel_j - 1.0) * 100.0,
+        'gap_to_milp_pct': _gap_pct(total.fuel_j, milp.fuel_j),
+        'gap_to_milp_corrected_pct': _gap_pct(corrected, milp.fuel_j),
         'solve_time_p50_s': stats['solve_time_p50_s'],
         'solve_time_p99_s': stats['solve_time_p99_s'],
         'solve_time_max_s': stats['solve_time_max_s'],
@@ -235,15 +259,21 @@ def cmd_demo(args: argparse.Namespace) -> int:
         'wall_time_s': time.perf_counter() - started,
         'bag': str(args.bag) if args.bag else None,
     }
-    png = _plot(out / f'{setup.cycle.name.lower()}-demo.png', setup, collector, maps, milp,
-                report, total.final_energy_j)
+    png = out / f'{setup.cycle.name.lower()}-demo.png'
     report['png'] = str(png)
-    (out / 'demo.json').write_text(json.dumps(report, indent=2) + '\n', encoding='utf-8')
+    with OutputSet(out) as files:
+        _plot(files.path(png.name), setup, collector, maps, milp, report, total.final_energy_j)
+        write_json(files.path('demo.json'), report)
     if args.json:
         print_json(report)
     else:
         print(_table(report))
     return 0
+
+
+def _gap_pct(fuel_j: float, reference_j: float) -> float:
+    """Fuel above the reference [%]; NaN (JSON null) without a positive reference."""
+    return (fuel_j / reference_j - 1.0) * 100.0 if reference_j > 0.0 else math.nan
 
 
 def _table(r: dict[str, Any]) -> str:

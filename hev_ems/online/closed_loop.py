@@ -103,6 +103,12 @@ class DriveSetup:
             raise ConfigError(f"the bag's hev_ems metadata lacks {err}") from err
         except (TypeError, ValueError) as err:
             raise ConfigError(f"the bag's hev_ems metadata is malformed: {err}") from err
+        if not 0.0 <= setup.initial_energy_frac <= 1.0:  # also NaN
+            raise ConfigError(f"the bag's hev_ems metadata: initial_energy_frac = "
+                              f'{setup.initial_energy_frac} is outside [0, 1]')
+        if not (math.isfinite(setup.max_input_age_s) and setup.max_input_age_s > 0.0):
+            raise ConfigError(f"the bag's hev_ems metadata: max_input_age_s = "
+                              f'{setup.max_input_age_s} must be a positive number')
         if overrides:
             setup = cls(vehicle=setup.vehicle, cycle=setup.cycle,
                         params=setup.params.with_changes(**overrides),
