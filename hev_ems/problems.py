@@ -171,14 +171,14 @@ class EnergyProblem:
     def __post_init__(self) -> None:
         for name in ('initial_energy_j', 'target_energy_j'):
             if not math.isfinite(getattr(self, name)):
-                raise ValueError(f'{name} = {getattr(self, name)!r} must be finite')
+                raise ValueError(f'{name} = {getattr(self, name)} must be finite')
         if self.min_energy_j > self.max_energy_j:
             raise ValueError(
-                f'min_energy_j = {self.min_energy_j!r} exceeds '
-                f'max_energy_j = {self.max_energy_j!r}'
+                f'min_energy_j = {self.min_energy_j} exceeds '
+                f'max_energy_j = {self.max_energy_j}'
             )
         if not self.slack_penalty > 0.0:
-            raise ValueError(f'slack_penalty = {self.slack_penalty!r} must be positive')
+            raise ValueError(f'slack_penalty = {self.slack_penalty} must be positive')
         if self.kind is Kind.SCHEDULED:
             if self.schedule is None or np.shape(self.schedule) != (self.maps.steps,):
                 raise ValueError(

@@ -93,18 +93,18 @@ class DpOptions:
     def __post_init__(self) -> None:
         if not (isinstance(self.grid_points, int) and 3 <= self.grid_points <= MAX_GRID_POINTS):
             raise ConfigError(
-                f'grid_points = {self.grid_points!r} is outside [3, {MAX_GRID_POINTS}]'
+                f'grid_points = {self.grid_points} is outside [3, {MAX_GRID_POINTS}]'
             )
         levels = self.control_levels
         if not (
             isinstance(levels, int) and (levels == 0 or 2 <= levels <= MAX_CONTROL_LEVELS)
         ):
             raise ConfigError(
-                f'control_levels = {levels!r} is outside {{0}} U [2, {MAX_CONTROL_LEVELS}]'
+                f'control_levels = {levels} is outside {{0}} U [2, {MAX_CONTROL_LEVELS}]'
             )
         if not (math.isfinite(self.slack_penalty) and self.slack_penalty > 0.0):
             raise ConfigError(
-                f'slack_penalty = {self.slack_penalty!r} is outside (0, inf)'
+                f'slack_penalty = {self.slack_penalty} is outside (0, inf)'
             )
 
 

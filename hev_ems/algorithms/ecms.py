@@ -95,18 +95,18 @@ class EcmsOptions:
         for name, low in (('min_factor', 0.0), ('kp', 0.0), ('ki', 0.0)):
             value = getattr(self, name)
             if not (is_real(value) and low <= value < math.inf):
-                raise ConfigError(f'{name} = {value!r} is outside [{low:g}, inf)')
+                raise ConfigError(f'{name} = {value} is outside [{low:g}, inf)')
         if not (is_real(self.max_factor) and self.min_factor < self.max_factor < math.inf):
             raise ConfigError(
-                f'max_factor = {self.max_factor!r} is outside ({self.min_factor!r}, inf)'
+                f'max_factor = {self.max_factor} is outside ({self.min_factor}, inf)'
             )
         if not (is_real(self.factor) and self.min_factor <= self.factor <= self.max_factor):
             raise ConfigError(
-                f'factor = {self.factor!r} is outside [min_factor, max_factor] = '
-                f'[{self.min_factor!r}, {self.max_factor!r}]'
+                f'factor = {self.factor} is outside [min_factor, max_factor] = '
+                f'[{self.min_factor}, {self.max_factor}]'
             )
         if not (is_real(self.slack_penalty) and 0.0 < self.slack_penalty < math.inf):
-            raise ConfigError(f'slack_penalty = {self.slack_penalty!r} is outside (0, inf)')
+            raise ConfigError(f'slack_penalty = {self.slack_penalty} is outside (0, inf)')
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -193,7 +193,7 @@ class EcmsController:
         max_energy_j: float = math.inf,
     ) -> None:
         if not (is_real(capacity_j) and 0.0 < capacity_j < math.inf):
-            raise ConfigError(f'capacity_j = {capacity_j!r} is outside (0, inf)')
+            raise ConfigError(f'capacity_j = {capacity_j} is outside (0, inf)')
         check_energies(target_energy_j, target_energy_j, min_energy_j, max_energy_j)
         self.options = options if options is not None else EcmsOptions()
         self.capacity_j = float(capacity_j)
@@ -326,7 +326,7 @@ def ecms(
     cap = capacity_j if capacity_j is not None else max_energy_j - min_energy_j
     if not (is_real(cap) and 0.0 < cap < math.inf):
         if opts.mode is EcmsMode.ADAPTIVE:
-            raise ConfigError(f'capacity_j = {capacity_j!r}: adaptive ECMS needs a capacity')
+            raise ConfigError(f'capacity_j = {capacity_j}: adaptive ECMS needs a capacity')
         cap = 1.0
     started = time.perf_counter()
     plant = PlantStep.from_maps(maps)

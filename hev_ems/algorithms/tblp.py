@@ -83,10 +83,10 @@ class TblpOptions:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.threshold_tol) and 0.0 < self.threshold_tol < 1.0):
-            raise ConfigError(f'threshold_tol = {self.threshold_tol!r} is outside (0, 1)')
+            raise ConfigError(f'threshold_tol = {self.threshold_tol} is outside (0, 1)')
         if not (math.isfinite(self.slack_penalty)
                 and MIN_SLACK_PENALTY <= self.slack_penalty <= MAX_SLACK_PENALTY):
-            raise ConfigError(f'slack_penalty (k_eps) = {self.slack_penalty!r} is outside '
+            raise ConfigError(f'slack_penalty (k_eps) = {self.slack_penalty} is outside '
                               f'[{MIN_SLACK_PENALTY:g}, {MAX_SLACK_PENALTY:g}]')
 
 

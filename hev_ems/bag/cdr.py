@@ -165,7 +165,7 @@ def _primitive(type_name: str, value: object, where: str) -> object:
             msg = f'{where} = {value!r} must be an integer for type {type_name}'
             raise BagError(msg)
         if not low <= int(value) <= high:
-            msg = f'{where} = {value!r} is out of range [{low}, {high}] of type {type_name}'
+            msg = f'{where} = {value} is out of range [{low}, {high}] of type {type_name}'
             raise BagError(msg)
         return int(value)
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -173,6 +173,6 @@ def _primitive(type_name: str, value: object, where: str) -> object:
         raise BagError(msg)
     number = float(value)
     if type_name == 'float32' and math.isfinite(number) and abs(number) > _FLOAT32_MAX:
-        msg = f'{where} = {value!r} is out of the range of type float32'
+        msg = f'{where} = {value} is out of the range of type float32'
         raise BagError(msg)
     return number

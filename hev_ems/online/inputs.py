@@ -120,7 +120,7 @@ class InputAssembler:
             return self.reject(Kind.BATTERY, 'percentage is NaN', 'unmeasured')
         if math.isinf(percentage) or not -0.5 <= percentage <= 1.5:
             return self.reject(Kind.BATTERY, 'percentage out of range',
-                               f'{percentage!r} outside [-0.5, 1.5]')
+                               f'{percentage} outside [-0.5, 1.5]')
         stamp = stamp_s if stamp_s > 0.0 else now_s
         self._store(Kind.BATTERY, float(percentage) * self.capacity_j, stamp)
         return None

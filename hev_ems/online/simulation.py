@@ -44,11 +44,11 @@ class PreviewParams:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.steps, int) and 1 <= self.steps <= 3600):
-            raise ConfigError(f'preview steps = {self.steps!r} is outside [1, 3600]')
+            raise ConfigError(f'preview steps = {self.steps} is outside [1, 3600]')
         if not (math.isfinite(self.noise) and 0.0 <= self.noise <= 1.0):
-            raise ConfigError(f'preview noise = {self.noise!r} is outside [0, 1]')
+            raise ConfigError(f'preview noise = {self.noise} is outside [0, 1]')
         if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
-            raise ConfigError(f'preview seed = {self.seed!r} must be an integer >= 0')
+            raise ConfigError(f'preview seed = {self.seed} must be an integer >= 0')
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)

@@ -138,15 +138,15 @@ class SupervisorParams:
             value = getattr(self, name)
             kind_ok = isinstance(value, int) if isinstance(low, int) else is_real(value)
             if not (kind_ok and math.isfinite(value) and low <= value <= high):
-                raise ConfigError(f'{name} = {value!r} is outside [{low:g}, {high:g}]')
+                raise ConfigError(f'{name} = {value} is outside [{low:g}, {high:g}]')
         for name, choices in CHOICES.items():
             if getattr(self, name) not in choices:
                 raise ConfigError(f'{name} = {getattr(self, name)!r} is not one of {choices}')
         if not self.min_energy_frac < self.max_energy_frac:
-            raise ConfigError(f'max_energy_frac = {self.max_energy_frac!r} is not above '
-                              f'min_energy_frac = {self.min_energy_frac!r}')
+            raise ConfigError(f'max_energy_frac = {self.max_energy_frac} is not above '
+                              f'min_energy_frac = {self.min_energy_frac}')
         if not self.min_energy_frac <= self.target_frac <= self.max_energy_frac:
-            raise ConfigError(f'target_frac = {self.target_frac!r} is outside [min_energy_frac, '
+            raise ConfigError(f'target_frac = {self.target_frac} is outside [min_energy_frac, '
                               f'max_energy_frac] = [{self.min_energy_frac}, '
                               f'{self.max_energy_frac}]')
 
@@ -295,7 +295,7 @@ class Supervisor:
             if not np.isfinite(a).all():
                 raise CycleError(f'the horizon {name} holds non-finite values')
         if not math.isfinite(horizon.battery_energy_j):
-            raise CycleError(f'battery_energy_j = {horizon.battery_energy_j!r} is not finite')
+            raise CycleError(f'battery_energy_j = {horizon.battery_energy_j} is not finite')
         h = min(self.params.horizon_steps, int(np.size(horizon.speed_m_s)))
         return maps_from_signals(
             self.vehicle,

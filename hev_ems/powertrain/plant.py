@@ -255,6 +255,6 @@ def check_energies(initial: float, target: float, low: float, high: float) -> No
     """
     for name, value in (('initial_energy_j', initial), ('target_energy_j', target)):
         if not (is_real(value) and math.isfinite(value)):
-            raise ConfigError(f'{name} = {value!r} must be finite')
+            raise ConfigError(f'{name} = {value} must be finite')
     if not (is_real(low) and is_real(high)) or low > high:
-        raise ConfigError(f'min_energy_j = {low!r} must not exceed max_energy_j = {high!r}')
+        raise ConfigError(f'min_energy_j = {low} must not exceed max_energy_j = {high}')

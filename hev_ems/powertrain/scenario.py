@@ -43,7 +43,7 @@ class BatteryWindow:
                 isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value <= 1.0
             ):
                 raise ConfigError(
-                    f'{_flag(name)} = {value!r} is outside [0, 1] (a fraction of the '
+                    f'{_flag(name)} = {value} is outside [0, 1] (a fraction of the '
                     'usable battery capacity)'
                 )
         if self.min_frac >= self.max_frac:
