@@ -86,7 +86,7 @@ def weak_vehicle(tmp_path: Path) -> str:
         (['--vehicle', '{weak}'], 'too weak for the cycle'),
         (['--vehicle', '{tmp}/missing.yaml'], 'cannot read'),
         (['--write-model', '{tmp}/model.txt'], 'must end in'),
-        (['--threshold-tol', '5'], 'threshold_tol = 5.0 is outside (0, 1)'),
+        (['--threshold-tol', '5'], 'argument --threshold-tol: 5 is outside [1e-09, 0.5]'),
         (['--k-eps', '10'], 'k_eps) = 10.0 is outside [50, 1e+06]'),
         (['--cycle', 'ece15', '--eb-start', '0.05', '--eb-target', '0.95'],
          'the target or bounds cannot be met'),
@@ -158,5 +158,5 @@ def test_compare_all(capsys, tmp_path: Path) -> None:  # noqa: ANN001
 def test_unwritable_output_folder_is_a_one_line_error(capsys) -> None:  # noqa: ANN001
     code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--out', '/proc/hev-ems-test')
     assert code == 2
-    assert err.strip() == 'hev-ems: error: cannot access /proc/hev-ems-test: No such file or ' \
-        'directory'
+    assert err.strip() == ('hev-ems: error: --out /proc/hev-ems-test: cannot write in the '
+                           'folder: No such file or directory')

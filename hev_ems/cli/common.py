@@ -274,8 +274,9 @@ def prepare_folder(folder: Path, option: str = '--out', named: Path | None = Non
     """
     what = f'{option} {named if named is not None else folder}'
     where = '' if named is None else f' {folder}'
-    if folder.exists() and not folder.is_dir():
-        raise OutputError(f'{what}: {folder} is a file, not a folder')
+    existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise OutputError(f'{what}: {existing} is a file, not a folder')
     try:
         folder.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=folder):
