@@ -113,6 +113,17 @@ def test_a_failure_while_writing_replaces_none_of_the_set(monkeypatch, tmp_path:
     no_partial_files(tmp_path)
 
 
+def test_scan_of_a_cycle_that_burns_no_fuel(capsys, tmp_path: Path,  # noqa: ANN001
+                                           zero_cycle: str) -> None:
+    code, out, _ = run(capsys, 'scan', '--cycle', zero_cycle, '--targets=-0.01,0', '--with-milp',
+                       '--json', '--out', str(tmp_path))
+    assert code == 0
+    for text in (out, (tmp_path / 'scan.json').read_text()):
+        rows = strict_json(text)['rows']
+        assert rows[0]['milp']['fuel_g'] == 0.0 and rows[0]['fuel_diff_pct'] == 0.0
+        assert rows[1]['milp']['status'] == 'infeasible' and rows[1]['fuel_diff_pct'] is None
+
+
 # --- compare when the MILP is infeasible --------------------------------------------------
 @pytest.mark.parametrize('cycle', ['zero', 'slow'])
 @pytest.mark.parametrize('extra', [[], ['--json'], ['--all'], ['--all', '--json']],

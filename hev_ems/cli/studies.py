@@ -208,7 +208,7 @@ def cmd_compare_all(args: argparse.Namespace) -> int:
                 'method': label,
                 'strategy': res.method,
                 'fuel_diff_pct': _diff_pct(res, ref),
-                'fuel_diff_at_target_pct': (corrected / ref.fuel_j - 1.0) * 100.0
+                'fuel_diff_at_target_pct': _pct(corrected, ref.fuel_j)
                 if ref.has_solution
                 else None,
             }
@@ -288,7 +288,14 @@ def _check_reference(milp: StrategyResult, what: str, progress: Progress) -> Non
 def _diff_pct(res: StrategyResult, ref: StrategyResult) -> float | None:
     if not (res.has_solution and ref.has_solution):
         return None
-    return (res.fuel_j / ref.fuel_j - 1.0) * 100.0
+    return _pct(res.fuel_j, ref.fuel_j)
+
+
+def _pct(fuel_j: float, reference_j: float) -> float | None:
+    """Fuel above the reference [%]; None where that is undefined (the reference burns none)."""
+    if reference_j > 0.0:
+        return (fuel_j / reference_j - 1.0) * 100.0
+    return 0.0 if fuel_j == reference_j == 0.0 else None
 
 
 def _compare_table(report: dict[str, Any]) -> str:
