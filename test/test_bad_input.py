@@ -236,6 +236,13 @@ def test_jcurve_on_an_infeasible_cycle_is_an_error(capsys, tmp_path: Path,  # no
     assert list(out.iterdir()) == []
 
 
+@pytest.mark.parametrize('points', ['1', '1000000000'])
+def test_jcurve_points_outside_the_range(capsys, tmp_path: Path, points: str) -> None:  # noqa: ANN001
+    code, _, err = run(capsys, 'jcurve', '--points', points, '--out', str(tmp_path / 'out'))
+    one_error_line(code, err, f'--points = {points} is outside [2, 10001]')
+    assert not (tmp_path / 'out').exists()
+
+
 # --- replay of an empty bag, and of a bag with an impossible start ------------------------
 def short_setup() -> DriveSetup:
     return DriveSetup(vehicle=load_vehicle(), cycle=load_cycle('ece15').window(0, 40),

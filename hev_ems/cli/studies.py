@@ -48,6 +48,9 @@ PAPER_TABLES = {
 PAPER_SCAN_TIME_S = 297.0
 """The paper's battery-target scan time (Section 4.2)."""
 
+MAX_POINTS = 10001
+"""Most thresholds (and prices) ``jcurve`` evaluates; each is one LP."""
+
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add the study sub-commands."""
@@ -446,8 +449,8 @@ def _nan(value: float | None) -> float:
 
 def cmd_jcurve(args: argparse.Namespace) -> int:
     """``hev-ems jcurve``: J(b_th) and J(lambda) of the whole-cycle TPBVP."""
-    if args.points < 2:
-        raise ConfigError(f'--points = {args.points} must be at least 2')
+    if not 2 <= args.points <= MAX_POINTS:
+        raise ConfigError(f'--points = {args.points} is outside [2, {MAX_POINTS}]')
     prepare_folder(args.out)
     inputs = load_inputs(args)
     backend = lp_backend(args)
