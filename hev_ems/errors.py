@@ -25,6 +25,10 @@ class SolverError(HevEmsError, RuntimeError):
     """A solver failed in a way the algorithm cannot recover from."""
 
 
+class OutputError(HevEmsError, OSError):
+    """An output file or folder the user named cannot be created or written."""
+
+
 class PlantCheckError(AssertionError):
     """An optimal result fails the plant check in strict mode (tests and benchmarks).
 

@@ -94,7 +94,7 @@ class TblpOptions:
                               f'[{low:g}, {high:g}]')
         if not (math.isfinite(self.slack_penalty)
                 and MIN_SLACK_PENALTY <= self.slack_penalty <= MAX_SLACK_PENALTY):
-            raise ConfigError(f'slack_penalty (k_eps) = {self.slack_penalty!r} is outside '
+            raise ConfigError(f'slack_penalty (k_eps) = {self.slack_penalty} is outside '
                               f'[{MIN_SLACK_PENALTY:g}, {MAX_SLACK_PENALTY:g}]')
 
 
