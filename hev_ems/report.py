@@ -72,6 +72,7 @@ def summary(result: StrategyResult, vehicle: VehicleParams, cycle: Cycle) -> dic
         'distance_km': cycle.distance_m / M_PER_KM,
         'segments': [list(s) for s in result.segments],
         'thresholds': [_num(t) for t in result.thresholds],
+        'plant_check': result.plant_check.to_dict() if result.plant_check is not None else None,
     }
 
 

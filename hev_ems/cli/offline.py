@@ -29,7 +29,7 @@ from hev_ems.cli.common import (
     write_json,
 )
 from hev_ems.errors import ConfigError, InfeasibleError
-from hev_ems.problems import EnergyProblem, Formulation, scheduled
+from hev_ems.problems import EnergyProblem, FinalEnergy, Formulation, scheduled
 from hev_ems.report import summary, write_csv
 from hev_ems.results import StrategyResult
 from hev_ems.solution import SolveStatus
@@ -51,6 +51,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         'dp (dynamic programming), ecms (causal)',
     )
     add_baseline_args(p)
+    p.add_argument(
+        '--final-energy',
+        choices=[f.value for f in FinalEnergy],
+        default=FinalEnergy.AT_LEAST.value,
+        help='at-least (default: E_b,N >= E_b,target, a surplus no plan can use stays in the '
+        "battery) or exact (the paper's Eq. 25; a target that only dissipation could reach is "
+        'an error); tblp, milp and relaxed (dp and ecms end at or above the target)',
+    )
     p.add_argument('--json', action='store_true', help='print one JSON object (keys in README)')
     p.add_argument(
         '--out',
@@ -99,14 +107,17 @@ def run_method(method: str, inputs: Inputs, args: argparse.Namespace) -> Strateg
     formulation = Formulation(args.formulation)
     if method in ('dp', 'ecms'):
         return run_baseline(method, inputs, args)
+    final = FinalEnergy(getattr(args, 'final_energy', FinalEnergy.AT_LEAST.value))
     if method == 'tblp':
-        return tblp(inputs.maps, lp_backend(args), options=tblp_options(args), **inputs.bounds)
+        return tblp(inputs.maps, lp_backend(args), options=tblp_options(args),
+                    final_energy=final, **inputs.bounds)
     if method == 'milp':
         return solve_milp(
             inputs.maps,
             milp_backend(args),
             formulation=formulation,
             slack_penalty=args.k_eps,
+            final_energy=final,
             **inputs.bounds,
         )
     return solve_relaxed(
@@ -114,6 +125,7 @@ def run_method(method: str, inputs: Inputs, args: argparse.Namespace) -> Strateg
         lp_backend(args),
         formulation=formulation,
         slack_penalty=args.k_eps,
+        final_energy=final,
         **inputs.bounds,
     )
 
@@ -152,16 +164,19 @@ def model_of(
     dp and ecms its optimum is at most their fuel: the LP re-optimises the power split).
     """
     formulation = Formulation(args.formulation)
+    final = FinalEnergy(args.final_energy)
     if method in ('tblp', 'dp', 'ecms'):
         return scheduled(
             inputs.maps,
             result.engine_on,
             formulation=formulation,
             slack_penalty=args.k_eps,
+            final_energy=final,
             **inputs.bounds,
         )
     return bounded_problem(
-        method, inputs.maps, formulation=formulation, slack_penalty=args.k_eps, **inputs.bounds
+        method, inputs.maps, formulation=formulation, slack_penalty=args.k_eps,
+        final_energy=final, **inputs.bounds
     )
 
 
@@ -202,7 +217,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
         print_json(data)
     else:
         _print_summary(data)
-    if result.status is SolveStatus.INFEASIBLE:
+    if result.status in (SolveStatus.INFEASIBLE, SolveStatus.NOT_REALIZABLE):
         raise InfeasibleError(_no_solution(result, args.method))
     return 0
 
@@ -240,6 +255,11 @@ def _write_files(
 
 
 def _no_solution(result: StrategyResult, method: str) -> str:
+    if result.status is SolveStatus.NOT_REALIZABLE and result.plant_check is not None:
+        return (
+            f'{method}: the optimum is not a vehicle trajectory: {result.plant_check.reason()}; '
+            'the target needs energy thrown away (use --final-energy at-least)'
+        )
     if result.status is SolveStatus.INFEASIBLE and result.has_solution:
         return (
             f'{method}: no engine schedule meets the request and the battery target without '
