@@ -26,6 +26,7 @@ setup(
         'PyYAML',
         'matplotlib',
     ],
+    extras_require={'fastsim': ['fastsim==3.1.0']},
     zip_safe=True,
     maintainer='hev_ems developers',
     maintainer_email='hev-ems@example.org',

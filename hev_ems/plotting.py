@@ -247,3 +247,28 @@ def plot_tuning(
         fig.colorbar(im, ax=ax)
     fig.suptitle(title)
     return _save(fig, path)
+
+
+def plot_fastsim_compare(
+    path: Path,
+    labels: Sequence[str],
+    fuel_l_per_100km: Sequence[float],
+    recost_l_per_100km: Sequence[float],
+    tractive_j_per_km: tuple[float, float],
+    title: str,
+) -> Path:
+    """FASTSim against hev_ems: fuel per method (own model and FASTSim's map), tractive energy."""
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.5), gridspec_kw={'width_ratios': [3, 1]})
+    x = np.arange(len(labels))
+    ax0.bar(x - 0.2, fuel_l_per_100km, 0.4, label='own model')
+    ax0.bar(x + 0.2, recost_l_per_100km, 0.4, label="engine on FASTSim's map")
+    ax0.set_xticks(x, labels)
+    ax0.set_ylabel('fuel [l/100 km]')
+    ax0.set_title(title, fontsize=10)
+    ax0.legend(fontsize=8)
+    ax1.bar([0, 1], [t / 3600.0 for t in tractive_j_per_km], color=['tab:gray', 'tab:blue'])
+    ax1.set_xticks([0, 1], ['FASTSim', 'hev_ems'])
+    ax1.set_ylabel('tractive energy [Wh/km]')
+    for ax in (ax0, ax1):
+        ax.grid(alpha=0.3, axis='y')
+    return _save(fig, path)

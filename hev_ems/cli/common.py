@@ -67,7 +67,7 @@ def add_vehicle_args(p: argparse.ArgumentParser, cycle: bool = True) -> None:
             '--cycle',
             default='nedc',
             help='built-in cycle (nedc, ece15, eudc, nedc-hilly, synthetic-1, '
-            'synthetic-2) or a CSV file (default: nedc)',
+            'synthetic-2), fastsim:udds or fastsim:hwfet, or a CSV file (default: nedc)',
         )
         p.add_argument(
             '--dt',
@@ -162,7 +162,7 @@ def load_inputs(args: argparse.Namespace, window: BatteryWindow | None = None) -
         HevEmsError: any of them is invalid, or the vehicle cannot drive the cycle.
     """
     vehicle = load_vehicle(args.vehicle)
-    cycle = load_cycle(args.cycle, args.dt)
+    cycle = resolve_cycle(args.cycle, args.dt)
     maps = step_maps(vehicle, cycle)
     check_drivable(maps)
     if window is None:
@@ -173,6 +173,20 @@ def load_inputs(args: argparse.Namespace, window: BatteryWindow | None = None) -
             max_frac=args.eb_max,
         )
     return Inputs(vehicle=vehicle, cycle=cycle, maps=maps, window=window)
+
+
+FASTSIM_PREFIX = 'fastsim:'
+
+
+def resolve_cycle(spec: str, time_step_s: float | None = None) -> Cycle:
+    """A built-in cycle, a CSV file, or ``fastsim:NAME`` (a cycle shipped with FASTSim)."""
+    if spec.strip().lower().startswith(FASTSIM_PREFIX):
+        from hev_ems.fastsim.adapter import load_cycle as load_fastsim_cycle
+        from hev_ems.powertrain.cycles import resample
+
+        cycle = load_fastsim_cycle(spec.strip()[len(FASTSIM_PREFIX) :])
+        return cycle if time_step_s is None else resample(cycle, time_step_s)
+    return load_cycle(spec, time_step_s)
 
 
 def tblp_options(args: argparse.Namespace) -> TblpOptions:

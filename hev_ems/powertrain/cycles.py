@@ -19,12 +19,18 @@ import numpy as np
 from hev_ems.errors import CycleError
 from hev_ems.units import KMH_PER_M_S
 
-SPEED_COLUMNS_M_S = ('speed_m_s', 'velocity_m_s', 'v_m_s')
+# FASTSim's dialects: FASTSim 2 cycSecs/cycMps/cycGrade, FASTSim 3 time_seconds/
+# speed_meters_per_second/grade, and the common mps. FASTSim's grade is rise over run.
+SPEED_COLUMNS_M_S = (
+    'speed_m_s', 'velocity_m_s', 'v_m_s', 'speed_meters_per_second', 'cycmps', 'mps'
+)
 SPEED_COLUMNS_KMH = ('speed_kmh', 'speed_km_h', 'velocity_kmh', 'v_kmh')
-TIME_COLUMNS = ('time_s', 't_s', 'time')
+TIME_COLUMNS = ('time_s', 't_s', 'time', 'time_seconds', 'cycsecs')
+FASTSIM_TIME_COLUMNS = ('time_seconds', 'cycsecs')
 GEAR_COLUMNS = ('gear',)
 GRADE_COLUMNS = ('grade', 'grade_rad')
 GRADE_PERCENT_COLUMNS = ('grade_pct', 'grade_percent')
+GRADE_RISE_COLUMNS = ('cycgrade',)
 
 MAX_SPEED_M_S = 100.0
 """Speeds above 360 km/h are rejected as a unit mistake."""
@@ -291,7 +297,9 @@ def read_csv(path: str | Path, time_step_s: float | None = None) -> Cycle:
 
     The file has a header row. Columns (names case-insensitive):
     ``time_s`` (or ``t_s``, ``time``); the speed as ``speed_m_s`` (or ``velocity_m_s``,
-    ``v_m_s``) or ``speed_kmh`` (or ``speed_km_h``, ``velocity_kmh``, ``v_kmh``); optional
+    ``v_m_s``) or ``speed_kmh`` (or ``speed_km_h``, ``velocity_kmh``, ``v_kmh``); FASTSim's
+    columns too (``cycSecs``/``cycMps``/``cycGrade``, ``time_seconds``/
+    ``speed_meters_per_second``/``grade``, ``mps``; their grade is rise over run); optional
     ``gear`` (integer, 0 = disengaged; the gear of row k holds from t_k to t_k+1, the last row's
     is unused); optional grade as ``grade`` / ``grade_rad`` [rad] or ``grade_pct`` [%]. Other
     columns are ignored. Times must be equally spaced unless ``time_step_s`` is given, in which
@@ -356,7 +364,10 @@ def read_csv(path: str | Path, time_step_s: float | None = None) -> Cycle:
         raise CycleError(f'{file} line {bad + 2}: gear {gear[bad]!r} is not an integer >= 0')
     grade_col = _pick(header, GRADE_COLUMNS)
     pct_col = _pick(header, GRADE_PERCENT_COLUMNS)
-    if grade_col:
+    rise_col = _pick(header, GRADE_RISE_COLUMNS)
+    if rise_col or (grade_col == 'grade' and time_col in FASTSIM_TIME_COLUMNS):
+        grade = np.arctan(column(rise_col or 'grade'))  # FASTSim: rise over run
+    elif grade_col:
         grade = column(grade_col)
     elif pct_col:
         grade = np.arctan(column(pct_col) / 100.0)

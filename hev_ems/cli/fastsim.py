@@ -1,0 +1,213 @@
+"""Sub-commands ``vehicle import-fastsim`` and ``fastsim-compare`` (FASTSim is an extra)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from hev_ems.cli.common import (
+    DEFAULT_OUT,
+    Inputs,
+    add_solver_args,
+    info,
+    print_json,
+)
+from hev_ems.cli.offline import add_baseline_args, run_method, slug
+from hev_ems.errors import ConfigError
+from hev_ems.fastsim.fits import FitRule
+from hev_ems.powertrain.config import load_vehicle
+from hev_ems.units import J_PER_KWH
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``vehicle import-fastsim`` and ``fastsim-compare``."""
+    p = sub.add_parser('vehicle', help='vehicle files: import one from FASTSim')
+    vsub = p.add_subparsers(dest='vehicle_command', metavar='COMMAND')
+    vsub.required = True
+    q = vsub.add_parser(
+        'import-fastsim',
+        help='build an hev_ems vehicle from a FASTSim 3 HEV (a shipped name or a YAML file)',
+    )
+    q.add_argument('source', metavar='NAME|FILE.yaml', help='e.g. prius, sonata, or a file')
+    q.add_argument('--out', type=Path, required=True, help='the hev_ems vehicle YAML to write')
+    add_fit_arg(q)
+    q.set_defaults(handler=cmd_import)
+
+    p = sub.add_parser(
+        'fastsim-compare',
+        help="FASTSim's own controller against MILP, TB-LP, DP and ECMS on the imported vehicle",
+    )
+    p.add_argument(
+        '--vehicle', required=True, help='FASTSim vehicle: prius, sonata, a name or a file'
+    )
+    p.add_argument(
+        '--cycle', default='udds', help="udds or hwfet (FASTSim's), or a CSV file (default udds)"
+    )
+    p.add_argument(
+        '--methods',
+        default='milp,tblp,dp,ecms',
+        help='comma-separated hev_ems methods (default milp,tblp,dp,ecms)',
+    )
+    add_fit_arg(p)
+    add_solver_args(p)
+    add_baseline_args(p)
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.add_argument('--out', type=Path, default=DEFAULT_OUT, help=f'folder (default {DEFAULT_OUT})')
+    p.add_argument('--no-files', action='store_true', help='write no PNG or JSON')
+    p.set_defaults(handler=cmd_compare)
+
+
+def add_fit_arg(p: argparse.ArgumentParser) -> None:
+    """--fit."""
+    p.add_argument(
+        '--fit',
+        choices=[r.value for r in FitRule],
+        default=FitRule.HULL.value,
+        help='one-segment fit of each map: hull (lower convex envelope: never above '
+        "FASTSim's curve; default) or lsq (least squares, intercept >= 0)",
+    )
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    """``hev-ems vehicle import-fastsim``."""
+    from hev_ems.fastsim import adapter
+    from hev_ems.fastsim.vehicle import import_vehicle, report_lines
+
+    imported = import_vehicle(
+        adapter.vehicle_data(args.source),
+        air_density_kg_m3=adapter.air_density_kg_m3(),
+        rule=FitRule(args.fit),
+    )
+    lines = report_lines(imported)
+    header = [f'# hev_ems vehicle imported from FASTSim 3 ({args.source}) by hev-ems vehicle '
+              f'import-fastsim --fit {args.fit}.']
+    header += ['# ' + line for line in lines]
+    text = '\n'.join(header) + '\n' + yaml.safe_dump(
+        imported.params.to_dict(), sort_keys=False, width=99, default_flow_style=None
+    )
+    out: Path = args.out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text, encoding='utf-8')
+    load_vehicle(out)  # what was written loads with the normal loader
+    print('\n'.join(lines))
+    print(f'wrote    {out}')
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    """``hev-ems fastsim-compare``."""
+    from hev_ems.fastsim.compare import METHODS, compare, comparison_cycle
+
+    methods = [m.strip() for m in args.methods.split(',') if m.strip()]
+    bad = [m for m in methods if m not in METHODS]
+    if bad or not methods:
+        raise ConfigError(f'--methods {args.methods!r}: choose from {", ".join(METHODS)}')
+
+    def run(method: str, imported: Any, cycle: Any, maps: Any, window: Any) -> Any:
+        info(f'{method} on {cycle.name} ...', args.json)
+        inputs = Inputs(vehicle=imported.params, cycle=cycle, maps=maps, window=window)
+        return run_method(method, inputs, args)
+
+    cycle = comparison_cycle(args.cycle)
+    result = compare(args.vehicle, cycle, run, methods, FitRule(args.fit))
+    data = as_dict(result)
+    if not args.no_files:
+        from hev_ems.plotting import plot_fastsim_compare
+
+        stem = f'fastsim-{slug(result.vehicle.params.name.split(" (")[0])}-{slug(cycle.name)}'
+        png = plot_fastsim_compare(
+            args.out / f'{stem}.png',
+            [r.label for r in result.rows],
+            [r.fuel_l_per_100km for r in result.rows],
+            [r.recost_l_per_100km for r in result.rows],
+            (result.fastsim_tractive_j_per_km, result.tractive_j_per_km),
+            f'{data["vehicle"]} on {cycle.name} ({args.fit} fit)',
+        )
+        import json
+
+        (args.out / f'{stem}.json').write_text(json.dumps(data, indent=2) + '\n', 'utf-8')
+        data['files'] = {'png': str(png), 'json': str(args.out / f'{stem}.json')}
+    if args.json:
+        print_json(data)
+    else:
+        print('\n'.join(summary_lines(data)))
+    return 0
+
+
+def _num(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def as_dict(c: Any) -> dict[str, Any]:
+    """The comparison as plain data (the --json keys)."""
+    return {
+        'vehicle': c.vehicle.params.name.split(' (')[0],
+        'fit': c.vehicle.rule.value,
+        'notes': list(c.vehicle.notes) + list(c.drive.notes),
+        'cycle': c.cycle.name,
+        'distance_km': c.cycle.distance_m / 1e3,
+        'tractive_wh_per_km': c.tractive_j_per_km / 3600.0,
+        'fastsim_tractive_wh_per_km': c.fastsim_tractive_j_per_km / 3600.0,
+        'tractive_rel_diff': c.tractive_rel_diff,
+        'battery_change_kwh': c.drive.battery_change_j / J_PER_KWH,
+        'eb_start_frac': c.window.start_frac,
+        'eb_target_frac': c.window.target,
+        'fit_errors': {
+            f.name: {'max_rel': f.error.max_rel, 'rms_rel': f.error.rms_rel}
+            for f in c.vehicle.fits
+        },
+        'rows': [
+            {
+                'label': r.label,
+                'fuel_l_per_100km': _num(r.fuel_l_per_100km),
+                'at_target_l_per_100km': _num(r.at_target_l_per_100km),
+                'recost_l_per_100km': _num(r.recost_l_per_100km),
+                'engine_starts': r.engine_starts,
+                'battery_change_kwh': _num(r.battery_change_j / J_PER_KWH),
+                'saving': _num(r.saving),
+                'solve_time_s': _num(r.solve_time_s),
+                'status': r.status,
+            }
+            for r in c.rows
+        ],
+    }
+
+
+def summary_lines(d: dict[str, Any]) -> list[str]:
+    """The printed table."""
+    def fmt(value: Any, spec: str) -> str:
+        return 'n/a' if value is None else format(value, spec)
+
+    lines = [
+        f'vehicle   {d["vehicle"]} ({d["fit"]} fit)',
+        f'cycle     {d["cycle"]} ({d["distance_km"]:.2f} km)',
+        *(f'note      {n}' for n in d['notes']),
+        f'tractive  FASTSim {d["fastsim_tractive_wh_per_km"]:.2f} Wh/km, hev_ems '
+        f'{d["tractive_wh_per_km"]:.2f} Wh/km ({100 * d["tractive_rel_diff"]:+.3f} %)',
+        f'battery   net change {1000 * d["battery_change_kwh"]:+.1f} Wh for every method '
+        f'(E_b {d["eb_start_frac"]:.4f} -> {d["eb_target_frac"]:.4f} of usable)',
+        f'{"method":<9}{"l/100km":>9}{"at target":>10}{"on FASTSim map":>16}{"starts":>8}'
+        f'{"dE_b Wh":>9}{"saving":>9}{"time s":>8}  status',
+    ]
+    for r in d['rows']:
+        saving = None if r['saving'] is None else 100 * r['saving']
+        de = None if r['battery_change_kwh'] is None else 1000 * r['battery_change_kwh']
+        lines.append(
+            f'{r["label"]:<9}{fmt(r["fuel_l_per_100km"], ".3f"):>9}'
+            f'{fmt(r["at_target_l_per_100km"], ".3f"):>10}'
+            f'{fmt(r["recost_l_per_100km"], ".3f"):>16}{r["engine_starts"]:>8}'
+            f'{fmt(de, "+.1f"):>9}{fmt(saving, "+.1f"):>8} %{fmt(r["solve_time_s"], ".2f"):>8}'
+            f'  {r["status"]}'
+        )
+    lines.append(
+        "at target: the final battery energy's miss valued at TB-LP's price; saving: 1 - fuel "
+        "at target / FASTSim's fuel; on FASTSim map: the engine power trajectory costed on "
+        "FASTSim's engine curve"
+    )
+    for name, path in d.get('files', {}).items():
+        lines.append(f'{name:<9} {path}')
+    return lines
