@@ -1,0 +1,165 @@
+"""FASTSim adapter: vehicle import, cycles and CSV dialects, comparison (issue 11 items 3-4)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hev_ems.cli import main
+from hev_ems.errors import ConfigError, CycleError
+from hev_ems.fastsim import adapter
+from hev_ems.fastsim.compare import compare
+from hev_ems.fastsim.fits import FitRule, fit_error, fit_segments, fuel_curve, sample_curve
+from hev_ems.fastsim.vehicle import import_vehicle
+from hev_ems.powertrain.config import load_vehicle
+from hev_ems.powertrain.cycles import read_csv
+
+needs_fastsim = pytest.mark.skipif(
+    importlib.util.find_spec('fastsim') is None, reason='the fastsim extra (make venv installs it)'
+)
+
+
+def _imported(name: str, rule: FitRule = FitRule.HULL):
+    return import_vehicle(
+        adapter.vehicle_data(name), air_density_kg_m3=adapter.air_density_kg_m3(), rule=rule
+    )
+
+
+@needs_fastsim
+@pytest.mark.parametrize(
+    ('name', 'engine_kw', 'motor_kw'), [('prius', 71.0, 53.0), ('sonata', 112.0, 39.0)]
+)
+def test_import_is_plausible_and_round_trips(tmp_path, capsys, name, engine_kw, motor_kw):
+    imported = _imported(name)
+    p = imported.params
+    assert 1200.0 < p.chassis.mass_kg < 2000.0
+    assert 0.4 < p.chassis.drag_area_m2 < 0.8
+    assert 0.005 < p.chassis.rolling_coefficient < 0.012
+    w = np.asarray(p.engine.speed_table_rad_s)
+    assert np.allclose(np.asarray(p.engine.max_torque_n_m) * w, engine_kw * 1e3)
+    assert 0.3 < p.engine.willans_efficiency[0] < 0.42
+    assert p.motor.max_power_w == pytest.approx(motor_kw * 1e3)
+    assert 0.8 < p.motor.generator_efficiency[0] <= p.motor.motor_efficiency[0] < 0.96
+    assert 1e6 < p.battery.energy_capacity_j < 5e6
+    assert 0.95 < p.battery.discharge_efficiency < 1.0
+    assert 300.0 <= p.battery.auxiliary_power_w <= 1500.0
+    # the hull fit never costs more than FASTSim's curves
+    for fit in imported.fits:
+        assert fit.error.signed_at_worst <= 1e-9
+    out = tmp_path / f'{name}.yaml'
+    assert main(['vehicle', 'import-fastsim', name, '--out', str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert 'error vs FASTSim' in printed
+    assert ('power-split' in printed) == (name == 'prius')
+    loaded = load_vehicle(out)
+    assert loaded.to_dict() == p.to_dict()
+
+
+@needs_fastsim
+def test_lsq_fit_is_a_mean_efficiency():
+    hull = _imported('prius').params.engine.willans_efficiency[0]
+    lsq = _imported('prius', FitRule.LSQ).params.engine.willans_efficiency[0]
+    assert lsq < hull == pytest.approx(0.38)
+
+
+def test_fits_one_segment_for_now():
+    x, eta = sample_curve([0.0, 0.5, 1.0], [0.2, 0.4, 0.3], 1000.0)
+    y = fuel_curve(x, eta, 0.0)
+    hull = fit_segments(x, y, FitRule.HULL)
+    assert len(hull) == 1
+    assert hull[0].slope == pytest.approx(1 / 0.4)
+    assert fit_error(hull, x, y).signed_at_worst < 0.0
+    lsq = fit_segments(x, y, FitRule.LSQ)
+    assert lsq[0].intercept >= 0.0
+    with pytest.raises(ConfigError, match='one affine segment'):
+        fit_segments(x, y, FitRule.HULL, segments=2)
+
+
+@needs_fastsim
+def test_unknown_vehicle_names_the_choices():
+    with pytest.raises(ConfigError, match='Prius'):
+        adapter.resolve_vehicle('no such car')
+    assert adapter.resolve_vehicle('sonata') == '2021_Hyundai_Sonata_Hybrid_Blue_thrml'
+
+
+@needs_fastsim
+def test_fastsim_cycles_load_through_the_cli_hook():
+    from hev_ems.cli.common import resolve_cycle
+
+    udds = resolve_cycle('fastsim:udds')
+    assert udds.steps == 1369
+    assert udds.distance_m == pytest.approx(11990.4, abs=1.0)
+    assert resolve_cycle('fastsim:hwfet').distance_m == pytest.approx(16506.8, abs=1.0)
+    with pytest.raises(CycleError, match='hwfet'):
+        resolve_cycle('fastsim:nedc')
+
+
+@pytest.mark.parametrize(
+    ('header', 'grade'),
+    [
+        ('cycSecs,cycMps,cycGrade', True),
+        ('time_seconds,speed_meters_per_second,grade', True),
+        ('time,mps', False),
+    ],
+)
+def test_fastsim_csv_dialects(tmp_path, header, grade):
+    speed = [0.0, 1.5, 3.0, 2.0]
+    rows = [f'{t},{v}' + (',0.02' if grade else '') for t, v in enumerate(speed)]
+    path = tmp_path / 'c.csv'
+    path.write_text(header + '\n' + '\n'.join(rows) + '\n')
+    cycle = read_csv(path)
+    assert np.allclose(cycle.speed_m_s, speed)
+    assert cycle.time_step_s == 1.0
+    assert np.allclose(cycle.grade_rad, math.atan(0.02) if grade else 0.0)
+
+
+@needs_fastsim
+@pytest.mark.parametrize('name', ['prius', 'sonata'])
+def test_tractive_energy_agrees_on_udds(name):
+    c = compare(name, adapter.load_cycle('udds'), run=None, methods=())  # type: ignore[arg-type]
+    assert abs(c.tractive_rel_diff) < 0.02
+    # the re-costing on FASTSim's map reproduces FASTSim's own fuel
+    fs = c.rows[0]
+    assert fs.recost_l_per_100km == pytest.approx(fs.fuel_l_per_100km, rel=5e-3)
+
+
+@needs_fastsim
+def test_fastsim_compare_cli_short_cycle(tmp_path, capsys):
+    udds = adapter.load_cycle('udds')
+    path = tmp_path / 'udds-300.csv'
+    lines = ['time_seconds,speed_meters_per_second,grade']
+    lines += [f'{t},{v},0' for t, v in enumerate(udds.speed_m_s[:301])]
+    path.write_text('\n'.join(lines) + '\n')
+    argv = ['fastsim-compare', '--vehicle', 'prius', '--cycle', str(path), '--methods',
+            'milp,tblp', '--json', '--out', str(tmp_path / 'out')]
+    assert main(argv) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert abs(data['tractive_rel_diff']) < 0.02
+    rows = {r['label']: r for r in data['rows']}
+    assert set(rows) == {'fastsim', 'milp', 'tblp'}
+    for label in ('milp', 'tblp'):
+        assert rows[label]['status'] == 'optimal'
+        assert rows[label]['battery_change_kwh'] == pytest.approx(
+            data['battery_change_kwh'], abs=1e-6)
+    assert rows['milp']['fuel_l_per_100km'] <= rows['tblp']['fuel_l_per_100km'] * (1 + 1e-3)
+    assert (tmp_path / 'out').is_dir() and any((tmp_path / 'out').glob('*.png'))
+
+
+def test_missing_extra_is_one_line(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(sys.modules, 'fastsim', None)  # import fastsim raises ImportError
+    assert main(['vehicle', 'import-fastsim', 'prius', '--out', str(tmp_path / 'v.yaml')]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["hev-ems: error: FASTSim is not installed: pip install '.[fastsim]' "
+                   '(or make venv)']
+
+
+def test_core_does_not_import_fastsim():
+    code = ('import sys; from hev_ems.cli import build_parser; import hev_ems.fastsim.compare; '
+            'build_parser(); assert "fastsim" not in sys.modules, "imported"')
+    subprocess.run([sys.executable, '-c', code], check=True)
