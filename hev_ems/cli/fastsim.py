@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -107,13 +108,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if bad or not methods:
         raise ConfigError(f'--methods {args.methods!r}: choose from {", ".join(METHODS)}')
 
-    def run(method: str, imported: Any, cycle: Any, maps: Any, window: Any) -> Any:
-        info(f'{method} on {cycle.name} ...', args.json)
-        inputs = Inputs(vehicle=imported.params, cycle=cycle, maps=maps, window=window)
-        return run_method(method, inputs, args)
-
     cycle = comparison_cycle(args.cycle)
-    result = compare(args.vehicle, cycle, run, methods, FitRule(args.fit))
+    result = compare(args.vehicle, cycle, runner(args), methods, FitRule(args.fit))
     data = as_dict(result)
     if not args.no_files:
         from hev_ems.plotting import plot_fastsim_compare
@@ -136,6 +132,17 @@ def cmd_compare(args: argparse.Namespace) -> int:
     else:
         print('\n'.join(summary_lines(data)))
     return 0
+
+
+def runner(args: argparse.Namespace) -> Callable[..., Any]:
+    """Solve one method with the solver and baseline options of ``args`` (as ``solve`` does)."""
+
+    def run(method: str, imported: Any, cycle: Any, maps: Any, window: Any) -> Any:
+        info(f'{method} on {cycle.name} ...', args.json)
+        inputs = Inputs(vehicle=imported.params, cycle=cycle, maps=maps, window=window)
+        return run_method(method, inputs, args)
+
+    return run
 
 
 def _num(value: float) -> float | None:
