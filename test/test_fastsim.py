@@ -17,7 +17,7 @@ from hev_ems.fastsim import adapter
 from hev_ems.fastsim.compare import compare
 from hev_ems.fastsim.fits import FitRule, fit_error, fit_segments, fuel_curve, sample_curve
 from hev_ems.fastsim.vehicle import import_vehicle
-from hev_ems.powertrain.config import load_vehicle
+from hev_ems.powertrain.config import default_config_path, load_vehicle
 from hev_ems.powertrain.cycles import read_csv
 
 needs_fastsim = pytest.mark.skipif(
@@ -79,6 +79,22 @@ def test_fits_one_segment_for_now():
     assert lsq[0].intercept >= 0.0
     with pytest.raises(ConfigError, match='one affine segment'):
         fit_segments(x, y, FitRule.HULL, segments=2)
+
+
+@needs_fastsim
+def test_import_from_a_fastsim_file_and_wrong_inputs(tmp_path, capsys):
+    import fastsim
+
+    src = tmp_path / 'prius-fastsim.yaml'
+    src.write_text(fastsim.Vehicle.from_resource('2016_TOYOTA_Prius_Two.yaml').to_yaml())
+    assert main(['vehicle', 'import-fastsim', str(src), '--out', str(tmp_path / 'a.yaml')]) == 0
+    assert load_vehicle(tmp_path / 'a.yaml').to_dict() == _imported('prius').params.to_dict()
+    capsys.readouterr()
+    for source in ('leaf', str(default_config_path())):
+        assert main(['vehicle', 'import-fastsim', source, '--out', str(tmp_path / 'b.yaml')]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith('hev-ems: error: ')
+    assert not (tmp_path / 'b.yaml').exists()
 
 
 @needs_fastsim

@@ -29,6 +29,13 @@ class FastsimMissingError(HevEmsError, ImportError):
     """The optional fastsim package is not installed."""
 
 
+def _first_line(err: Exception, limit: int = 160) -> str:
+    """FASTSim's errors carry a Rust backtrace: the first line, shortened."""
+    text = str(err).strip()
+    first = text.splitlines()[0] if text else type(err).__name__
+    return first if len(first) <= limit else first[: limit - 3] + '...'
+
+
 def _fastsim() -> Any:
     try:
         import fastsim
@@ -80,8 +87,7 @@ def load_vehicle_object(spec: str) -> Any:
         try:
             return fsim.Vehicle.from_file(str(path))
         except Exception as err:  # FASTSim raises plain exceptions for any bad field
-            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-            raise ConfigError(f'{path} is not a FASTSim 3 vehicle: {first}') from err
+            raise ConfigError(f'{path} is not a FASTSim 3 vehicle: {_first_line(err)}') from err
     return fsim.Vehicle.from_resource(resolve_vehicle(spec) + '.yaml')
 
 
@@ -215,8 +221,7 @@ def simulate(spec: str, cycle: Cycle) -> FastsimDrive:
             sd = fsim.SimDrive(fsim.Vehicle.from_dict(data), cyc)
             sd.walk()
         except Exception as err:  # FASTSim's errors are plain RuntimeErrors with a backtrace
-            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-            raise HevEmsError(f'FASTSim failed on {cycle.name}: {first}') from err
+            raise HevEmsError(f'FASTSim failed on {cycle.name}: {_first_line(err)}') from err
         df = sd.to_dataframe()
 
     def col(name: str) -> np.ndarray:

@@ -62,8 +62,8 @@ BATTERY_C_RATE_RANGE = (0.0, 2.0)
 LOADED_FRACTION = 0.1
 """Above this fraction of full power a fit's error is also reported on its own."""
 
-POWER_SPLIT_MARKERS = ('prius', 'camry hybrid', 'rav4 hybrid', 'fusion', 'lexus', 'pacifica')
-"""Names of HEVs in FASTSim's database that are power-split (eCVT) in reality."""
+POWER_SPLIT_MARKERS = ('prius', 'camry hybrid', 'rav4 hybrid', 'fusion hybrid', 'lexus')
+"""Name parts of HEVs that are power-split (eCVT) in reality (Toyota THS, Ford's hybrids)."""
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
