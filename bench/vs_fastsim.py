@@ -37,6 +37,7 @@ def main() -> int:
     ap.add_argument('--fit', choices=['hull', 'lsq', 'both'], default='both')
     ap.add_argument('--milp-time-limit', type=float, default=120.0)
     ap.add_argument('--json', type=Path, default=None)
+    ap.add_argument('--repeat', type=int, default=1, help='ignored (one run each; for make bench)')
     args = ap.parse_args()
     try:
         import fastsim  # noqa: F401
