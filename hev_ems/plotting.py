@@ -247,3 +247,47 @@ def plot_tuning(
         fig.colorbar(im, ax=ax)
     fig.suptitle(title)
     return _save(fig, path)
+
+
+def plot_lines(
+    path: Path,
+    series: Mapping[str, tuple[Sequence[float], Sequence[float]]],
+    xlabel: str,
+    ylabel: str,
+    title: str,
+    logx: bool = False,
+) -> Path:
+    """One line with markers per labelled (x, y) series (studies, tuning)."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for label, (x, y) in series.items():
+        ax.plot(x, y, marker='o', label=label)
+    if logx:
+        ax.set_xscale('log')
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_pareto(
+    path: Path, points: Sequence[Mapping[str, float]], keys: Sequence[str], title: str
+) -> Path:
+    """Fuel against the first size key, coloured by the second; the front drawn as a line."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    x = np.array([p[keys[0]] for p in points], dtype=float)
+    y = np.array([p['fuel_g'] for p in points], dtype=float)
+    c = np.array([p[keys[1]] for p in points], dtype=float) if len(keys) > 1 else None
+    sc = ax.scatter(x, y, c=c, cmap='viridis', s=25)
+    if c is not None:
+        fig.colorbar(sc, ax=ax, label=keys[1])
+    front = np.array([bool(p['front']) for p in points])
+    order = np.argsort(x[front])
+    ax.plot(x[front][order], y[front][order], 'r-', marker='s', mfc='none', label='Pareto front')
+    ax.set_xlabel(keys[0])
+    ax.set_ylabel('fuel over all cycles [g]')
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)

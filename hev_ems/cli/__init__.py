@@ -18,7 +18,7 @@ EXIT_ERROR = 2
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command."""
-    from hev_ems.cli import bags, offline, online, studies
+    from hev_ems.cli import bags, offline, online, studies, study
 
     parser = argparse.ArgumentParser(
         prog='hev-ems',
@@ -27,7 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--version', action='version', version=f'hev-ems {__version__}')
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
     sub.required = True
-    for module in (offline, studies, online, bags):
+    for module in (offline, studies, study, online, bags):
         module.register(sub)
     return parser
 

@@ -1,0 +1,90 @@
+"""``hev-ems study SPEC.yaml``: a large study on Dask, results as a Parquet dataset."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from hev_ems.cli.common import print_json
+from hev_ems.study.engine import EngineOptions
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add the ``study`` sub-command."""
+    p = sub.add_parser('study', help='a grid or list of cases (vehicles x cycles x battery x '
+                                     'methods, online drives) on Dask, results in Parquet')
+    p.add_argument('spec', type=Path, help='the study spec (YAML; see README)')
+    p.add_argument('--out', type=Path, required=True,
+                   help='results folder: results.parquet, summary.json, PNGs')
+    add_engine_args(p, default='local')
+    p.add_argument('--resume', action='store_true',
+                   help='skip the cases already in --out (after an interruption)')
+    p.add_argument('--batch-size', type=int, default=None,
+                   help='cases per task (default: about 1 s of work per task)')
+    p.add_argument('--no-plots', action='store_true', help='write no PNG files')
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.set_defaults(handler=cmd_study)
+
+
+def add_engine_args(p: argparse.ArgumentParser, default: str) -> None:
+    """--scheduler and --workers (shared with scan and tune)."""
+    p.add_argument('--scheduler', default=default, metavar='local|inline|tcp://HOST:PORT',
+                   help='local: a Dask LocalCluster on 127.0.0.1 (one worker per core); '
+                        'inline: this process; tcp://HOST:PORT: a running dask scheduler '
+                        f'(default {default})')
+    p.add_argument('--workers', type=int, default=None,
+                   help='workers of the local cluster (default: the cores)')
+
+
+def engine_options(args: argparse.Namespace) -> EngineOptions:
+    """The engine the arguments ask for.
+
+    Raises:
+        ConfigError: a bad --scheduler or --workers.
+    """
+    return EngineOptions(scheduler=args.scheduler, workers=args.workers)
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    """``hev-ems study``: every check before any work, then the run, then the summary."""
+    from hev_ems.study import summary
+    from hev_ems.study.runner import run_study
+    from hev_ems.study.spec import load_spec
+
+    engine = engine_options(args)
+    if not args.spec.is_file():
+        raise FileNotFoundError(2, 'no such file', str(args.spec))
+    study = load_spec(args.spec)
+    quiet = args.json
+    if not quiet:
+        print(f'{args.spec}: {len(study.cases)} cases, {len(study.cycles)} cycles, '
+              f'{len(study.vehicles)} vehicles', file=sys.stderr)
+    run = run_study(study, args.out, engine, resume=args.resume, size=args.batch_size,
+                    progress=not quiet)
+    rows = summary.load(run.results)
+    table = summary.table(rows)
+    files = {'results': str(run.results)}
+    if not args.no_plots:
+        files.update(summary.plots(rows, args.out))
+    report = {'spec': str(args.spec), 'cases': run.total, 'skipped': run.skipped,
+              'ran': run.ran, 'failed': run.failed, 'unexpected_errors': run.unexpected,
+              'batches': run.batches, 'batch_size': run.batch_size,
+              'wall_time_s': run.wall_time_s, 'engine': run.engine, 'summary': table,
+              'files': files}
+    (args.out / 'summary.json').write_text(json.dumps(report, indent=2) + '\n',
+                                           encoding='utf-8')
+    if quiet:
+        print_json(report)
+        return 0
+    print(summary.format_table(table))
+    print(f'{run.ran} cases run ({run.skipped} already done) on {run.engine} in '
+          f'{run.wall_time_s:.1f} s, {run.batches} tasks of {run.batch_size}; '
+          f'{run.failed} failed')
+    if run.unexpected:
+        print(f'warning: {run.unexpected} cases raised unexpected errors (bugs); see the '
+              "'error' column", file=sys.stderr)
+    for name, path in files.items():
+        print(f'{name}: {path}')
+    return 0

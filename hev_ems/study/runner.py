@@ -1,0 +1,152 @@
+"""A study end to end: cases in batches on the engine, rows streamed to the store."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hev_ems import __version__
+from hev_ems.errors import ConfigError
+from hev_ems.progress import Progress
+from hev_ems.study.cases import COLUMNS, Batch, make_batches, run_batch
+from hev_ems.study.engine import Engine, EngineOptions
+from hev_ems.study.spec import Case, Study
+from hev_ems.study.store import ResultStore
+
+COST_S = {'tblp': 0.03, 'relaxed': 0.02, 'ecms': 0.1, 'dp': 0.6, 'milp': 10.0, 'online': 5.0}
+"""Rough cost of one NEDC case per method [s], to size batches (not a measurement)."""
+
+TASK_TARGET_S = 1.0
+"""A batch should take about this long: scheduling costs ~1 ms per task, so < 1 %."""
+
+BATCHES_PER_WORKER = 8
+"""At least this many batches per worker, so the last ones do not leave workers idle."""
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class StudyRun:
+    """What a run did.
+
+    Attributes:
+        total: cases in the study.
+        skipped: cases already on disk (resume).
+        ran: cases run now.
+        failed: rows of this run with an error.
+        unexpected: of those, errors that are not hev_ems errors (bugs).
+        batches: tasks submitted.
+        batch_size: cases per task.
+        wall_time_s: wall time of the run [s].
+        engine: where it ran.
+        results: the merged results file.
+    """
+
+    total: int
+    skipped: int
+    ran: int
+    failed: int
+    unexpected: int
+    batches: int
+    batch_size: int
+    wall_time_s: float
+    engine: str
+    results: Path
+
+
+def columns(study: Study) -> dict[str, str]:
+    """The result columns of a study (the fixed ones plus its varied keys)."""
+    cols = dict(COLUMNS)
+    for key in study.vary_keys:
+        cols[f'vehicle.{key}'] = 'float'
+    for key in study.supervisor_keys:
+        values = [dict(c.supervisor).get(key) for c in study.cases if c.kind == 'online']
+        kind = 'str' if any(isinstance(v, str) for v in values) else (
+            'int' if all(isinstance(v, int) for v in values if v is not None) else 'float')
+        cols[f'supervisor.{key}'] = kind
+    return cols
+
+
+def cases_hash(study: Study) -> str:
+    """A hash of every case id, in order: the identity of a study's results."""
+    h = hashlib.sha256()
+    for c in study.cases:
+        h.update(c.case_id.encode())
+    return h.hexdigest()[:16]
+
+
+def batch_size(cases: Sequence[Case], workers: int) -> int:
+    """Cases per task: about TASK_TARGET_S of work, and enough tasks to balance the workers."""
+    if not cases:
+        return 1
+    cost = max(COST_S.get(c.method, 1.0) for c in cases)
+    by_time = max(1, int(TASK_TARGET_S / cost))
+    by_balance = max(1, math.ceil(len(cases) / (workers * BATCHES_PER_WORKER)))
+    return min(by_time, by_balance)
+
+
+def run_study(
+    study: Study,
+    out: Path,
+    engine: EngineOptions,
+    *,
+    resume: bool = False,
+    size: int | None = None,
+    progress: bool = True,
+    on_batch: Callable[[list[dict[str, Any]]], None] | None = None,
+) -> StudyRun:
+    """Run every case not yet on disk; rows are written as each batch finishes.
+
+    Args:
+        study: the expanded spec.
+        out: results folder.
+        engine: where to run.
+        resume: skip the cases already in ``out`` (else ``out`` must hold no study).
+        size: cases per task (default: :func:`batch_size`).
+        progress: show a progress bar on stderr.
+        on_batch: called with each batch's rows after they are on disk.
+
+    Raises:
+        ConfigError: ``out`` holds another study, or results without ``resume``.
+    """
+    if size is not None and size < 1:
+        raise ConfigError(f'--batch-size = {size} must be at least 1')
+    store = ResultStore(out, columns(study))
+    manifest = {'hev_ems_version': __version__, 'cases': len(study.cases),
+                'cases_hash': cases_hash(study)}
+    done = store.open(manifest, resume)
+    todo = [c for c in study.cases if c.case_id not in done]
+    started = time.perf_counter()
+    failed = unexpected = 0
+    with Engine(engine) as eng:
+        n = size or batch_size(todo, eng.workers)
+        batches = make_batches(study, todo, n)
+        bar = Progress(len(todo), f'{len(todo)} cases on {eng.workers} workers',
+                       enabled=progress and bool(todo))
+        for rows in eng.imap_unordered(run_batch, batches):
+            store.write(rows)
+            for r in rows:
+                failed += r.get('error') is not None
+                unexpected += str(r.get('error_type') or '').startswith('unexpected')
+            bar.update(len(rows))
+            if on_batch is not None:
+                on_batch(rows)
+        bar.close()
+        description = eng.description
+    path = store.merge()
+    return StudyRun(total=len(study.cases), skipped=len(study.cases) - len(todo), ran=len(todo),
+                    failed=failed, unexpected=unexpected, batches=len(batches), batch_size=n,
+                    wall_time_s=time.perf_counter() - started, engine=description, results=path)
+
+
+def run_inline(study: Study, cases: Sequence[Case] | None = None) -> list[dict[str, Any]]:
+    """Rows of the given cases (default all) in this process, in case order (no store)."""
+    todo = list(study.cases if cases is None else cases)
+    return [row for batch in make_batches(study, todo, len(todo) or 1)
+            for row in run_batch(batch)]
+
+
+__all__ = ['Batch', 'StudyRun', 'batch_size', 'columns', 'run_inline', 'run_study']

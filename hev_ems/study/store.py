@@ -1,0 +1,150 @@
+"""The one home of pyarrow: a study's results as a Parquet dataset (adapter).
+
+Rows stream to ``DIR/parts/part-<first case>-<n>.parquet`` as batches finish, each part written
+to a temporary name and renamed, so a part on disk is always whole and an interruption loses
+at most the batches in flight. When every case is done the parts are merged into
+``DIR/results.parquet``, sorted by case index, so the file does not depend on the number of
+workers or on the order in which cases finished. ``--resume`` reads both to skip done cases.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from hev_ems.errors import ConfigError
+
+RESULTS = 'results.parquet'
+PARTS = 'parts'
+MANIFEST = 'study.json'
+
+_TYPES = {'int': pa.int64(), 'float': pa.float64(), 'str': pa.string(), 'bool': pa.bool_(),
+          'floats': pa.list_(pa.float64())}
+
+
+def schema(columns: Mapping[str, str]) -> pa.Schema:
+    """The Arrow schema of column name -> type name ('int', 'float', 'str', 'floats')."""
+    return pa.schema([(name, _TYPES[kind]) for name, kind in columns.items()])
+
+
+class ResultStore:
+    """The results folder of one study."""
+
+    def __init__(self, out: Path, columns: Mapping[str, str]) -> None:
+        self.out = out
+        self.columns = dict(columns)
+        self.schema = schema(columns)
+
+    @property
+    def results_path(self) -> Path:
+        """The merged results file."""
+        return self.out / RESULTS
+
+    def open(self, manifest: Mapping[str, Any], resume: bool) -> set[str]:
+        """Create the folder or check it for a resume; the case ids already done.
+
+        Raises:
+            ConfigError: the folder holds results and ``resume`` is false, or it holds another
+                study's results.
+        """
+        path = self.out / MANIFEST
+        if path.exists():
+            old = json.loads(path.read_text(encoding='utf-8'))
+            if not resume:
+                raise ConfigError(f'--out {self.out} already holds a study: add --resume to '
+                                  'finish it, or choose another folder')
+            if old.get('cases_hash') != manifest['cases_hash']:
+                raise ConfigError(f'--out {self.out} holds a study of other cases (another '
+                                  'spec): resume only with the spec that started it')
+        elif self.out.exists() and any(self.out.iterdir()) and not resume:
+            raise ConfigError(f'--out {self.out} is not empty and holds no study')
+        (self.out / PARTS).mkdir(parents=True, exist_ok=True)
+        _write_atomic(path, (json.dumps(dict(manifest), indent=2) + '\n').encode())
+        return self.done_ids()
+
+    def done_ids(self) -> set[str]:
+        """Case ids of every row on disk."""
+        ids: set[str] = set()
+        for f in self._files():
+            ids.update(pq.read_table(f, columns=['case_id']).column('case_id').to_pylist())
+        return ids
+
+    def write(self, rows: Sequence[Mapping[str, Any]]) -> Path:
+        """Write rows as one new part (whole or not at all)."""
+        first = min(int(r['case_index']) for r in rows)
+        path = self.out / PARTS / f'part-{first:09d}-{len(rows)}.parquet'
+        table = pa.Table.from_pylist([self._row(r) for r in rows], schema=self.schema)
+        tmp = path.with_suffix('.tmp')
+        pq.write_table(table, tmp)
+        os.replace(tmp, path)
+        return path
+
+    def merge(self) -> Path:
+        """Merge every part (and an earlier merge) into results.parquet, sorted by case."""
+        files = self._files()
+        tables = [pq.read_table(f, schema=self.schema) for f in files]
+        table = pa.concat_tables(tables) if tables else self.schema.empty_table()
+        table = _unique(table).sort_by('case_index')
+        tmp = self.out / (RESULTS + '.tmp')
+        pq.write_table(table, tmp)
+        os.replace(tmp, self.results_path)
+        for f in files:
+            if f.parent.name == PARTS:
+                f.unlink()
+        return self.results_path
+
+    def read(self) -> list[dict[str, Any]]:
+        """Every row on disk, sorted by case index."""
+        files = self._files()
+        if not files:
+            return []
+        table = pa.concat_tables([pq.read_table(f, schema=self.schema) for f in files])
+        return _unique(table).sort_by('case_index').to_pylist()
+
+    def _files(self) -> list[Path]:
+        files = sorted((self.out / PARTS).glob('*.parquet')) if (self.out / PARTS).exists() \
+            else []
+        if self.results_path.exists():
+            files.insert(0, self.results_path)
+        return files
+
+    def _row(self, row: Mapping[str, Any]) -> dict[str, Any]:
+        out = {}
+        for name, kind in self.columns.items():
+            value = row.get(name)
+            if value is not None and kind == 'float':
+                value = float(value)
+            elif value is not None and kind == 'str' and not isinstance(value, str):
+                value = json.dumps(value)
+            out[name] = value
+        return out
+
+
+def read_results(path: Path) -> list[dict[str, Any]]:
+    """Rows of a results file (or a study folder's results.parquet), as plain dicts."""
+    if path.is_dir():
+        path = path / RESULTS
+    return pq.read_table(path).to_pylist()
+
+
+def _unique(table: pa.Table) -> pa.Table:
+    """The first row of each case id (a merge interrupted before it removed its parts)."""
+    seen: set[str] = set()
+    keep = []
+    for i, case_id in enumerate(table.column('case_id').to_pylist()):
+        if case_id not in seen:
+            seen.add(case_id)
+            keep.append(i)
+    return table if len(keep) == table.num_rows else table.take(keep)
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_suffix(path.suffix + '.tmp')
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
