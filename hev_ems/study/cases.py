@@ -115,7 +115,8 @@ def run_batch(batch: Batch) -> list[dict[str, Any]]:
 def run_case(case: Case, batch: Batch, worker: str = '') -> dict[str, Any]:
     """One case's row; a failure is recorded in the row, not raised."""
     started = time.perf_counter()
-    row = input_columns(case, batch)
+    row: dict[str, Any] = dict.fromkeys(COLUMNS)
+    row.update(input_columns(case, batch))
     row.update(worker=worker, hev_ems_version=__version__)
     try:
         if case.kind == 'online':
