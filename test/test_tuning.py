@@ -1,4 +1,4 @@
-"""The tuning sweep: gaps, the offline reference, parallel and sequential drives, the CLI."""
+"""The tuning sweep: gaps, the offline reference, generic axes, determinism, the CLI."""
 
 from __future__ import annotations
 
@@ -19,9 +19,10 @@ from hev_ems.results import energy_price
 def case(fuel_j: float, final_energy_j: float, horizon: int = 60, tol: float = 0.01
          ) -> tuning.CaseResult:
     return tuning.CaseResult(
-        horizon_steps=horizon, threshold_tol=tol, steps=10, fuel_j=fuel_j, fuel_g=fuel_j / 4e4,
+        params=(('horizon_steps', horizon), ('threshold_tol', tol)), horizon_steps=horizon,
+        preview_steps=300, steps=10, fuel_j=fuel_j, fuel_g=fuel_j / 4e4,
         final_energy_j=final_energy_j, final_energy_frac=final_energy_j / 1e6,
-        solve_time_p50_s=0.002, solve_time_p99_s=0.004, deadline_misses=0, fallbacks=1,
+        step_time_p50_s=0.002, step_time_p99_s=0.004, over_budget_steps=0, fallbacks=1,
         lp_solves_mean=7.5, wall_time_s=1.0)
 
 
@@ -44,18 +45,38 @@ def test_energy_price_is_the_first_positive_finite_threshold() -> None:
     assert energy_price(()) == 0.0
 
 
-def test_table_grid_and_report() -> None:
-    cases = [case(1010.0, 500.0, h, t) for h in (30, 60) for t in (0.1, 0.01)]
+def test_table_series_and_report() -> None:
+    cases = [case(1010.0 + h, 500.0, h, t) for h in (30, 60) for t in (0.1, 0.01)]
     text = tuning.table(cases, OFFLINE)
     assert text.count('\n') == 8 and 'MILP 0.0 g (MILP optimal' in text
-    assert '     30   1e-01' in text and '+1.00' in text and 'price 3 J/J' in text
-    gap, p99 = tuning.grid_arrays(cases, OFFLINE, [30, 60], [0.1, 0.01])
-    assert gap.shape == p99.shape == (2, 2)
-    assert gap[1, 0] == pytest.approx(1.0) and p99[0, 1] == pytest.approx(4.0)
+    assert 'horizon_steps threshold_tol' in text and '1e-01' in text and 'price 3 J/J' in text
+    x, series = tuning.gap_series(cases, OFFLINE)
+    assert x == 'horizon_steps'
+    assert sorted(series) == ['threshold_tol 1e-01', 'threshold_tol 1e-02']
+    assert series['threshold_tol 1e-01'][0] == [30.0, 60.0]
+    assert series['threshold_tol 1e-02'][1] == pytest.approx([4.0, 7.0])
     noted = tuning.Offline(**{**tuning.report(cases, OFFLINE)['offline'], 'note': 'MILP timed out',
                               'milp_gap': math.inf})
     assert 'note: MILP timed out' in tuning.table(cases, noted)
     assert tuning.report(cases, noted)['offline']['milp_gap'] is None
+    assert tuning.report(cases, noted)['cases'][0]['params'] == {'horizon_steps': 30,
+                                                                 'threshold_tol': 0.1}
+
+
+def test_axes_take_any_supervisor_parameter_with_its_type() -> None:
+    assert tuning.parse_axis('horizon_steps=30,60') == ('horizon_steps', [30, 60])
+    assert tuning.parse_axis('threshold_tol=1e-1, 1e-3') == ('threshold_tol', [0.1, 0.001])
+    assert tuning.parse_axis('target_mode=fixed,reference') == ('target_mode',
+                                                                ['fixed', 'reference'])
+    with pytest.raises(ConfigError, match='not a supervisor parameter'):
+        tuning.parse_axis('horizon=30')
+    with pytest.raises(ConfigError, match="'3.5' is not a valid int"):
+        tuning.parse_axis('horizon_steps=3.5')
+    with pytest.raises(ConfigError, match='must be NAME=V1,V2'):
+        tuning.parse_axis('horizon_steps')
+    grid = tuning.combinations({'a': [1, 2], 'b': ['x', 'y']})
+    assert grid == [{'a': 1, 'b': 'x'}, {'a': 1, 'b': 'y'}, {'a': 2, 'b': 'x'},
+                    {'a': 2, 'b': 'y'}]
 
 
 def test_offline_reference_falls_back_to_tblp_at_the_milp_time_limit(ece_bag: Path) -> None:
@@ -70,42 +91,76 @@ def test_offline_reference_falls_back_to_tblp_at_the_milp_time_limit(ece_bag: Pa
     assert 'time_limit' in cut.note and 'offline TB-LP is the reference' in cut.note
 
 
-def test_sweep_sequential_and_parallel_agree(ece_bag: Path) -> None:
+def test_sweep_is_the_same_inline_and_on_a_two_worker_cluster(ece_bag: Path) -> None:
+    from hev_ems.study.engine import EngineOptions
+
     meta = BagReader(ece_bag).metadata()[METADATA_NAME]
+    axes = {'horizon_steps': [5, 15], 'threshold_tol': [0.1]}
     done: list[tuning.CaseResult] = []
-    one = tuning.sweep(meta, [10, 30], [0.1], jobs=1, on_done=done.append)
-    two = tuning.sweep(meta, [10, 30], [0.1], jobs=2)
-    assert [(c.horizon_steps, c.threshold_tol) for c in one] == [(10, 0.1), (30, 0.1)]
+    one = tuning.sweep(meta, axes, on_done=done.append)
+    two = tuning.sweep(meta, axes, engine=EngineOptions(scheduler='local', workers=2))
+    assert [c.params for c in one] == [(('horizon_steps', 5), ('threshold_tol', 0.1)),
+                                       (('horizon_steps', 15), ('threshold_tol', 0.1))]
     assert sorted(done, key=lambda c: c.horizon_steps) == one
     for a, b in zip(one, two, strict=True):
         assert a.steps == b.steps == 195
-        assert a.fuel_j == b.fuel_j and a.final_energy_j == b.final_energy_j
-        assert a.solve_time_p50_s > 0.0 and a.lp_solves_mean > 1.0
+        assert (a.fuel_j, a.final_energy_j, a.fallbacks) == (b.fuel_j, b.final_energy_j,
+                                                             b.fallbacks)
+        assert a.step_time_p50_s > 0.0 and a.lp_solves_mean > 1.0
     assert one[0].fuel_j != one[1].fuel_j
+
+
+def test_sweep_results_do_not_depend_on_the_machine_or_its_load(ece_bag: Path) -> None:
+    # The budget runs on the virtual clock: a 1 ms budget, which no solve here meets on the
+    # wall clock, drives exactly as a 60 s one (no fallbacks, the same fuel). On the real clock
+    # the 1 ms rows would fall back, and how often would depend on the machine's load.
+    meta = BagReader(ece_bag).metadata()[METADATA_NAME]
+    tight, loose = tuning.sweep(meta, {'horizon_steps': [30], 'time_budget_s': [0.001, 60.0]})
+    assert tight.fallbacks == loose.fallbacks == 0
+    assert (tight.fuel_j, tight.final_energy_j) == (loose.fuel_j, loose.final_energy_j)
+    assert tight.over_budget_steps > 0 and loose.over_budget_steps == 0
+
+
+def test_check_grid_warns_about_horizons_beyond_the_preview(ece_bag: Path) -> None:
+    meta = BagReader(ece_bag).metadata()[METADATA_NAME]
+    preview = int(meta['preview_steps'])
+    assert tuning.check_grid(meta, {'horizon_steps': [30, preview]}) == []
+    (warning,) = tuning.check_grid(meta, {'horizon_steps': [30, preview + 1],
+                                          'threshold_tol': [0.1, 0.01]})
+    assert f"horizon_steps = {preview + 1} is longer than the bag's preview" in warning
 
 
 def test_sweep_rejects_bad_grids(ece_bag: Path) -> None:
     meta = BagReader(ece_bag).metadata()[METADATA_NAME]
     with pytest.raises(ConfigError, match='threshold_tol = 2.0 is outside'):
-        tuning.sweep(meta, [30], [2.0])
-    with pytest.raises(ConfigError, match='at least one horizon'):
-        tuning.sweep(meta, [], [0.1])
-    with pytest.raises(ConfigError, match='jobs = 0'):
-        tuning.sweep(meta, [30], [0.1], jobs=0)
+        tuning.sweep(meta, {'horizon_steps': [30], 'threshold_tol': [2.0]})
+    with pytest.raises(ConfigError, match='at least one value of horizon_steps'):
+        tuning.sweep(meta, {'horizon_steps': [], 'threshold_tol': [0.1]})
+    with pytest.raises(ConfigError, match='lists a value twice'):
+        tuning.sweep(meta, {'horizon_steps': [30, 30]})
+    with pytest.raises(ConfigError, match="target_mode = 'price' is not one of"):
+        tuning.sweep(meta, {'target_mode': ['price']})
 
 
 def test_tune_cli_writes_table_png_and_json(ece_bag: Path, tmp_path: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:
     args = ['tune', str(ece_bag), '--horizon', '10,30', '--threshold-tol', '0.1',
-            '--jobs', '1', '--out', str(tmp_path)]
+            '--axis', 'target_mode=fixed,reference', '--scheduler', 'inline',
+            '--out', str(tmp_path)]
     assert main(args) == 0
     out = capsys.readouterr().out
-    assert 'offline optimum: MILP' in out and out.count('  1e-01 ') == 2
+    assert 'offline optimum: MILP' in out and out.count(' reference ') == 2
     data = json.loads((tmp_path / 'tune-ece15.json').read_text())
     assert (tmp_path / 'tune-ece15.png').stat().st_size > 1000
-    assert [c['horizon_steps'] for c in data['cases']] == [10, 30]
-    assert data['offline']['method'] == 'milp' and data['jobs'] == 1
+    assert [(c['params']['horizon_steps'], c['params']['target_mode']) for c in data['cases']] \
+        == [(10, 'fixed'), (10, 'reference'), (30, 'fixed'), (30, 'reference')]
+    assert data['offline']['method'] == 'milp' and data['scheduler'] == 'inline'
     assert all(c['gap_corrected_pct'] > -1.0 for c in data['cases'])
-    assert main([*args[:-2], '--threshold-tol', '1.5']) == 2
+    assert main([*args[:4], '--threshold-tol', '1.5', *args[6:]]) == 2
     err = capsys.readouterr().err
     assert err.count('\n') == 1 and 'threshold_tol = 1.5 is outside' in err
+    blocker = tmp_path / 'file'
+    blocker.write_text('')
+    assert main([*args[:-1], str(blocker / 'out')]) == 2  # --out checked before the MILP
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and 'offline optimum' not in err

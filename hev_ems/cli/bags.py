@@ -11,6 +11,7 @@ import argparse
 import json
 import math
 import os
+import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
@@ -22,6 +23,7 @@ import numpy as np
 from hev_ems.bag import BagError, BagReader, bag_info, format_info
 from hev_ems.bag.recorder import METADATA_NAME, Recorder
 from hev_ems.cli.common import DEFAULT_OUT, float_list, info, positive, print_json
+from hev_ems.cli.study import add_engine_args, engine_options
 from hev_ems.errors import ConfigError
 from hev_ems.online.closed_loop import DriveSetup, Mismatch, VirtualClock, drive, replay
 from hev_ems.online.simulation import PreviewParams
@@ -362,17 +364,24 @@ def int_list(text: str) -> list[int]:
 def cmd_tune(args: argparse.Namespace) -> int:
     """``hev-ems tune FILE``: the closed-loop sweep against the offline optimum."""
     from hev_ems.online import tuning
-    from hev_ems.plotting import plot_tuning
+    from hev_ems.plotting import plot_lines
 
+    engine = engine_options(args)
+    axes: dict[str, list[Any]] = {'horizon_steps': args.horizon,
+                                  'threshold_tol': args.threshold_tol}
+    for text in args.axis:
+        name, values = tuning.parse_axis(text)
+        axes[name] = values
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)  # before any work: a bad --out fails now
+    if not os.access(out, os.W_OK):
+        raise ConfigError(f'--out {out} is not writable')
     reader = BagReader(args.file)
     setup = _setup_of(reader, {})
     meta = reader.metadata()[METADATA_NAME]
-    horizons, tolerances = args.horizon, args.threshold_tol
-    tuning.check_grid(meta, horizons, tolerances)
-    combos = len(horizons) * len(tolerances)
-    if args.jobs is not None and args.jobs < 1:
-        raise ConfigError(f'--jobs = {args.jobs} must be at least 1')
-    jobs = args.jobs or min(os.cpu_count() or 1, combos)
+    for warning in tuning.check_grid(meta, axes):
+        print(f'hev-ems: warning: {warning}', file=sys.stderr)
+    combos = len(tuning.combinations(axes))
     started = time.perf_counter()
     info(f'offline optimum of {setup.cycle.name}: MILP (HiGHS, time limit '
          f'{args.milp_time_limit:g} s) ...', args.json)
@@ -380,29 +389,30 @@ def cmd_tune(args: argparse.Namespace) -> int:
     progress = Progress(combos, f'{combos} closed-loop drives', enabled=not args.json)
 
     def done(case: tuning.CaseResult) -> None:
-        progress.update(note=f'H={case.horizon_steps} tol={case.threshold_tol:g}')
+        progress.update(note=', '.join(f'{k}={v}' for k, v in case.params))
 
-    cases = tuning.sweep(meta, horizons, tolerances, jobs=jobs, on_done=done)
+    cases = tuning.sweep(meta, axes, engine=engine, on_done=done)
     progress.close()
     wall = time.perf_counter() - started
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     stem = f'tune-{Path(args.file).stem}'
-    gap, p99 = tuning.grid_arrays(cases, offline, horizons, tolerances)
-    png = plot_tuning(out / f'{stem}.png', horizons, tolerances, gap, p99,
-                      f'{setup.cycle.name} closed loop from {setup.initial_energy_frac:g}: '
-                      f'gap to the offline {offline.method.upper()} (final battery priced)')
-    data = {'file': str(args.file), 'cycle': setup.cycle.name, 'horizons': horizons,
-            'threshold_tols': tolerances, 'jobs': jobs, **tuning.report(cases, offline),
-            'wall_time_s': wall, 'png': str(png)}
+    x, series = tuning.gap_series(cases, offline)
+    files = {}
+    if series:
+        files['png'] = str(plot_lines(
+            out / f'{stem}.png', series, x, 'fuel above the offline optimum, final battery '
+            'priced [%]', f'{setup.cycle.name} closed loop from {setup.initial_energy_frac:g}: '
+            f'gap to the offline {offline.method.upper()}', logx=x == 'threshold_tol'))
+    data = {'file': str(args.file), 'cycle': setup.cycle.name, 'axes': axes,
+            'scheduler': engine.scheduler, **tuning.report(cases, offline),
+            'wall_time_s': wall, **files}
     json_path = out / f'{stem}.json'
     json_path.write_text(json.dumps(data, indent=2) + '\n', encoding='utf-8')
     if args.json:
         print_json(data)
     else:
         print(tuning.table(cases, offline))
-        print(f'{combos} drives on {jobs} processes in {wall:.1f} s wall; wrote {png} and '
-              f'{json_path}')
+        print(f'{combos} drives ({engine.scheduler}) in {wall:.1f} s wall; wrote '
+              f'{", ".join([*files.values(), str(json_path)])}')
     return 0
 
 
@@ -444,15 +454,19 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help='how long to wait for the supervisor to subscribe [s] (default 30)')
     p.set_defaults(handler=cmd_play)
 
-    p = sub.add_parser('tune', help='closed-loop sweep of horizon x threshold tolerance over '
-                                    "a bag's drive, against the offline optimum")
+    p = sub.add_parser('tune', help='closed-loop sweep of supervisor parameters (horizon x '
+                                    "tolerance x ...) over a bag's drive, against the offline "
+                                    'optimum')
     p.add_argument('file', type=Path)
     p.add_argument('--horizon', type=int_list, default=[30, 60, 120, 300],
                    help='horizons [steps], comma-separated (default 30,60,120,300)')
     p.add_argument('--threshold-tol', type=float_list, default=[1e-1, 1e-2, 1e-3],
                    help='TB-LP tolerances, comma-separated (default 1e-1,1e-2,1e-3)')
-    p.add_argument('--jobs', type=int, default=None,
-                   help='worker processes (default: min(cores, combinations); 1: sequential)')
+    p.add_argument('--axis', action='append', default=[], metavar='NAME=V1,V2',
+                   help='one more axis: any supervisor parameter, e.g. target_mode=fixed,'
+                        'reference (repeatable; horizon_steps/threshold_tol replace the two '
+                        'above)')
+    add_engine_args(p, default='local')
     p.add_argument('--milp-time-limit', type=positive, default=120.0,
                    help='time limit of the offline MILP [s]; beyond it offline TB-LP is the '
                         'reference (default 120)')

@@ -1,25 +1,28 @@
-"""Tuning sweep over a recorded drive: horizon x threshold tolerance, closed loop (pure core).
+"""Tuning sweep over a recorded drive: any supervisor parameters as axes, closed loop.
 
-Each combination rebuilds the drive of a bag (its 'hev_ems' metadata) with two supervisor
-parameters changed, ``horizon_steps`` and ``threshold_tol``, and drives it closed loop in process
-with the real clock, so solve times and deadline misses are measured on this machine. The
-combinations run in parallel worker processes. The yardstick is the offline optimum of the same
-cycle and battery window (start = target = the bag's initial fraction): the MILP (Eqs. 23-29)
-solved with HiGHS, or offline TB-LP when the MILP stops at its time limit. The gap is reported
-raw and with the final battery difference valued at the battery-energy price of offline TB-LP
-(``thresholds[0]`` of the price rule, J of fuel per J of battery), which removes the part of the
-gap that is only energy left in (or taken from) the battery.
+Each combination rebuilds the drive of a bag (its 'hev_ems' metadata) with some supervisor
+parameters changed (``horizon_steps``, ``threshold_tol``, ``target_mode``, ... any field of
+:class:`~hev_ems.online.supervisor.SupervisorParams`) and drives it closed loop on the study
+engine (Dask, or inline). The supervisor runs on the virtual clock that replays use, so its
+time budget never binds and a sweep gives the same fuel, battery and fallbacks on any machine,
+at any load and for any number of workers; the wall time of each step is measured beside it
+and reported (with the steps that took longer than the budget), but decides nothing.
+
+The yardstick is the offline optimum of the same cycle and battery window (start = target =
+the bag's initial fraction): the MILP (Eqs. 23-29) solved with HiGHS, or offline TB-LP when the
+MILP stops at its time limit. The gap is reported raw and with the final battery difference
+valued at the battery-energy price of offline TB-LP (``thresholds[0]`` of the price rule, J of
+fuel per J of battery), which removes the part of the gap that is only energy left in (or
+taken from) the battery.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
+import itertools
 import math
-import multiprocessing
-import os
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -29,7 +32,8 @@ from hev_ems.algorithms.tblp import tblp
 from hev_ems.backends.fast import FastBackend
 from hev_ems.backends.highs import HighsBackend
 from hev_ems.errors import ConfigError
-from hev_ems.online.closed_loop import DriveSetup, drive
+from hev_ems.online.closed_loop import DriveSetup, VirtualClock, drive
+from hev_ems.online.supervisor import SupervisorParams
 from hev_ems.powertrain.model import step_maps
 from hev_ems.report import fuel_mass_g
 from hev_ems.results import energy_price, fuel_at_target_j
@@ -37,40 +41,50 @@ from hev_ems.solution import SolveStatus
 
 DEFAULT_MILP_TIME_LIMIT_S = 120.0
 
+Axes = Mapping[str, Sequence[Any]]
+"""Supervisor parameter name -> the values to sweep (the grid is their product, in order)."""
+
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class CaseResult:
-    """One combination of the sweep, driven closed loop.
+    """One combination of the sweep, driven closed loop on the virtual clock.
 
     Attributes:
-        horizon_steps: H [-].
-        threshold_tol: TB-LP bisection tolerance [-].
+        params: the swept parameters and their values, in axis order.
+        horizon_steps: H of the drive [-] (swept or the bag's).
+        preview_steps: preview length the bag's bus publishes [-] (H beyond it sees no more).
         steps: control steps answered [-].
         fuel_j: fuel energy of the drive [J].
         fuel_g: fuel mass of the drive [g].
         final_energy_j: battery energy at the end [J].
         final_energy_frac: the same as a fraction of the capacity [-].
-        solve_time_p50_s: median solve time per step [s].
-        solve_time_p99_s: 99th percentile of the solve time per step [s].
-        deadline_misses: steps whose solve overran the budget [-].
         fallbacks: steps whose setpoints came from a fallback [-].
         lp_solves_mean: LPs per step, mean [-].
+        step_time_p50_s: median wall time per control step, measured [s].
+        step_time_p99_s: 99th percentile of the same [s].
+        over_budget_steps: steps whose measured wall time exceeded the time budget [-] (on
+            this machine at its load; the drive itself does not depend on it).
         wall_time_s: wall time of the drive [s].
     """
 
+    params: tuple[tuple[str, Any], ...]
     horizon_steps: int
-    threshold_tol: float
+    preview_steps: int
     steps: int
     fuel_j: float
     fuel_g: float
     final_energy_j: float
     final_energy_frac: float
-    solve_time_p50_s: float
-    solve_time_p99_s: float
-    deadline_misses: int
     fallbacks: int
     lp_solves_mean: float
+    step_time_p50_s: float
+    step_time_p99_s: float
+    over_budget_steps: int
     wall_time_s: float
+
+    def value(self, name: str) -> Any:
+        """The value of a swept parameter."""
+        return dict(self.params)[name]
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -102,96 +116,166 @@ class Offline:
     note: str = ''
 
 
-def case_setup(meta: Mapping[str, str], horizon_steps: int, threshold_tol: float) -> DriveSetup:
-    """The bag's drive with the two swept parameters changed.
+class StepTimer:
+    """Measures the wall time of each closed-loop step (a ``drive`` progress callback)."""
+
+    def __init__(self) -> None:
+        self.times_s: list[float] = []
+        self._last = time.perf_counter()
+
+    def __call__(self, done: int, total: int) -> None:
+        """One more step done."""
+        now = time.perf_counter()
+        self.times_s.append(now - self._last)
+        self._last = now
+
+    def percentile_s(self, q: float) -> float:
+        """A percentile of the step times [s] (nan without steps)."""
+        return float(np.percentile(self.times_s, q)) if self.times_s else math.nan
+
+
+def parse_axis(text: str) -> tuple[str, list[Any]]:
+    """``NAME=V1,V2,...`` as (name, values), each value of the parameter's type.
+
+    Raises:
+        ConfigError: not of that form, an unknown parameter, or a value of the wrong type.
+    """
+    name, sep, values = text.partition('=')
+    name = name.strip()
+    if not sep or not name or not values.strip():
+        raise ConfigError(f'--axis {text!r} must be NAME=V1,V2,... (e.g. horizon_steps=60,120)')
+    kinds: dict[str, str] = {f.name: str(f.type) for f in fields(SupervisorParams)}
+    if name not in kinds:
+        raise ConfigError(f'--axis {name}: not a supervisor parameter; known: {sorted(kinds)}')
+    kind = kinds[name]
+    out: list[Any] = []
+    for part in (v.strip() for v in values.split(',')):
+        out.append(_parse_value(name, kind, part))
+    return name, out
+
+
+def _parse_value(name: str, kind: str, text: str) -> Any:
+    """One value of a parameter annotated ``kind`` ('int', 'float', 'bool', 'str')."""
+    try:
+        if kind == 'int':
+            return int(text)
+        if kind == 'float':
+            return float(text)
+    except ValueError as err:
+        raise ConfigError(f'--axis {name}: {text!r} is not a valid {kind}') from err
+    if kind == 'bool':
+        if text.lower() not in ('true', 'false'):
+            raise ConfigError(f'--axis {name}: {text!r} is not true or false')
+        return text.lower() == 'true'
+    return text
+
+
+def combinations(axes: Axes) -> list[dict[str, Any]]:
+    """Every combination of the axes, the first axis slowest."""
+    return [dict(zip(axes, combo, strict=True)) for combo in itertools.product(*axes.values())]
+
+
+def case_setup(meta: Mapping[str, str], changes: Mapping[str, Any]) -> DriveSetup:
+    """The bag's drive with the swept parameters changed.
 
     Raises:
         ConfigError: the metadata is incomplete or a value is out of range.
     """
-    return DriveSetup.from_metadata(meta, {'horizon_steps': int(horizon_steps),
-                                           'threshold_tol': float(threshold_tol)})
+    return DriveSetup.from_metadata(meta, dict(changes))
 
 
-def run_case(meta: Mapping[str, str], horizon_steps: int, threshold_tol: float) -> CaseResult:
-    """Drive one combination closed loop with the real clock (runs in a worker process)."""
-    setup = case_setup(meta, horizon_steps, threshold_tol)
+def run_case(meta: Mapping[str, str], changes: Mapping[str, Any]) -> CaseResult:
+    """Drive one combination closed loop on the virtual clock (runs on a worker)."""
+    setup = case_setup(meta, changes)
+    timer = StepTimer()
     started = time.perf_counter()
-    result = drive(setup)
+    result = drive(setup, clock=VirtualClock(), progress=timer)
     wall = time.perf_counter() - started
     lps = np.asarray(result.lp_solves, dtype=float)
+    budget = setup.params.time_budget_s
     return CaseResult(
-        horizon_steps=int(horizon_steps), threshold_tol=float(threshold_tol),
-        steps=len(result.solve_times_s), fuel_j=result.fuel_j,
-        fuel_g=fuel_mass_g(result.fuel_j, setup.vehicle), final_energy_j=result.final_energy_j,
-        final_energy_frac=result.final_energy_frac,
-        solve_time_p50_s=result.percentile_s(50.0), solve_time_p99_s=result.percentile_s(99.0),
-        deadline_misses=result.deadline_misses, fallbacks=result.fallbacks,
-        lp_solves_mean=float(np.mean(lps)) if lps.size else math.nan, wall_time_s=wall,
+        params=tuple(changes.items()), horizon_steps=setup.params.horizon_steps,
+        preview_steps=setup.preview.steps, steps=len(result.solve_times_s),
+        fuel_j=result.fuel_j, fuel_g=fuel_mass_g(result.fuel_j, setup.vehicle),
+        final_energy_j=result.final_energy_j, final_energy_frac=result.final_energy_frac,
+        fallbacks=result.fallbacks,
+        lp_solves_mean=float(np.mean(lps)) if lps.size else math.nan,
+        step_time_p50_s=timer.percentile_s(50.0), step_time_p99_s=timer.percentile_s(99.0),
+        over_budget_steps=sum(t > budget for t in timer.times_s), wall_time_s=wall,
     )
 
 
-def check_grid(meta: Mapping[str, str], horizons: Sequence[int],
-               tolerances: Sequence[float]) -> None:
-    """Validate the grid up front, so a bad value fails before any drive starts.
+def _run_item(item: tuple[int, Mapping[str, str], dict[str, Any]]) -> tuple[int, CaseResult]:
+    index, meta, changes = item
+    return index, run_case(meta, changes)
+
+
+def check_grid(meta: Mapping[str, str], axes: Axes) -> list[str]:
+    """Validate the grid up front (before any drive); warnings about the preview.
+
+    Returns:
+        One warning per horizon longer than the bag's preview: the supervisor never sees
+        more than the preview, so such rows repeat the preview-length drive under another
+        label.
 
     Raises:
-        ConfigError: a list is empty, the metadata is invalid or a value is outside the
-            supervisor's range.
+        ConfigError: an axis is empty or lists a value twice, the metadata is invalid or a
+            value is outside the supervisor's range.
     """
-    if not horizons or not tolerances:
-        raise ConfigError(f'the sweep needs at least one horizon and one tolerance, got '
-                          f'horizons {list(horizons)} and tolerances {list(tolerances)}')
-    for h in horizons:
-        if int(h) != h:
-            raise ConfigError(f'horizon_steps = {h!r} is not an integer')
-    for h in horizons:
-        for t in tolerances:
-            case_setup(meta, int(h), float(t))
+    if not axes:
+        raise ConfigError('the sweep needs at least one axis')
+    for name, values in axes.items():
+        if not values:
+            raise ConfigError(f'the sweep needs at least one value of {name}, got []')
+        if len(set(map(repr, values))) != len(values):
+            raise ConfigError(f'{name} lists a value twice: {list(values)}')
+        if name == 'horizon_steps':
+            for h in values:
+                if int(h) != h:
+                    raise ConfigError(f'horizon_steps = {h!r} is not an integer')
+    warnings = []
+    for changes in combinations(axes):
+        setup = case_setup(meta, changes)
+        h, preview = setup.params.horizon_steps, setup.preview.steps
+        note = (f"horizon_steps = {h} is longer than the bag's preview ({preview} steps): the "
+                f'supervisor sees at most {preview} steps, so that row repeats the '
+                f'{preview}-step drive')
+        if h > preview and note not in warnings:
+            warnings.append(note)
+    return warnings
 
 
 def sweep(
     meta: Mapping[str, str],
-    horizons: Sequence[int],
-    tolerances: Sequence[float],
+    axes: Axes,
     *,
-    jobs: int | None = None,
+    engine: Any = None,
     on_done: Callable[[CaseResult], None] | None = None,
 ) -> list[CaseResult]:
-    """Drive every (horizon, tolerance) combination; results in grid order.
+    """Drive every combination of the axes; results in grid order.
 
     Args:
         meta: the bag's 'hev_ems' metadata.
-        horizons: H values [-].
-        tolerances: threshold tolerances [-].
-        jobs: worker processes (default min(cpu count, combinations)); 1 runs in this process.
-        on_done: called with each result as it finishes (progress).
+        axes: supervisor parameter -> values (see :func:`combinations`).
+        engine: a :class:`hev_ems.study.engine.EngineOptions` (default: inline, this process).
+        on_done: called with each result as it finishes (progress), in any order.
 
     Raises:
         ConfigError: the metadata or a grid value is invalid.
     """
-    check_grid(meta, horizons, tolerances)  # fail here, not in a worker
-    grid = [(int(h), float(t)) for h in horizons for t in tolerances]
-    workers = min(os.cpu_count() or 1, len(grid)) if jobs is None else jobs
-    if workers < 1:
-        raise ConfigError(f'jobs = {jobs!r} must be at least 1')
+    from hev_ems.study.engine import Engine, EngineOptions
+
+    check_grid(meta, axes)  # fail here, not on a worker
+    grid = combinations(axes)
     plain = dict(meta)
-    results: dict[tuple[int, float], CaseResult] = {}
-    if workers == 1:
-        for h, t in grid:
-            results[(h, t)] = run_case(plain, h, t)
+    results: dict[int, CaseResult] = {}
+    with Engine(engine or EngineOptions(scheduler='inline')) as eng:
+        items = [(i, plain, changes) for i, changes in enumerate(grid)]
+        for index, result in eng.imap_unordered(_run_item, items):
+            results[index] = result
             if on_done is not None:
-                on_done(results[(h, t)])
-    else:
-        # spawn: workers must not inherit HiGHS's thread pool or a half-held lock from a fork.
-        context = multiprocessing.get_context('spawn')
-        with concurrent.futures.ProcessPoolExecutor(max_workers=workers,
-                                                    mp_context=context) as pool:
-            futures = {pool.submit(run_case, plain, h, t): (h, t) for h, t in grid}
-            for future in concurrent.futures.as_completed(futures):
-                results[futures[future]] = future.result()
-                if on_done is not None:
-                    on_done(results[futures[future]])
-    return [results[key] for key in grid]
+                on_done(result)
+    return [results[i] for i in range(len(grid))]
 
 
 def offline_optimum(setup: DriveSetup,
@@ -238,39 +322,57 @@ def gaps_pct(case: CaseResult, offline: Offline) -> tuple[float, float]:
 
 
 def table(cases: Sequence[CaseResult], offline: Offline) -> str:
-    """The sweep as a text table."""
-    head = (f'{"horizon":>7} {"tol":>7} {"fuel g":>8} {"gap %":>7} {"gap* %":>7} '
-            f'{"final":>7} {"p50 ms":>7} {"p99 ms":>7} {"misses":>6} {"fallb.":>6} '
-            f'{"LP/step":>7}')
+    """The sweep as a text table (one column per swept parameter)."""
+    names = [name for name, _ in cases[0].params] if cases else []
+    width = {n: max(len(n), *(len(_fmt(c.value(n))) for c in cases)) for n in names}
+    head = ' '.join(f'{n:>{width[n]}}' for n in names) + (
+        f' {"fuel g":>8} {"gap %":>7} {"gap* %":>7} {"final":>7} {"p50 ms":>7} '
+        f'{"p99 ms":>7} {">budget":>7} {"fallb.":>6} {"LP/step":>7}')
     lines = [head, '-' * len(head)]
     for c in cases:
         raw, corrected = gaps_pct(c, offline)
         lines.append(
-            f'{c.horizon_steps:>7d} {c.threshold_tol:>7.0e} {c.fuel_g:>8.1f} {raw:>+7.2f} '
-            f'{corrected:>+7.2f} {c.final_energy_frac:>7.4f} {1e3 * c.solve_time_p50_s:>7.2f} '
-            f'{1e3 * c.solve_time_p99_s:>7.2f} {c.deadline_misses:>6d} {c.fallbacks:>6d} '
-            f'{c.lp_solves_mean:>7.1f}')
+            ' '.join(f'{_fmt(c.value(n)):>{width[n]}}' for n in names)
+            + f' {c.fuel_g:>8.1f} {raw:>+7.2f} {corrected:>+7.2f} {c.final_energy_frac:>7.4f} '
+            f'{1e3 * c.step_time_p50_s:>7.2f} {1e3 * c.step_time_p99_s:>7.2f} '
+            f'{c.over_budget_steps:>7d} {c.fallbacks:>6d} {c.lp_solves_mean:>7.1f}')
     ref = (f'offline optimum: {offline.method.upper()} {offline.fuel_g:.1f} g (MILP '
            f'{offline.milp_status}, gap {100 * offline.milp_gap:.3f} %, '
            f'{offline.milp_time_s:.1f} s); battery-energy price {offline.price:.4g} J/J')
-    lines += ['', ref, 'gap* values the final battery difference at that price']
+    lines += ['', ref, 'gap* values the final battery difference at that price; p50/p99: '
+              'measured wall time per step (the drive runs on the virtual clock)']
     if offline.note:
         lines.append(f'note: {offline.note}')
     return '\n'.join(lines)
 
 
-def grid_arrays(cases: Sequence[CaseResult], offline: Offline, horizons: Sequence[int],
-                tolerances: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
-    """Corrected gap [%] and p99 solve time [ms], shape (len(horizons), len(tolerances))."""
-    gap = np.full((len(horizons), len(tolerances)), math.nan)
-    p99 = np.full_like(gap, math.nan)
-    index = {(int(h), float(t)): (i, j) for i, h in enumerate(horizons)
-             for j, t in enumerate(tolerances)}
+def _fmt(value: Any) -> str:
+    return f'{value:.0e}' if isinstance(value, float) else str(value)
+
+
+def gap_series(cases: Sequence[CaseResult], offline: Offline
+               ) -> tuple[str, dict[str, tuple[list[float], list[float]]]]:
+    """Corrected gap [%] against horizon (or the first numeric axis), per other combination.
+
+    One series per combination of the other axes (e.g. per target mode).
+
+    Returns:
+        (the x axis's name, label -> (x values, gaps)); no series without a numeric axis.
+    """
+    if not cases:
+        return '', {}
+    names = [n for n, _ in cases[0].params]
+    numeric = [n for n in names if all(isinstance(c.value(n), (int, float)) for c in cases)]
+    if not numeric:
+        return '', {}
+    x = 'horizon_steps' if 'horizon_steps' in numeric else numeric[0]
+    series: dict[str, tuple[list[float], list[float]]] = {}
     for c in cases:
-        i, j = index[(c.horizon_steps, c.threshold_tol)]
-        gap[i, j] = gaps_pct(c, offline)[1]
-        p99[i, j] = 1e3 * c.solve_time_p99_s
-    return gap, p99
+        label = ', '.join(f'{n} {_fmt(c.value(n))}' for n in names if n != x) or 'gap'
+        xs, ys = series.setdefault(label, ([], []))
+        xs.append(float(c.value(x)))
+        ys.append(gaps_pct(c, offline)[1])
+    return x, series
 
 
 def report(cases: Sequence[CaseResult], offline: Offline) -> dict[str, Any]:
@@ -278,7 +380,9 @@ def report(cases: Sequence[CaseResult], offline: Offline) -> dict[str, Any]:
     rows = []
     for c in cases:
         raw, corrected = gaps_pct(c, offline)
-        rows.append(_finite({**asdict(c), 'gap_pct': raw, 'gap_corrected_pct': corrected}))
+        row = {**asdict(c), 'gap_pct': raw, 'gap_corrected_pct': corrected}
+        row['params'] = dict(c.params)
+        rows.append(_finite(row))
     return {'offline': _finite(asdict(offline)), 'cases': rows}
 
 

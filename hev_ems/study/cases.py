@@ -287,6 +287,7 @@ def _run_online(case: Case, batch: Batch) -> dict[str, Any]:
     from hev_ems.online.closed_loop import DriveSetup, VirtualClock, drive
     from hev_ems.online.simulation import PreviewParams
     from hev_ems.online.supervisor import SupervisorParams
+    from hev_ems.online.tuning import StepTimer
 
     started = time.perf_counter()
     settings = dict(case.drive)
@@ -320,21 +321,3 @@ def _run_online(case: Case, batch: Batch) -> dict[str, Any]:
         'step_time_p50_s': timer.percentile_s(50.0), 'step_time_p99_s': timer.percentile_s(99.0),
         'solve_time_s': float(np.sum(timer.times_s)), 'setup_time_s': setup_time,
     }
-
-
-class StepTimer:
-    """Measures the wall time of each closed-loop step (a ``drive`` progress callback)."""
-
-    def __init__(self) -> None:
-        self.times_s: list[float] = []
-        self._last = time.perf_counter()
-
-    def __call__(self, done: int, total: int) -> None:
-        """One more step done."""
-        now = time.perf_counter()
-        self.times_s.append(now - self._last)
-        self._last = now
-
-    def percentile_s(self, q: float) -> float:
-        """A percentile of the step times [s] (nan without steps)."""
-        return float(np.percentile(self.times_s, q)) if self.times_s else math.nan
