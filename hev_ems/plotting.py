@@ -217,38 +217,6 @@ def plot_closed_loop(
     return _save(fig, path)
 
 
-def plot_tuning(
-    path: Path,
-    horizons: Sequence[int],
-    tolerances: Sequence[float],
-    gap_pct: np.ndarray,
-    p99_ms: np.ndarray,
-    title: str,
-) -> Path:
-    """Tuning sweep: fuel gap to the offline optimum and p99 solve time per combination.
-
-    ``gap_pct`` and ``p99_ms`` have shape (len(horizons), len(tolerances)).
-    """
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
-    for ax, data, label, cmap in ((axes[0], gap_pct, 'fuel above offline optimum [%]',
-                                   'viridis'),
-                                  (axes[1], p99_ms, 'solve time p99 [ms]', 'magma')):
-        arr = np.asarray(data, dtype=float)
-        im = ax.imshow(arr, cmap=cmap, aspect='auto', origin='lower')
-        ax.set_xticks(range(len(tolerances)), [f'{t:g}' for t in tolerances])
-        ax.set_yticks(range(len(horizons)), [str(h) for h in horizons])
-        ax.set_xlabel('threshold tolerance')
-        ax.set_ylabel('horizon [steps]')
-        ax.set_title(label)
-        for i in range(arr.shape[0]):
-            for j in range(arr.shape[1]):
-                ax.text(j, i, f'{arr[i, j]:.2f}', ha='center', va='center', color='w',
-                        fontsize=9)
-        fig.colorbar(im, ax=ax)
-    fig.suptitle(title)
-    return _save(fig, path)
-
-
 def plot_lines(
     path: Path,
     series: Mapping[str, tuple[Sequence[float], Sequence[float]]],

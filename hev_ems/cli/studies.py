@@ -27,6 +27,7 @@ from hev_ems.cli.common import (
     tblp_options,
 )
 from hev_ems.cli.offline import add_baseline_args, run_method, slug
+from hev_ems.cli.study import add_engine_args, engine_options
 from hev_ems.errors import ConfigError
 from hev_ems.powertrain.scenario import BatteryWindow
 from hev_ems.problems import Formulation, relaxed, scheduled
@@ -34,6 +35,7 @@ from hev_ems.progress import Progress
 from hev_ems.report import summary
 from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult, energy_price, fuel_at_target_j
 from hev_ems.stepopt import EngineMode, candidates
+from hev_ems.study.engine import Engine
 
 PAPER_TABLES = {
     'inactive': {'milp_time_s': 430.89, 'tblp_time_s': 6.49, 'fuel_diff_pct': 0.23},
@@ -80,6 +82,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         '(default: 21 values from -0.2 to 0.2)',
     )
     p.add_argument('--with-milp', action='store_true', help='also solve the MILP per target')
+    add_engine_args(p, default='inline')
     p.add_argument('--json', action='store_true')
     p.add_argument('--out', type=Path, default=DEFAULT_OUT)
     p.add_argument('--no-files', action='store_true')
@@ -314,9 +317,11 @@ def _machine() -> str:
 def cmd_scan(args: argparse.Namespace) -> int:
     """``hev-ems scan``: fuel against Delta E_b (Fig. 12)."""
     base = load_inputs(args)
+    engine = engine_options(args)
     rows: list[dict[str, Any]] = []
     progress = Progress(len(args.targets), 'scan', enabled=not args.json)
     total_tblp = 0.0
+    cases: list[tuple[int, Inputs, argparse.Namespace]] = []
     for delta in args.targets:
         target = args.eb_start + delta
         try:
@@ -329,25 +334,24 @@ def cmd_scan(args: argparse.Namespace) -> int:
         except ConfigError as err:
             raise ConfigError(f'target Delta E_b = {delta:g}: {err}') from err
         inputs = Inputs(vehicle=base.vehicle, cycle=base.cycle, maps=base.maps, window=window)
-        res = tblp(inputs.maps, lp_backend(args), options=tblp_options(args), **inputs.bounds)
+        cases.append((len(cases), inputs, args))
+    solved: dict[int, tuple[StrategyResult, StrategyResult | None]] = {}
+    with Engine(engine) as eng:  # inline by default: a 21-target scan takes ~0.1 s
+        for i, res, ref in eng.imap_unordered(_scan_target, cases):
+            solved[i] = (res, ref)
+            progress.update(note=f'Delta E_b {args.targets[i]:+.3f}')
+    for i, delta in enumerate(args.targets):
+        res, ref = solved[i]
         total_tblp += res.solve_time_s
         row: dict[str, Any] = {
             'delta_eb_frac': delta,
-            'target_frac': target,
+            'target_frac': args.eb_start + delta,
             'tblp': summary(res, base.vehicle, base.cycle),
         }
-        if args.with_milp:
-            ref = solve_milp(
-                inputs.maps,
-                milp_backend(args),
-                slack_penalty=args.k_eps,
-                formulation=Formulation(args.formulation),
-                **inputs.bounds,
-            )
+        if ref is not None:
             row['milp'] = summary(ref, base.vehicle, base.cycle)
             row['fuel_diff_pct'] = _diff_pct(res, ref)
         rows.append(row)
-        progress.update(note=f'Delta E_b {delta:+.3f}')
     progress.close()
     report = {
         'cycle': base.cycle.name,
@@ -395,6 +399,24 @@ def cmd_scan(args: argparse.Namespace) -> int:
         if not args.json:
             print(f'written: {png}, {args.out / "scan.json"}')
     return 0
+
+
+def _scan_target(
+    case: tuple[int, Inputs, argparse.Namespace],
+) -> tuple[int, StrategyResult, StrategyResult | None]:
+    """One target of ``scan``: TB-LP and, with --with-milp, the MILP (runs on a worker)."""
+    i, inputs, args = case
+    res = tblp(inputs.maps, lp_backend(args), options=tblp_options(args), **inputs.bounds)
+    if not args.with_milp:
+        return i, res, None
+    ref = solve_milp(
+        inputs.maps,
+        milp_backend(args),
+        slack_penalty=args.k_eps,
+        formulation=Formulation(args.formulation),
+        **inputs.bounds,
+    )
+    return i, res, ref
 
 
 def _g(value: float | None) -> str:
