@@ -46,15 +46,16 @@ COLUMNS: dict[str, str] = {
     'steps': 'int', 'unmet_energy_j': 'float', 'fallbacks': 'int', 'deadline_misses': 'int',
     'lp_solves_mean': 'float', 'step_time_p50_s': 'float', 'step_time_p99_s': 'float',
     # failures, timings, provenance
-    'error': 'str', 'error_type': 'str', 'wall_time_s': 'float', 'setup_time_s': 'float',
+    'error': 'str', 'error_type': 'str', 'wall_time_s': 'float', 'cpu_time_s': 'float',
+    'setup_time_s': 'float',
     'worker': 'str', 'hev_ems_version': 'str',
 }
 """Every result column and its type ('int', 'float', 'str', 'floats'), besides one 'float'
 column per varied vehicle key ('vehicle.<key>') and one per varied supervisor parameter
 ('supervisor.<name>', typed by its values)."""
 
-TIMING_COLUMNS = ('solve_time_s', 'wall_time_s', 'setup_time_s', 'worker', 'step_time_p50_s',
-                  'step_time_p99_s')
+TIMING_COLUMNS = ('solve_time_s', 'wall_time_s', 'cpu_time_s', 'setup_time_s', 'worker',
+                  'step_time_p50_s', 'step_time_p99_s')
 """Columns that depend on the machine and its load; every other column is reproducible."""
 
 _MAPS_CACHE_SIZE = 32
@@ -114,7 +115,7 @@ def run_batch(batch: Batch) -> list[dict[str, Any]]:
 
 def run_case(case: Case, batch: Batch, worker: str = '') -> dict[str, Any]:
     """One case's row; a failure is recorded in the row, not raised."""
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.process_time()
     row: dict[str, Any] = dict.fromkeys(COLUMNS)
     row.update(input_columns(case, batch))
     row.update(worker=worker, hev_ems_version=__version__)
@@ -131,6 +132,7 @@ def run_case(case: Case, batch: Batch, worker: str = '') -> dict[str, Any]:
         row.update(status='error', error=f'{err} ({where.filename}:{where.lineno})',
                    error_type=f'unexpected {type(err).__name__}')
     row['wall_time_s'] = time.perf_counter() - started
+    row['cpu_time_s'] = time.process_time() - cpu
     return row
 
 

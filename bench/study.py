@@ -1,0 +1,151 @@
+"""Benchmarks of ``hev-ems study`` on Dask (issue 13): throughput, scaling, overhead.
+
+Run: ``.venv/bin/python bench/study.py [--quick] [--json FILE]``. Never fails on a time.
+
+1. 10,000 TB-LP cases over NEDC (20 battery capacities x 20 motor powers x 25 targets), end
+   to end as ``hev-ems study`` runs them: a LocalCluster with one worker per core, batches,
+   Parquet parts, the merge.
+2. Parallel efficiency from 1 to 2 workers: the same batches on a 1-worker and a 2-worker
+   LocalCluster, side by side, median of the repeats (cluster start-up timed apart).
+3. Dask's overhead against a plain in-process loop over the same batches (1 worker).
+4. Cases per second per method (tblp, ecms, dp, milp) on NEDC, 2 workers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from hev_ems.platform_info import cpu_model  # noqa: E402
+from hev_ems.study.cases import make_batches, run_batch  # noqa: E402
+from hev_ems.study.engine import Engine, EngineOptions  # noqa: E402
+from hev_ems.study.runner import batch_size, run_study  # noqa: E402
+from hev_ems.study.spec import Study, build_study  # noqa: E402
+
+
+def grid_spec(n_cap: int, n_motor: int, n_target: int, method: str = 'tblp') -> dict[str, Any]:
+    caps = [round(2.88e6 + i * (11.52e6 - 2.88e6) / max(1, n_cap - 1)) for i in range(n_cap)]
+    motors = [round(15e3 + i * 25e3 / max(1, n_motor - 1)) for i in range(n_motor)]
+    targets = [round(0.4 + i * 0.2 / max(1, n_target - 1), 6) for i in range(n_target)]
+    return {'cycles': ['nedc'], 'methods': [method],
+            'vehicle': {'vary': {'battery.energy_capacity_j': caps,
+                                 'motor.max_power_w': motors}},
+            'battery': {'start': 0.5, 'target': targets}}
+
+
+def throughput(study: Study, workers: int | None, size: int) -> dict[str, float]:
+    """Every case on a local cluster, or inline (workers None).
+
+    Returns:
+        startup_s (cluster start), wall_s (the work), cpu_s (CPU of every process: the cases'
+        own on the workers plus this process's, which holds the client and the scheduler),
+        failed.
+    """
+    batches = make_batches(study, study.cases, size)
+    options = EngineOptions(scheduler='inline' if workers is None else 'local', workers=workers)
+    started = time.perf_counter()
+    with Engine(options) as eng:
+        if workers is not None:  # workers import hev_ems before the clock starts
+            eng._client.run(lambda: __import__('hev_ems.study.cases'))
+        ready = time.perf_counter()
+        cpu = time.process_time()
+        rows = [r for part in eng.imap_unordered(run_batch, batches) for r in part]
+        done = time.perf_counter()
+        here = time.process_time() - cpu
+    worker_cpu = 0.0 if workers is None else sum(r['cpu_time_s'] for r in rows)
+    return {'startup_s': ready - started, 'wall_s': done - ready, 'cpu_s': here + worker_cpu,
+            'failed': sum(r['error'] is not None for r in rows)}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument('--quick', action='store_true', help='fewer cases, one repeat')
+    ap.add_argument('--repeat', type=int, default=3)
+    ap.add_argument('--json', type=Path, default=None)
+    args = ap.parse_args()
+    repeat = 1 if args.quick else args.repeat
+    cores = os.cpu_count() or 1
+    load = os.getloadavg()[0]
+    print(f'Machine: {cpu_model()}, {cores} cores, load average {load:.1f} at the start; '
+          f'Python {platform.python_version()}')
+    report: dict[str, Any] = {'cores': cores, 'load_average_start': load}
+
+    # 1. The 10,000-case study, end to end.
+    n = (8, 8, 8) if args.quick else (20, 20, 25)
+    study = build_study(grid_spec(*n))
+    with tempfile.TemporaryDirectory() as tmp:
+        run = run_study(study, Path(tmp) / 'out', EngineOptions(), progress=False)
+    print(f'\n1. {run.total} TB-LP cases over NEDC on {run.engine}: {run.wall_time_s:.1f} s '
+          f'end to end ({run.total / run.wall_time_s:.0f} cases/s; {run.batches} tasks of '
+          f'{run.batch_size}; {run.failed} failed); goal <= 180 s')
+    report['study'] = {'cases': run.total, 'wall_time_s': run.wall_time_s,
+                       'batches': run.batches, 'batch_size': run.batch_size,
+                       'failed': run.failed}
+
+    # 2. and 3. 1 vs 2 workers vs a plain loop, side by side.
+    sub = build_study(grid_spec(4, 5, 10 if not args.quick else 5))
+    size = batch_size(sub.cases, 2)
+    keys = ('loop', '1 worker', '2 workers')
+    runs: dict[str, list[dict[str, float]]] = {k: [] for k in keys}
+    for _ in range(repeat):
+        for workers, key in ((None, 'loop'), (1, '1 worker'), (2, '2 workers')):
+            runs[key].append(throughput(sub, workers, size))
+    med = {k: {m: statistics.median(r[m] for r in v) for m in ('wall_s', 'cpu_s', 'startup_s')}
+           for k, v in runs.items()}
+    efficiency = med['1 worker']['wall_s'] / (2 * med['2 workers']['wall_s'])
+    overhead = med['1 worker']['wall_s'] / med['loop']['wall_s'] - 1.0
+    cpu_overhead = med['1 worker']['cpu_s'] / med['loop']['cpu_s'] - 1.0
+    print(f'\n2./3. {len(sub.cases)} TB-LP NEDC cases in tasks of {size}, median of {repeat}:')
+    for k, v in med.items():
+        share = v['cpu_s'] / v['wall_s']
+        print(f'   {k:<10} {v["wall_s"]:7.2f} s wall ({len(sub.cases) / v["wall_s"]:6.1f} cases/s)'
+              f', {1e3 * v["cpu_s"] / len(sub.cases):5.1f} ms CPU per case, {share:.2f} cores '
+              'busy')
+    print(f'   parallel efficiency 1 -> 2 workers (wall): {100 * efficiency:.0f} % (goal >= 85 %)')
+    print(f'   Dask overhead, 1 worker vs the plain loop: wall {100 * overhead:+.1f} %, CPU '
+          f'{100 * cpu_overhead:+.1f} % (goal <= 10 %)')
+    print(f'   cluster start-up (not in the times above): median '
+          f'{med["2 workers"]["startup_s"]:.2f} s')
+    report['scaling'] = {'cases': len(sub.cases), 'batch_size': size, 'median': med,
+                         'runs': runs, 'efficiency': efficiency, 'overhead_wall': overhead,
+                         'overhead_cpu': cpu_overhead}
+
+    # 4. Cases per second per method, 2 workers.
+    counts = {'tblp': (4, 5, 10), 'ecms': (2, 5, 5), 'dp': (1, 2, 5), 'milp': (1, 2, 2)}
+    if args.quick:
+        counts = {'tblp': (2, 2, 5), 'ecms': (2, 2, 2), 'dp': (1, 2, 2), 'milp': (1, 1, 2)}
+    report['methods'] = {}
+    print('\n4. cases per second per method, NEDC, 2 workers (start-up excluded):')
+    for method, shape in counts.items():
+        spec = grid_spec(*shape, method=method)
+        if method == 'milp':
+            spec['method_options'] = {'milp': {'time_limit_s': 120.0}}
+        mstudy = build_study(spec)
+        m = throughput(mstudy, 2, batch_size(mstudy.cases, 2))
+        rate = len(mstudy.cases) / m['wall_s']
+        print(f'   {method:<5} {len(mstudy.cases):4d} cases {m["wall_s"]:7.1f} s  {rate:8.2f} '
+              f'cases/s  {m["cpu_s"] / len(mstudy.cases):7.3f} CPU-s per case  '
+              f'({m["failed"]:.0f} failed)')
+        report['methods'][method] = {'cases': len(mstudy.cases), **m, 'cases_per_s': rate}
+    load_end = os.getloadavg()[0]
+    print(f'\nload average at the end: {load_end:.1f} (other jobs share this machine: times are '
+          'noisy; ratios come from runs side by side)')
+    report['load_average_end'] = load_end
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=2) + '\n')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
