@@ -85,13 +85,18 @@ def main() -> int:
     n = (8, 8, 8) if args.quick else (20, 20, 25)
     study = build_study(grid_spec(*n))
     with tempfile.TemporaryDirectory() as tmp:
+        cpu = time.process_time()
         run = run_study(study, Path(tmp) / 'out', EngineOptions(), progress=False)
+        client_cpu = time.process_time() - cpu
+        nbytes = run.results.stat().st_size
     print(f'\n1. {run.total} TB-LP cases over NEDC on {run.engine}: {run.wall_time_s:.1f} s '
           f'end to end ({run.total / run.wall_time_s:.0f} cases/s; {run.batches} tasks of '
           f'{run.batch_size}; {run.failed} failed); goal <= 180 s')
+    print(f'   results.parquet {nbytes / 1e6:.2f} MB ({nbytes / run.total:.0f} bytes per case); '
+          f'client + scheduler CPU {client_cpu:.1f} s')
     report['study'] = {'cases': run.total, 'wall_time_s': run.wall_time_s,
                        'batches': run.batches, 'batch_size': run.batch_size,
-                       'failed': run.failed}
+                       'failed': run.failed, 'results_bytes': nbytes, 'client_cpu_s': client_cpu}
 
     # 2. and 3. 1 vs 2 workers vs a plain loop, side by side.
     sub = build_study(grid_spec(4, 5, 10 if not args.quick else 5))
