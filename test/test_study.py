@@ -241,3 +241,19 @@ def test_online_cases_over_a_cycle_are_deterministic_and_labelled() -> None:
     assert all(json.loads(r['supervisor_changes'])['target_mode'] == 'reference' for r in one)
     assert all(r['steps'] == 195 and r['error'] is None and r['fuel_g'] > 0 for r in one)
     assert one[0]['fuel_j'] != one[1]['fuel_j']
+
+
+def test_an_online_case_over_a_bag_is_the_tune_drive(ece_bag: Path) -> None:
+    from hev_ems.bag import BagReader
+    from hev_ems.bag.recorder import METADATA_NAME
+    from hev_ems.online import tuning
+
+    study = build_study({'online': {'bag': str(ece_bag), 'vary': {'horizon_steps': [10]}}})
+    (row,) = run_inline(study)
+    meta = BagReader(ece_bag).metadata()[METADATA_NAME]
+    drive = tuning.run_case(meta, {'horizon_steps': 10})
+    assert row['bag'] == str(ece_bag) and row['eb_start_frac'] == 0.5
+    assert (row['fuel_j'], row['eb_final_frac'], row['fallbacks']) == (
+        drive.fuel_j, drive.final_energy_frac, drive.fallbacks)
+    with pytest.raises(ConfigError, match='start and the preview come from the bag'):
+        build_study({'online': {'bag': str(ece_bag), 'start': 0.4}})

@@ -318,6 +318,9 @@ class _Builder:
             raise ConfigError(f'online: unknown key(s) {unknown}; known: {list(ONLINE_KEYS)}')
         if ('bag' in online) == ('cycle' in online):
             raise ConfigError('online: give exactly one of bag (a recorded drive) or cycle')
+        if 'bag' in online and set(online) & {'start', 'preview_steps', 'preview_noise', 'seed'}:
+            raise ConfigError('online: start and the preview come from the bag; give them only '
+                              'with online.cycle')
         fixed = {k: _scalar(v) for k, v in _mapping(online.get('set', {}), 'online.set').items()}
         vary = _mapping(online.get('vary', {}), 'online.vary')
         axes = {k: _axis(v, f'online.vary.{k}') for k, v in vary.items()}
@@ -330,7 +333,8 @@ class _Builder:
         combos = [dict(zip(axes, c, strict=True)) for c in itertools.product(*axes.values())]
         if 'bag' in online:
             meta = self._bag(online['bag'])
-            drive: tuple[tuple[str, Any], ...] = (('bag', str(online['bag'])),)
+            drive: tuple[tuple[str, Any], ...] = (('bag', str(online['bag'])),
+                                                  ('start', float(meta['initial_energy_frac'])))
             base = SupervisorParams(**json.loads(meta['supervisor_params']))
             vehicles: list[tuple[str, dict[str, Any]]] = [('', {})]
             cycle = ''
