@@ -117,11 +117,12 @@ def run_study(
     store = ResultStore(out, columns(study))
     manifest = {'hev_ems_version': __version__, 'cases': len(study.cases),
                 'cases_hash': cases_hash(study)}
-    done = store.open(manifest, resume)
-    todo = [c for c in study.cases if c.case_id not in done]
+    store.check(manifest, resume)  # before a cluster starts
     started = time.perf_counter()
     failed = unexpected = 0
     with Engine(engine) as eng:
+        done = store.open(manifest, resume)  # the folder is made once the cluster is there
+        todo = [c for c in study.cases if c.case_id not in done]
         n = size or batch_size(todo, eng.workers)
         batches = make_batches(study, todo, n)
         bar = Progress(len(todo), f'{len(todo)} cases on {eng.workers} workers',

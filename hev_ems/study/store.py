@@ -46,8 +46,8 @@ class ResultStore:
         """The merged results file."""
         return self.out / RESULTS
 
-    def open(self, manifest: Mapping[str, Any], resume: bool) -> set[str]:
-        """Create the folder or check it for a resume; the case ids already done.
+    def check(self, manifest: Mapping[str, Any], resume: bool) -> None:
+        """Check that the folder can take this study (writes nothing).
 
         Raises:
             ConfigError: the folder holds results and ``resume`` is false, or it holds another
@@ -64,6 +64,15 @@ class ResultStore:
                                   'spec): resume only with the spec that started it')
         elif self.out.exists() and any(self.out.iterdir()) and not resume:
             raise ConfigError(f'--out {self.out} is not empty and holds no study')
+
+    def open(self, manifest: Mapping[str, Any], resume: bool) -> set[str]:
+        """Check the folder, create it; the case ids already done.
+
+        Raises:
+            ConfigError: as :meth:`check`.
+        """
+        self.check(manifest, resume)
+        path = self.out / MANIFEST
         (self.out / PARTS).mkdir(parents=True, exist_ok=True)
         _write_atomic(path, (json.dumps(dict(manifest), indent=2) + '\n').encode())
         return self.done_ids()
