@@ -27,6 +27,8 @@ from typing import Any
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+import psutil  # noqa: E402
+
 from hev_ems.platform_info import cpu_model  # noqa: E402
 from hev_ems.study.cases import make_batches, run_batch  # noqa: E402
 from hev_ems.study.engine import Engine, EngineOptions  # noqa: E402
@@ -48,23 +50,24 @@ def throughput(study: Study, workers: int | None, size: int) -> dict[str, float]
     """Every case on a local cluster, or inline (workers None).
 
     Returns:
-        startup_s (cluster start), wall_s (the work), cpu_s (CPU of every process: the cases'
-        own on the workers plus this process's, which holds the client and the scheduler),
-        failed.
+        startup_s (cluster start and one warm-up task per worker: lazy imports), wall_s (the
+        work), cpu_s (CPU of every process: this one, with the client and the scheduler, the
+        nannies and the workers), case_cpu_s (CPU of the cases themselves), failed.
     """
     batches = make_batches(study, study.cases, size)
     options = EngineOptions(scheduler='inline' if workers is None else 'local', workers=workers)
     started = time.perf_counter()
     with Engine(options) as eng:
-        if workers is not None:  # workers import hev_ems before the clock starts
-            eng._client.run(lambda: __import__('hev_ems.study.cases'))
+        list(eng.imap_unordered(run_batch, batches[:eng.workers]))  # warm up every worker
         ready = time.perf_counter()
-        cpu = time.process_time()
+        me = psutil.Process()
+        procs = [me, *me.children(recursive=True)]
+        cpu = [sum(p.cpu_times()[:2]) for p in procs]
         rows = [r for part in eng.imap_unordered(run_batch, batches) for r in part]
         done = time.perf_counter()
-        here = time.process_time() - cpu
-    worker_cpu = 0.0 if workers is None else sum(r['cpu_time_s'] for r in rows)
-    return {'startup_s': ready - started, 'wall_s': done - ready, 'cpu_s': here + worker_cpu,
+        used = sum(sum(p.cpu_times()[:2]) - c for p, c in zip(procs, cpu, strict=True))
+    return {'startup_s': ready - started, 'wall_s': done - ready, 'cpu_s': used,
+            'case_cpu_s': sum(r['cpu_time_s'] for r in rows),
             'failed': sum(r['error'] is not None for r in rows)}
 
 
@@ -99,15 +102,15 @@ def main() -> int:
                        'failed': run.failed, 'results_bytes': nbytes, 'client_cpu_s': client_cpu}
 
     # 2. and 3. 1 vs 2 workers vs a plain loop, side by side.
-    sub = build_study(grid_spec(4, 5, 10 if not args.quick else 5))
+    sub = build_study(grid_spec(4, 5, 20 if not args.quick else 5))
     size = batch_size(sub.cases, 2)
     keys = ('loop', '1 worker', '2 workers')
     runs: dict[str, list[dict[str, float]]] = {k: [] for k in keys}
     for _ in range(repeat):
         for workers, key in ((None, 'loop'), (1, '1 worker'), (2, '2 workers')):
             runs[key].append(throughput(sub, workers, size))
-    med = {k: {m: statistics.median(r[m] for r in v) for m in ('wall_s', 'cpu_s', 'startup_s')}
-           for k, v in runs.items()}
+    med = {k: {m: statistics.median(r[m] for r in v)
+               for m in ('wall_s', 'cpu_s', 'case_cpu_s', 'startup_s')} for k, v in runs.items()}
     efficiency = med['1 worker']['wall_s'] / (2 * med['2 workers']['wall_s'])
     overhead = med['1 worker']['wall_s'] / med['loop']['wall_s'] - 1.0
     cpu_overhead = med['1 worker']['cpu_s'] / med['loop']['cpu_s'] - 1.0
@@ -115,12 +118,12 @@ def main() -> int:
     for k, v in med.items():
         share = v['cpu_s'] / v['wall_s']
         print(f'   {k:<10} {v["wall_s"]:7.2f} s wall ({len(sub.cases) / v["wall_s"]:6.1f} cases/s)'
-              f', {1e3 * v["cpu_s"] / len(sub.cases):5.1f} ms CPU per case, {share:.2f} cores '
-              'busy')
+              f', CPU per case {1e3 * v["cpu_s"] / len(sub.cases):5.1f} ms in all (the case '
+              f'itself {1e3 * v["case_cpu_s"] / len(sub.cases):5.1f} ms), {share:.2f} cores busy')
     print(f'   parallel efficiency 1 -> 2 workers (wall): {100 * efficiency:.0f} % (goal >= 85 %)')
     print(f'   Dask overhead, 1 worker vs the plain loop: wall {100 * overhead:+.1f} %, CPU '
           f'{100 * cpu_overhead:+.1f} % (goal <= 10 %)')
-    print(f'   cluster start-up (not in the times above): median '
+    print(f'   cluster start-up and warm-up (not in the times above): median '
           f'{med["2 workers"]["startup_s"]:.2f} s')
     report['scaling'] = {'cases': len(sub.cases), 'batch_size': size, 'median': med,
                          'runs': runs, 'efficiency': efficiency, 'overhead_wall': overhead,

@@ -115,7 +115,7 @@ def run_batch(batch: Batch) -> list[dict[str, Any]]:
 
 def run_case(case: Case, batch: Batch, worker: str = '') -> dict[str, Any]:
     """One case's row; a failure is recorded in the row, not raised."""
-    started, cpu = time.perf_counter(), time.process_time()
+    started, cpu = time.perf_counter(), time.thread_time()
     row: dict[str, Any] = dict.fromkeys(COLUMNS)
     row.update(input_columns(case, batch))
     row.update(worker=worker, hev_ems_version=__version__)
@@ -132,7 +132,7 @@ def run_case(case: Case, batch: Batch, worker: str = '') -> dict[str, Any]:
         row.update(status='error', error=f'{err} ({where.filename}:{where.lineno})',
                    error_type=f'unexpected {type(err).__name__}')
     row['wall_time_s'] = time.perf_counter() - started
-    row['cpu_time_s'] = time.process_time() - cpu
+    row['cpu_time_s'] = time.thread_time() - cpu
     return row
 
 
