@@ -76,7 +76,10 @@ def main() -> int:
     ap.add_argument('--quick', action='store_true', help='fewer cases, one repeat')
     ap.add_argument('--repeat', type=int, default=3)
     ap.add_argument('--json', type=Path, default=None)
+    ap.add_argument('--part', action='append', choices=['study', 'scaling', 'methods'],
+                    help='run only these parts (repeatable; default all)')
     args = ap.parse_args()
+    parts = set(args.part or ['study', 'scaling', 'methods'])
     repeat = 1 if args.quick else args.repeat
     cores = os.cpu_count() or 1
     load = os.getloadavg()[0]
@@ -84,7 +87,23 @@ def main() -> int:
           f'Python {platform.python_version()}')
     report: dict[str, Any] = {'cores': cores, 'load_average_start': load}
 
-    # 1. The 10,000-case study, end to end.
+    if 'study' in parts:
+        study_part(args, report)
+    if 'scaling' in parts:
+        scaling_part(args, report, repeat)
+    if 'methods' in parts:
+        methods_part(args, report)
+    load_end = os.getloadavg()[0]
+    print(f'\nload average at the end: {load_end:.1f} (other jobs share this machine: times are '
+          'noisy; ratios come from runs side by side)')
+    report['load_average_end'] = load_end
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=2) + '\n')
+    return 0
+
+
+def study_part(args: argparse.Namespace, report: dict[str, Any]) -> None:
+    """1. The 10,000-case study, end to end."""
     n = (8, 8, 8) if args.quick else (20, 20, 25)
     study = build_study(grid_spec(*n))
     with tempfile.TemporaryDirectory() as tmp:
@@ -101,7 +120,10 @@ def main() -> int:
                        'batches': run.batches, 'batch_size': run.batch_size,
                        'failed': run.failed, 'results_bytes': nbytes, 'client_cpu_s': client_cpu}
 
-    # 2. and 3. 1 vs 2 workers vs a plain loop, side by side.
+
+
+def scaling_part(args: argparse.Namespace, report: dict[str, Any], repeat: int) -> None:
+    """2. and 3. 1 vs 2 workers vs a plain loop, side by side."""
     sub = build_study(grid_spec(4, 5, 20 if not args.quick else 5))
     size = batch_size(sub.cases, 2)
     keys = ('loop', '1 worker', '2 workers')
@@ -129,7 +151,10 @@ def main() -> int:
                          'runs': runs, 'efficiency': efficiency, 'overhead_wall': overhead,
                          'overhead_cpu': cpu_overhead}
 
-    # 4. Cases per second per method, 2 workers.
+
+
+def methods_part(args: argparse.Namespace, report: dict[str, Any]) -> None:
+    """4. Cases per second per method, 2 workers."""
     counts = {'tblp': (4, 5, 10), 'ecms': (2, 5, 5), 'dp': (1, 2, 5), 'milp': (1, 2, 2)}
     if args.quick:
         counts = {'tblp': (2, 2, 5), 'ecms': (2, 2, 2), 'dp': (1, 2, 2), 'milp': (1, 1, 2)}
@@ -146,14 +171,6 @@ def main() -> int:
               f'cases/s  {m["cpu_s"] / len(mstudy.cases):7.3f} CPU-s per case  '
               f'({m["failed"]:.0f} failed)')
         report['methods'][method] = {'cases': len(mstudy.cases), **m, 'cases_per_s': rate}
-    load_end = os.getloadavg()[0]
-    print(f'\nload average at the end: {load_end:.1f} (other jobs share this machine: times are '
-          'noisy; ratios come from runs side by side)')
-    report['load_average_end'] = load_end
-    if args.json:
-        args.json.write_text(json.dumps(report, indent=2) + '\n')
-    return 0
-
 
 if __name__ == '__main__':
     raise SystemExit(main())

@@ -12,6 +12,7 @@ for 10^6 cases and an interruption loses at most those batches.
 
 from __future__ import annotations
 
+import logging
 import os
 import warnings
 from collections.abc import Callable, Iterable, Iterator
@@ -74,15 +75,23 @@ class Engine:
         # (measured). Workers keep one BLAS thread each, as by default.
         environ = {k: v for k, v in dask.config.get('distributed.nanny.pre-spawn-environ').items()
                    if k != 'MALLOC_TRIM_THRESHOLD_'}
-        with warnings.catch_warnings(), \
-                dask.config.set({'distributed.nanny.pre-spawn-environ': environ}):
+        # Background work every process does whatever the load: the event-loop watchdog (every
+        # 20 ms by default), the resource monitor (500 ms) and the workers' statistical
+        # profiler (10 ms, for the dashboard) cost about 3 % of a core in the scheduler and in
+        # every worker; so configured, a third of that (measured).
+        quiet = {'distributed.nanny.pre-spawn-environ': environ,
+                 'distributed.worker.profile.enabled': False,
+                 'distributed.admin.tick.interval': '200ms',
+                 'distributed.admin.tick.limit': '10s',
+                 'distributed.admin.system-monitor.interval': '2s'}
+        with warnings.catch_warnings(), dask.config.set(quiet):
             warnings.simplefilter('ignore')  # 'Port in use' notes from other users' clusters
             if self.options.scheduler == 'local':
                 self._cluster = LocalCluster(
                     n_workers=self.options.local_workers(), threads_per_worker=1,
                     processes=True, host=LOOPBACK, scheduler_port=0,
                     dashboard_address=f'{LOOPBACK}:0', worker_dashboard_address=None,
-                    silence_logs=40)
+                    silence_logs=logging.CRITICAL)
                 self._client = Client(self._cluster)
             else:
                 try:
