@@ -119,8 +119,9 @@ def test_a_failing_case_records_its_error_and_the_study_goes_on(
 
 def test_a_study_on_a_two_worker_local_cluster_matches_inline(
         tmp_path: Path, heavy_inline: list[dict[str, Any]]) -> None:
-    run = run_study(build_study(HEAVY), tmp_path, EngineOptions(scheduler='local', workers=2),
-                    size=3, progress=False)
+    run = run_study(build_study(HEAVY), tmp_path,
+                    EngineOptions(scheduler='local', workers=2, timeout_s=120.0), size=3,
+                    progress=False)
     assert run.ran == 16 and run.failed == 8 and run.unexpected == 0 and run.batches == 6
     assert '2 workers' in run.engine
     rows = read_results(tmp_path)
@@ -153,7 +154,8 @@ def test_the_same_study_through_a_dask_scheduler_and_two_workers(
         with Client(address, timeout=30) as client:
             client.wait_for_workers(2, timeout=60)
         out = tmp_path / 'out'
-        run = run_study(build_study(HEAVY), out, EngineOptions(scheduler=address), size=2,
+        run = run_study(build_study(HEAVY), out,
+                        EngineOptions(scheduler=address, timeout_s=120.0), size=2,
                         progress=False)
         assert run.engine.endswith('2 workers') and run.ran == 16
         assert results(read_results(out)) == heavy_inline

@@ -98,7 +98,8 @@ def test_sweep_is_the_same_inline_and_on_a_two_worker_cluster(ece_bag: Path) -> 
     axes = {'horizon_steps': [5, 15], 'threshold_tol': [0.1]}
     done: list[tuning.CaseResult] = []
     one = tuning.sweep(meta, axes, on_done=done.append)
-    two = tuning.sweep(meta, axes, engine=EngineOptions(scheduler='local', workers=2))
+    two = tuning.sweep(meta, axes,
+                       engine=EngineOptions(scheduler='local', workers=2, timeout_s=120.0))
     assert [c.params for c in one] == [(('horizon_steps', 5), ('threshold_tol', 0.1)),
                                        (('horizon_steps', 15), ('threshold_tol', 0.1))]
     assert sorted(done, key=lambda c: c.horizon_steps) == one

@@ -36,10 +36,13 @@ class EngineOptions:
     Attributes:
         scheduler: 'local', 'inline' or a scheduler address 'tcp://HOST:PORT'.
         workers: worker processes of a local cluster (default: the cores).
+        timeout_s: give up when the work has not finished after this long [s] (default
+            never; the tests bound their clusters with it).
     """
 
     scheduler: str = 'local'
     workers: int | None = None
+    timeout_s: float | None = None
 
     def __post_init__(self) -> None:
         s = self.scheduler
@@ -127,7 +130,8 @@ class Engine:
         """``fn(item)`` for every item, yielded as each finishes (any order).
 
         Raises:
-            Whatever ``fn`` raises (on the worker), when its result is taken.
+            TimeoutError: the work took longer than ``timeout_s``.
+            Exception: whatever ``fn`` raises (on the worker), when its result is taken.
         """
         if self._client is None:
             for item in items:
@@ -138,7 +142,7 @@ class Engine:
         source = iter(items)
         limit = IN_FLIGHT_PER_WORKER * self.workers
         first = [self._client.submit(fn, item, pure=False) for item in _take(source, limit)]
-        queue = as_completed(first)
+        queue = as_completed(first, timeout=self.options.timeout_s)
         for future in queue:
             result = future.result()
             future.release()

@@ -13,7 +13,7 @@ from typing import Any
 from hev_ems import __version__
 from hev_ems.errors import ConfigError
 from hev_ems.progress import Progress
-from hev_ems.study.cases import COLUMNS, Batch, make_batches, run_batch
+from hev_ems.study.cases import COLUMNS, make_batches, run_batch
 from hev_ems.study.engine import Engine, EngineOptions
 from hev_ems.study.spec import Case, Study
 from hev_ems.study.store import ResultStore
@@ -149,5 +149,3 @@ def run_inline(study: Study, cases: Sequence[Case] | None = None) -> list[dict[s
     return [row for batch in make_batches(study, todo, len(todo) or 1)
             for row in run_batch(batch)]
 
-
-__all__ = ['Batch', 'StudyRun', 'batch_size', 'columns', 'run_inline', 'run_study']
