@@ -366,9 +366,10 @@ def gap_series(cases: Sequence[CaseResult], offline: Offline
     if not numeric:
         return '', {}
     x = 'horizon_steps' if 'horizon_steps' in numeric else numeric[0]
+    varied = [n for n in names if len({repr(c.value(n)) for c in cases}) > 1]  # label by these
     series: dict[str, tuple[list[float], list[float]]] = {}
     for c in cases:
-        label = ', '.join(f'{n} {_fmt(c.value(n))}' for n in names if n != x) or 'gap'
+        label = ', '.join(f'{n} {_fmt(c.value(n))}' for n in varied if n != x) or 'gap'
         xs, ys = series.setdefault(label, ([], []))
         xs.append(float(c.value(x)))
         ys.append(gaps_pct(c, offline)[1])
