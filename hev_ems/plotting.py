@@ -217,35 +217,47 @@ def plot_closed_loop(
     return _save(fig, path)
 
 
-def plot_tuning(
+def plot_lines(
     path: Path,
-    horizons: Sequence[int],
-    tolerances: Sequence[float],
-    gap_pct: np.ndarray,
-    p99_ms: np.ndarray,
+    series: Mapping[str, tuple[Sequence[float], Sequence[float]]],
+    xlabel: str,
+    ylabel: str,
     title: str,
+    logx: bool = False,
 ) -> Path:
-    """Tuning sweep: fuel gap to the offline optimum and p99 solve time per combination.
+    """One line with markers per labelled (x, y) series (studies, tuning)."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for label, (x, y) in series.items():
+        ax.plot(x, y, marker='o', label=label)
+    if logx:
+        ax.set_xscale('log')
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
 
-    ``gap_pct`` and ``p99_ms`` have shape (len(horizons), len(tolerances)).
-    """
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
-    for ax, data, label, cmap in ((axes[0], gap_pct, 'fuel above offline optimum [%]',
-                                   'viridis'),
-                                  (axes[1], p99_ms, 'solve time p99 [ms]', 'magma')):
-        arr = np.asarray(data, dtype=float)
-        im = ax.imshow(arr, cmap=cmap, aspect='auto', origin='lower')
-        ax.set_xticks(range(len(tolerances)), [f'{t:g}' for t in tolerances])
-        ax.set_yticks(range(len(horizons)), [str(h) for h in horizons])
-        ax.set_xlabel('threshold tolerance')
-        ax.set_ylabel('horizon [steps]')
-        ax.set_title(label)
-        for i in range(arr.shape[0]):
-            for j in range(arr.shape[1]):
-                ax.text(j, i, f'{arr[i, j]:.2f}', ha='center', va='center', color='w',
-                        fontsize=9)
-        fig.colorbar(im, ax=ax)
-    fig.suptitle(title)
+
+def plot_pareto(
+    path: Path, points: Sequence[Mapping[str, float]], keys: Sequence[str], title: str
+) -> Path:
+    """Fuel against the first size key, coloured by the second; the front drawn as a line."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    x = np.array([p[keys[0]] for p in points], dtype=float)
+    y = np.array([p['fuel_g'] for p in points], dtype=float)
+    c = np.array([p[keys[1]] for p in points], dtype=float) if len(keys) > 1 else None
+    sc = ax.scatter(x, y, c=c, cmap='viridis', s=25)
+    if c is not None:
+        fig.colorbar(sc, ax=ax, label=keys[1])
+    front = np.array([bool(p['front']) for p in points])
+    order = np.argsort(x[front])
+    ax.plot(x[front][order], y[front][order], 'r-', marker='s', mfc='none', label='Pareto front')
+    ax.set_xlabel(keys[0])
+    ax.set_ylabel('fuel over all cycles [g]')
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
     return _save(fig, path)
 
 

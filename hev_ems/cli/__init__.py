@@ -34,7 +34,7 @@ class Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command."""
-    from hev_ems.cli import bags, fastsim, offline, online, studies
+    from hev_ems.cli import bags, fastsim, offline, online, studies, study
 
     parser = Parser(
         prog='hev-ems',
@@ -43,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--version', action='version', version=f'hev-ems {__version__}')
     sub = parser.add_subparsers(dest='command', metavar='COMMAND')
     sub.required = True
-    for module in (offline, studies, online, bags, fastsim):
+    for module in (offline, studies, study, online, bags, fastsim):
         module.register(sub)
     return parser
 
