@@ -18,3 +18,17 @@ hev_ems_supervisor:
     strategy: tblp              # tblp | ecms
     vehicle_config: ''          # vehicle YAML ('' = the package's config/vehicle.yaml)
     max_input_age_s: 2.0        # inputs older than this (ROS clock) are stale [s]
+
+    # --- the node (issue 12): lifecycle, heartbeat, step rule, QoS -------------------------
+    autostart: true             # configure and activate at start-up (false: wait for
+                                # ros2 lifecycle set /hev_ems_supervisor configure/activate)
+    heartbeat_rate_hz: 1.0      # /diagnostics heartbeat on the steady clock, in every state [Hz]
+    input_sync_window_s: 0.05   # one step's inputs are sent within this; a later input starts a
+                                # new step and an incomplete one is skipped (0: off) [s]
+    # QoS of the inputs and outputs (read at configure). The defaults are what the bags record
+    # as offered_qos_profiles (keep_last, volatile): reliable, depth 10. best_effort inputs
+    # also accept a reliable publisher; reliable inputs refuse a best_effort one.
+    input_reliability: reliable   # reliable | best_effort
+    input_depth: 10               # keep-last depth [messages]
+    output_reliability: reliable  # reliable | best_effort
+    output_depth: 10              # keep-last depth [messages]

@@ -15,6 +15,13 @@ The rule for when a control step runs:
    arrive while they waited is counted as missing; horizons of unequal lengths are all dropped
    (counted) and the step waits for a consistent set.
 4. The pieces used by a step are consumed: the next step needs four new inputs.
+5. Pieces of one step are sent together. With ``sync_window_s`` > 0, each piece carries the
+   time it was sent (the DDS source timestamp): a piece sent more than the window after the
+   newest pending one starts a new step, and the pending pieces of the older, incomplete step
+   are dropped and the step is counted as incomplete (skipped); a piece sent more than the
+   window before the newest pending one belongs to an older step and is dropped. So a lost
+   message costs its step and never mixes two steps. The window must lie between the spread of
+   one step's messages and the interval between steps (0 turns the rule off).
 
 Until the ROS clock runs (with ``use_sim_time`` it reads zero until the first /clock message),
 ages are not checked.
@@ -70,20 +77,53 @@ class InputAssembler:
     rejected: Counter[str] = field(default_factory=Counter)
     accepted: Counter[str] = field(default_factory=Counter)
     superseded: Counter[str] = field(default_factory=Counter)
+    sync_window_s: float = 0.0
+    incomplete_steps: int = 0
     _pending: dict[Kind, _Pending] = field(default_factory=dict)
+    _sent: dict[Kind, float] = field(default_factory=dict)
+
+    def clear(self) -> None:
+        """Drop every pending input (a reset: the source or the clock started over)."""
+        self._pending.clear()
+        self._sent.clear()
+
+    def _in_step(self, kind: Kind, sent_s: float | None) -> bool:
+        """Rule 5: False if the piece belongs to an older step; drops an older incomplete step."""
+        if self.sync_window_s <= 0.0 or sent_s is None or sent_s <= 0.0:
+            return True
+        others = [t for k, t in self._sent.items() if k in self._pending and k is not kind]
+        if not others:
+            return True
+        if sent_s < max(others) - self.sync_window_s:
+            self.reject(kind, 'out of step', 'sent before the pending step')
+            return False
+        if sent_s > max(others) + self.sync_window_s:
+            for old in list(self._pending):
+                if old is not kind:
+                    del self._pending[old]
+                    self.reject(old, 'incomplete step', 'another input of its step was lost')
+            self.incomplete_steps += 1
+        return True
 
     def reject(self, kind: Kind, reason: str, detail: str = '') -> str:
         """Count a rejection under '<kind>: <reason>'; returns the message with the detail."""
         self.rejected[f'{kind.value}: {reason}'] += 1
         return f'{kind.value}: {reason}' + (f' ({detail})' if detail else '')
 
-    def _store(self, kind: Kind, value: object, time_s: float) -> None:
+    def _store(self, kind: Kind, value: object, time_s: float,
+               sent_s: float | None = None) -> str | None:
+        if not self._in_step(kind, sent_s):
+            return f'{kind.value}: out of step'
         if kind in self._pending:
             self.superseded[kind.value] += 1
         self._pending[kind] = _Pending(value, time_s)
+        if sent_s is not None:
+            self._sent[kind] = sent_s
         self.accepted[kind.value] += 1
+        return None
 
-    def offer_horizon(self, kind: Kind, values: object, now_s: float) -> str | None:
+    def offer_horizon(self, kind: Kind, values: object, now_s: float,
+                      sent_s: float | None = None) -> str | None:
         """Validate and store a horizon array; returns the rejection reason, if any."""
         try:
             arr = np.asarray(values, dtype=float)
@@ -111,10 +151,10 @@ class InputAssembler:
                     kind, 'unknown gear', f'{arr[k]:g} at index {k}; valid 0..{self.gear_count}'
                 )
             arr = arr.astype(np.int64)
-        self._store(kind, arr, now_s)
-        return None
+        return self._store(kind, arr, now_s, sent_s)
 
-    def offer_battery(self, percentage: float, stamp_s: float, now_s: float) -> str | None:
+    def offer_battery(self, percentage: float, stamp_s: float, now_s: float,
+                      sent_s: float | None = None) -> str | None:
         """Validate and store a battery state (fraction of the capacity in [0, 1])."""
         if not isinstance(percentage, (int, float)) or math.isnan(percentage):
             return self.reject(Kind.BATTERY, 'percentage is NaN', 'unmeasured')
@@ -122,8 +162,7 @@ class InputAssembler:
             return self.reject(Kind.BATTERY, 'percentage out of range',
                                f'{percentage!r} outside [-0.5, 1.5]')
         stamp = stamp_s if stamp_s > 0.0 else now_s
-        self._store(Kind.BATTERY, float(percentage) * self.capacity_j, stamp)
-        return None
+        return self._store(Kind.BATTERY, float(percentage) * self.capacity_j, stamp, sent_s)
 
     def ready(self, now_s: float) -> tuple[Horizon | None, list[str]]:
         """A complete horizon if the rule allows a step now, and the reasons for drops."""

@@ -5,10 +5,17 @@ validates and assembles the input messages (:mod:`hev_ems.online.inputs`), runs 
 and
 builds the messages the node publishes, diagnostics included. Replaying a bag through it without
 DDS therefore reproduces the node's outputs.
+
+State reset rules: the runtime forgets its state (the supervisor's previous plan and price
+hint, every pending input) when the source of the inputs starts over: the ROS clock jumped
+backwards (:meth:`SupervisorRuntime.clock_jumped`, a bag played with ``--loop``, a restarted
+simulated bus), or a battery state carries an older stamp than the newest one seen (a restarted
+bus on the wall clock). Each reset is counted in the diagnostics with its reason.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -53,7 +60,12 @@ class SupervisorRuntime:
     fallbacks: int = 0
     deadline_misses: int = 0
     assembler: InputAssembler = field(init=False)
+    resets: int = 0
+    clock_jumps: int = 0
+    sets_replaced: int = 0
+    last_reset: str = ''
     _last_battery_stamp_s: float = field(default=0.0, init=False)
+    _newest_stamp_s: float = field(default=-1.0, init=False)
     _rejected_at_last_step: int = field(default=0, init=False)
 
     def __post_init__(self) -> None:
@@ -69,15 +81,39 @@ class SupervisorRuntime:
         self.max_input_age_s = seconds
         self.assembler.max_input_age_s = seconds
 
+    # --- state resets -------------------------------------------------------------------
+    def reset(self, reason: str) -> None:
+        """Forget the plan, the price hint and every pending input; counted with its reason."""
+        self.supervisor.reset()
+        self.assembler.clear()
+        self._newest_stamp_s = -1.0
+        self.resets += 1
+        self.last_reset = reason
+
+    def clock_jumped(self, from_s: float, to_s: float) -> str:
+        """The ROS clock jumped backwards: count it and reset; returns the line to log."""
+        self.clock_jumps += 1
+        reason = f'clock jumped back from {from_s:.3f} s to {to_s:.3f} s'
+        self.reset(reason)
+        return reason
+
     # --- inputs ---------------------------------------------------------------------------
-    def offer(self, topic: str, message: Any, now_s: float) -> str | None:
-        """Validate an input message (plain or decoded); returns the rejection reason, if any."""
+    def offer(self, topic: str, message: Any, now_s: float,
+              sent_s: float | None = None) -> str | None:
+        """Validate an input message (plain or decoded); returns the rejection reason, if any.
+
+        Args:
+            topic: the input topic.
+            message: the message (plain data or a decoded object).
+            now_s: ROS time of arrival [s].
+            sent_s: when it was sent (DDS source timestamp) [s], for the step rule.
+        """
         if topic in _HORIZON_TOPICS:
             try:
                 data = list(msgs.field(message, 'data'))
             except (KeyError, AttributeError, TypeError):
                 return self.assembler.reject(_HORIZON_TOPICS[topic], 'no data field')
-            return self.assembler.offer_horizon(_HORIZON_TOPICS[topic], data, now_s)
+            return self.assembler.offer_horizon(_HORIZON_TOPICS[topic], data, now_s, sent_s)
         if topic == 'battery_state':
             try:
                 stamp = msgs.seconds_of(_as_dict(msgs.field(msgs.field(message, 'header'),
@@ -85,7 +121,11 @@ class SupervisorRuntime:
                 percentage = float(msgs.field(message, 'percentage'))
             except (KeyError, AttributeError, TypeError, ValueError):
                 return self.assembler.reject(Kind.BATTERY, 'malformed BatteryState')
-            reason = self.assembler.offer_battery(percentage, stamp, now_s)
+            if stamp < self._newest_stamp_s:
+                self.reset(f'battery stamp went back from {self._newest_stamp_s:.3f} s to '
+                           f'{stamp:.3f} s')
+            self._newest_stamp_s = max(self._newest_stamp_s, stamp)
+            reason = self.assembler.offer_battery(percentage, stamp, now_s, sent_s)
             if reason is None:
                 self._last_battery_stamp_s = stamp
             return reason
@@ -144,6 +184,9 @@ class SupervisorRuntime:
             'deadline_misses_total': self.deadline_misses,
             'rejected_total': rejected,
             'superseded_total': job.superseded,
+            # Fault counters once they count something (a fault-free drive's outputs, and so
+            # the committed bags, stay as they were).
+            **{k: v for k, v in self.counters().items() if v},
             'error': d.error,
         }
         values.update({f'rejected[{k}]': v for k, v in sorted(counts.items())})
@@ -156,6 +199,55 @@ class SupervisorRuntime:
             ('/diagnostics', msgs.diagnostics(stamp_s, 'warn' if degraded else 'ok', message,
                                               values)),
         ]
+
+
+    # --- heartbeat ------------------------------------------------------------------------
+    def counters(self) -> dict[str, Any]:
+        """The fault counters every diagnostics message carries."""
+        return {
+            'incomplete_steps_total': self.assembler.incomplete_steps,
+            # complete sets dropped, oldest first, from the node's full queue of sets to solve
+            'sets_replaced_total': self.sets_replaced,
+            'resets_total': self.resets,
+            'clock_jumps_total': self.clock_jumps,
+            'last_reset': self.last_reset,
+        }
+
+    def heartbeat(self, now_s: float, newest_input_age_s: float | None,
+                  state: str) -> dict[str, Any]:
+        """The periodic /diagnostics message, sent whether or not inputs arrive.
+
+        Level (as diagnostic_updater reports a silent source): 'stale' when no input has
+        arrived yet or the newest one is older than ``max_input_age_s``; 'warn' when the node is
+        not active (``state`` other than 'active': no setpoints are published); else 'ok'.
+
+        Args:
+            now_s: ROS time [s] (the stamp).
+            newest_input_age_s: time since the newest input arrived [s], on a clock that runs
+                when the inputs stop (the node's steady clock); None if none arrived yet.
+            state: the node's lifecycle state label ('active', 'inactive', ...).
+        """
+        age = math.inf if newest_input_age_s is None else max(newest_input_age_s, 0.0)
+        if state != 'active':
+            level, message = 'warn', f'{state}: not publishing setpoints'
+        elif newest_input_age_s is None:
+            level, message = 'stale', 'no input received yet'
+        elif age > self.max_input_age_s:
+            level, message = 'stale', f'no input for {age:.3g} s'
+        else:
+            level, message = 'ok', 'inputs arriving'
+        values: dict[str, Any] = {
+            'heartbeat': True,
+            'state': state,
+            'newest_input_age_s': age,
+            'steps_total': self.steps,
+            'fallbacks_total': self.fallbacks,
+            'deadline_misses_total': self.deadline_misses,
+            'rejected_total': sum(self.assembler.rejected.values()),
+            'superseded_total': sum(self.assembler.superseded.values()),
+            **self.counters(),
+        }
+        return msgs.diagnostics(now_s, level, message, values)
 
 
 def _as_dict(stamp: Any) -> dict[str, Any]:

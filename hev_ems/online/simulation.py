@@ -22,7 +22,7 @@ import numpy as np
 
 from hev_ems import messages as msgs
 from hev_ems.errors import ConfigError
-from hev_ems.online.supervisor import Horizon
+from hev_ems.online.supervisor import Horizon, rule_plan
 from hev_ems.powertrain.config import VehicleParams
 from hev_ems.powertrain.cycles import Cycle
 from hev_ems.powertrain.model import StepMaps, simulate, step_maps
@@ -159,6 +159,28 @@ class BusSimulator:
         self.records.append(rec)
         self.step += 1
         return rec
+
+    def fallback_setpoints(self, engine_on: bool, motor_power_w: float, held_for_s: float,
+                           hold_max_s: float) -> tuple[bool, float, str]:
+        """What the bus applies to the current step when no setpoint came for it.
+
+        The last setpoints are held for at most ``hold_max_s`` since the last answered step,
+        and only while they meet the request; otherwise the bus's own default: the engine on
+        whenever the motor alone cannot meet the request
+        (:func:`hev_ems.online.supervisor.rule_plan`), so the vehicle keeps driving.
+
+        Returns:
+            (engine on, motor power [W], 'held' or 'default').
+        """
+        k = self.step
+        window = self.maps.window(k, k + 1)
+        if held_for_s <= hold_max_s:
+            traj = simulate(window, np.array([engine_on]), np.array([motor_power_w]),
+                            self.energy_j)
+            if traj.unmet_power_w[0] <= 1e-6 * max(1.0, abs(window.power_request_w[0])):
+                return engine_on, motor_power_w, 'held'
+        plan = rule_plan(window, self.energy_j)
+        return bool(plan.engine_on[0]), float(plan.motor_power_w[0]), 'default'
 
     @property
     def fuel_j(self) -> float:

@@ -272,6 +272,11 @@ class Supervisor:
             self._price_hint = None
         self.params = params
 
+    def reset(self) -> None:
+        """Forget the previous plan and the price hint (the vehicle or the clock started over)."""
+        self._previous = None
+        self._price_hint = None
+
     @property
     def backend(self) -> Backend:
         """The LP backend (created on first use)."""

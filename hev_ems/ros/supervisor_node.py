@@ -1,166 +1,244 @@
-"""ROS 2 node ``hev_ems_supervisor``: a thin shell around the supervisor runtime.
+"""ROS 2 managed node ``hev_ems_supervisor``: a thin lifecycle shell around the runtime.
 
 Subscriptions (relative names, remappable): ``horizon/velocity`` (Float64MultiArray, m/s),
 ``horizon/gear`` (Int32MultiArray), ``horizon/power_request`` (Float64MultiArray, W),
 ``battery_state`` (BatteryState: energy = percentage x capacity). Publications: ``engine_on``
 (Bool), ``motor_power`` (Float64, W), ``plan/battery_energy`` (Float64MultiArray, J, H+1
-values), ``/diagnostics`` (DiagnosticArray). When a step runs is decided by
-:class:`hev_ems.online.inputs.InputAssembler` (see its docstring). Subscription callbacks only
-validate
-and store; the solve runs on a worker thread, so the executor keeps taking messages while TB-LP
-works. Parameters come from ``config/supervisor.yaml`` and may change at run time.
+values), ``/diagnostics`` (DiagnosticArray: one message per step, and a heartbeat).
+
+Lifecycle (rclpy.lifecycle, the standard ``~/get_state``, ``~/change_state``, ... services):
+configure loads the vehicle and the parameters, builds and warms the solver and creates the
+topics; activate takes inputs and publishes setpoints; deactivate stops both and says so in the
+heartbeat; cleanup drops the topics and the solver; shutdown ends. ``autostart`` (default true)
+configures and activates at start-up. The heartbeat runs on the steady clock in every state.
+
+When a step runs is decided by :class:`hev_ems.online.inputs.InputAssembler`; resets (clock
+jumps, a restarted bus) by :class:`hev_ems.online.runtime.SupervisorRuntime`. Callbacks only
+validate and store; the solve runs on a worker thread fed by a queue of at most
+``JOB_QUEUE_DEPTH`` complete sets: when it is full the oldest set is dropped (counted), so the
+newest set always gets its answer, a short stall of the solver loses nothing, and a burst
+cannot grow memory.
 """
 
 from __future__ import annotations
 
-import queue
+import collections
 import sys
 import threading
+import time
 import traceback
 from collections.abc import Sequence
-from dataclasses import fields
 from typing import Any
 
 from hev_ems.ros import env
 
 env.configure()
 
-import rclpy  # noqa: E402
-from rcl_interfaces.msg import (  # noqa: E402
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    SetParametersResult,
-)
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
-from rclpy.node import Node  # noqa: E402
+import numpy as np  # noqa: E402
+from rcl_interfaces.msg import SetParametersResult  # noqa: E402
+from rclpy.clock import Clock, ClockType, JumpThreshold, TimeJump  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from hev_ems import messages as msgs  # noqa: E402
 from hev_ems.errors import ConfigError, HevEmsError  # noqa: E402
 from hev_ems.online.runtime import Job, SupervisorRuntime  # noqa: E402
 from hev_ems.online.strategies import make_runtime  # noqa: E402
-from hev_ems.online.supervisor import CHOICES, RANGES, SupervisorParams  # noqa: E402
-from hev_ems.powertrain.config import default_config_path, load_vehicle, read_yaml  # noqa: E402
+from hev_ems.online.supervisor import Horizon  # noqa: E402
+from hev_ems.powertrain.config import load_vehicle  # noqa: E402
+from hev_ems.ros import params as rp  # noqa: E402
 from hev_ems.ros.convert import message_class, to_plain, to_ros  # noqa: E402
-from hev_ems.ros.entry import create_node  # noqa: E402
+from hev_ems.ros.entry import StopRequested, close, create_node, spin_in_background  # noqa: E402
 
-NODE_NAME = 'hev_ems_supervisor'
-QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+NODE_NAME = rp.NODE_NAME
+QOS = rp.qos('reliable', 10)
 INPUTS = ('horizon/velocity', 'horizon/gear', 'horizon/power_request', 'battery_state')
-
-DESCRIPTIONS = {
-    'horizon_steps': 'steps planned ahead; a longer received horizon is cut',
-    'time_step_s': 'time step of the horizons [s]',
-    'threshold_tol': 'TB-LP bisection tolerance [-]',
-    'threshold_rule': 'TB-LP threshold rule',
-    'time_budget_s': 'wall time allowed per step [s]',
-    'min_energy_frac': 'E_b,min / capacity [-]',
-    'max_energy_frac': 'E_b,max / capacity [-]',
-    'target_mode': 'final-energy target of each horizon',
-    'target_frac': 'E_b,target / capacity (the reference in reference mode) [-]',
-    'reference_time_constant_s': 'time constant of the reference mode [s]',
-    'k_eps': 'slack penalty k_eps of Eq. (36) [J/J]',
-    'backend': 'LP solver',
-    'strategy': 'energy management strategy',
-    'vehicle_config': "vehicle YAML ('' = the package's config/vehicle.yaml)",
-    'max_input_age_s': 'inputs older than this on the ROS clock are stale [s]',
-}
-"""Parameter descriptions; ranges and choices come from hev_ems.online.supervisor.RANGES /
-CHOICES."""
-
-MAX_INPUT_AGE_RANGE = (0.01, 3600.0)
+JOB_QUEUE_DEPTH = 3
+SETPOINTS = tuple(t for t in msgs.OUTPUT_TOPICS if t != '/diagnostics')
+params_of = rp.params_of
 
 
-def defaults() -> dict[str, Any]:
-    """The node's defaults: the package's config/supervisor.yaml."""
-    data = read_yaml(default_config_path('supervisor.yaml'))
-    try:
-        return dict(data[NODE_NAME]['ros__parameters'])
-    except (KeyError, TypeError) as err:
-        raise ConfigError(f'supervisor.yaml lacks {NODE_NAME}: ros__parameters: ({err})') from err
-
-
-def descriptor(name: str) -> ParameterDescriptor:
-    """Description and range of a parameter (ranges from the core's one table)."""
-    d = ParameterDescriptor(name=name, description=DESCRIPTIONS.get(name, name))
-    span = MAX_INPUT_AGE_RANGE if name == 'max_input_age_s' else RANGES.get(name)
-    if name in CHOICES:
-        d.additional_constraints = 'one of: ' + ', '.join(CHOICES[name])
-    elif span is not None and isinstance(span[0], int) and isinstance(span[1], int):
-        d.integer_range = [IntegerRange(from_value=span[0], to_value=span[1], step=1)]
-    elif span is not None:
-        d.floating_point_range = [FloatingPointRange(
-            from_value=float(span[0]), to_value=float(span[1]), step=0.0)]
-    return d
-
-
-def params_of(values: dict[str, Any]) -> SupervisorParams:
-    """ROS parameters onto the core's dataclass (the one place this mapping lives)."""
-    known = {f.name for f in fields(SupervisorParams)}
-    return SupervisorParams(**{k: v for k, v in values.items() if k in known})
-
-
-class SupervisorNode(Node):
+class SupervisorNode(LifecycleNode):
     """The supervisor node; what is worth testing lives in the runtime it wraps."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        for name, value in defaults().items():
-            self.declare_parameter(name, value, descriptor(name))
+        for name, value in rp.defaults().items():
+            self.declare_parameter(name, value, rp.descriptor(name))
         self._lock = threading.Lock()
-        self._jobs: queue.Queue[Job | None] = queue.Queue()
+        self._cv = threading.Condition(self._lock)
         self._pending: dict[str, Any] = {}
-        self.runtime = self._build(self._values())
+        self._jobs: collections.deque[Job] = collections.deque()
+        self._worker: threading.Thread | None = None
+        self._running = False
+        self.runtime: SupervisorRuntime | None = None
+        self.state = 'unconfigured'
+        self._newest_input: float | None = None  # steady clock
+        self._subs: list[Any] = []
+        self._pubs: dict[str, Any] = {}
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._pubs = {t: self.create_publisher(message_class(msgs.TOPIC_TYPES[t]), t, QOS)
-                      for t in msgs.OUTPUT_TOPICS}
-        for topic in INPUTS:
-            self.create_subscription(message_class(msgs.TOPIC_TYPES[topic]), topic,
-                                     self._callback(topic), QOS)
+        values = self._values()
+        self._diagnostics = self.create_publisher(
+            message_class(msgs.TOPIC_TYPES['/diagnostics']), '/diagnostics',
+            rp.qos(values['output_reliability'], values['output_depth']))
+        self._heartbeat = self.create_timer(1.0 / float(values['heartbeat_rate_hz']),
+                                            self.publish_heartbeat,
+                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._jump = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1),
+                          on_clock_change=False), post_callback=self._on_jump)
+        self.configure_error = ''
+        if values['autostart']:
+            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                raise ConfigError(self.configure_error or 'configure failed')
+            self.trigger_activate()
+
+    # --- lifecycle --------------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Load the vehicle and parameters, build and warm the solver, create the topics."""
+        try:
+            runtime = self._build(self._values())
+        except HevEmsError as err:
+            self.configure_error = str(err)
+            self.get_logger().error(f'configure failed: {err}')
+            return TransitionCallbackReturn.FAILURE
+        values = self._values()
+        out_qos = rp.qos(values['output_reliability'], values['output_depth'])
+        in_qos = rp.qos(values['input_reliability'], values['input_depth'])
+        with self._lock:
+            self.runtime = runtime
+            self._pubs = {t: self.create_publisher(message_class(msgs.TOPIC_TYPES[t]), t,
+                                                   out_qos) for t in SETPOINTS}
+            self._pubs['/diagnostics'] = self._diagnostics
+        self._subs = [self.create_subscription(message_class(msgs.TOPIC_TYPES[t]), t,
+                                               self._callback(t), in_qos) for t in INPUTS]
+        self._running = True
         self._worker = threading.Thread(target=self._work, name='tblp-worker', daemon=True)
         self._worker.start()
+        self.state = 'inactive'
+        return TransitionCallbackReturn.SUCCESS
 
-    def _callback(self, topic: str) -> Any:
-        return lambda message: self._offer(topic, message)
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Take inputs and publish setpoints."""
+        self.state = 'active'
+        return TransitionCallbackReturn.SUCCESS
 
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop taking inputs and publishing setpoints; the heartbeat says so at once."""
+        with self._lock:
+            self.state = 'inactive'
+            self._jobs.clear()
+            if self.runtime is not None:
+                self.runtime.assembler.clear()
+        self.publish_heartbeat()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Drop the topics, the worker and the solver."""
+        self._teardown()
+        self.state = 'unconfigured'
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop everything (from any state)."""
+        self._teardown()
+        self.state = 'finalized'
+        return TransitionCallbackReturn.SUCCESS
+
+    def _teardown(self) -> None:
+        self._stop_worker()
+        for sub in self._subs:
+            self.destroy_subscription(sub)
+        self._subs = []
+        with self._lock:
+            for topic, pub in self._pubs.items():
+                if topic != '/diagnostics':
+                    self.destroy_publisher(pub)
+            self._pubs = {}
+            self.runtime = None
+
+    def _stop_worker(self) -> None:
+        with self._cv:
+            self._running = False
+            self._cv.notify_all()
+        if self._worker is not None and self._worker is not threading.current_thread():
+            self._worker.join(timeout=10.0)
+        self._worker = None
+
+    # --- set-up -----------------------------------------------------------------------------
     def _values(self) -> dict[str, Any]:
         return {p.name: p.value for p in self._parameters.values()}
 
     def _build(self, values: dict[str, Any]) -> SupervisorRuntime:
         vehicle = load_vehicle(str(values['vehicle_config']) or None)
-        return make_runtime(vehicle, params_of(values), float(values['max_input_age_s']))
+        runtime = make_runtime(vehicle, params_of(values), float(values['max_input_age_s']))
+        runtime.assembler.sync_window_s = float(values['input_sync_window_s'])
+        # Warm the solver (imports, the backend, caches) on a short cruise, then forget it.
+        n = 10
+        runtime.supervisor.step(Horizon(
+            speed_m_s=np.full(n, 10.0), gear=np.full(n, 3), power_request_w=np.full(n, 5e3),
+            battery_energy_j=0.5 * vehicle.battery.energy_capacity_j))
+        runtime.supervisor.reset()
+        return runtime
 
     def now_s(self) -> float:
         """ROS time [s] (simulated time with use_sim_time; 0 until the first /clock)."""
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _offer(self, topic: str, message: Any) -> None:
-        """Executor thread: validate, store, and hand a complete set to the worker."""
+    # --- inputs, clock, heartbeat (executor thread) -----------------------------------------
+    def _callback(self, topic: str) -> Any:
+        return lambda message, info: self._offer(topic, message, info)
+
+    def _offer(self, topic: str, message: Any, info: Any) -> None:
+        """Validate, store, and put a complete set in the worker's slot."""
         plain = to_plain(message)
-        with self._lock:
+        sent = info.get('source_timestamp', 0) * 1e-9 if isinstance(info, dict) else None
+        with self._cv:
+            self._newest_input = time.monotonic()
+            if self.state != 'active' or self.runtime is None:
+                return
             now = self.now_s()
-            reason = self.runtime.offer(topic, plain, now)
+            reason = self.runtime.offer(topic, plain, now, sent)
             job, notes = self.runtime.ready(now)
+            if job is not None:
+                if len(self._jobs) >= JOB_QUEUE_DEPTH:
+                    self._jobs.popleft()
+                    self.runtime.sets_replaced += 1
+                self._jobs.append(job)
+                self._cv.notify_all()
         for note in ([reason] if reason else []) + notes:
             self.get_logger().warning(f'input rejected: {note}', throttle_duration_sec=5.0)
-        if job is not None:
-            self._jobs.put(job)
 
+    def _on_jump(self, jump: TimeJump) -> None:
+        """The ROS clock jumped backwards: reset the runtime, count it, log it once."""
+        to_s = self.now_s()
+        with self._lock:
+            if self.runtime is None:
+                return
+            line = self.runtime.clock_jumped(to_s - jump.delta.nanoseconds * 1e-9, to_s)
+            self._jobs.clear()
+        self.get_logger().warning(f'{line}: plan, price hint and pending inputs discarded')
+
+    def publish_heartbeat(self) -> None:
+        """The periodic /diagnostics status (also when no inputs arrive)."""
+        with self._lock:
+            age = None if self._newest_input is None else time.monotonic() - self._newest_input
+            if self.runtime is not None:
+                plain = self.runtime.heartbeat(self.now_s(), age, self.state)
+            else:
+                plain = msgs.diagnostics(self.now_s(), 'warn', f'{self.state}: not configured',
+                                         {'heartbeat': True, 'state': self.state})
+        self._diagnostics.publish(to_ros(plain, msgs.TOPIC_TYPES['/diagnostics']))
+
+    # --- parameters -------------------------------------------------------------------------
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         """Validate changes now; they are applied before the next solve."""
         changes = {p.name: p.value for p in params}
         try:
             with self._lock:
                 merged = {**self._values(), **self._pending, **changes}
-            params_of(merged)
-            if 'vehicle_config' in changes:
-                load_vehicle(str(changes['vehicle_config']) or None)
-            low, high = MAX_INPUT_AGE_RANGE
-            if not low <= float(merged['max_input_age_s']) <= high:
-                raise ConfigError(f'max_input_age_s = {merged["max_input_age_s"]!r} is outside '
-                                  f'[{low:g}, {high:g}] s')
+            rp.validate(merged, changes)
         except (HevEmsError, TypeError, ValueError) as err:
             return SetParametersResult(successful=False, reason=str(err))
         with self._lock:
@@ -168,53 +246,69 @@ class SupervisorNode(Node):
         return SetParametersResult(successful=True)
 
     def _apply_pending(self) -> None:
-        with self._lock:
-            changes, self._pending = self._pending, {}
-            if not changes:
-                return
-            values = {**self._values(), **changes}
-            if {'vehicle_config', 'strategy'} & set(changes):
-                self.runtime = self._build(values)
-            else:
-                self.runtime.supervisor.set_params(params_of(values))
-                self.runtime.set_max_input_age(float(values['max_input_age_s']))
+        """Worker thread, before a solve (the lock is held)."""
+        changes, self._pending = self._pending, {}
+        if not changes or self.runtime is None:
+            return
+        values = {**self._values(), **changes}
+        if {'vehicle_config', 'strategy'} & set(changes):
+            self.runtime = self._build(values)
+        else:
+            self.runtime.supervisor.set_params(params_of(values))
+            self.runtime.set_max_input_age(float(values['max_input_age_s']))
+            self.runtime.assembler.sync_window_s = float(values['input_sync_window_s'])
         self.get_logger().info(f'parameters applied: {sorted(changes)}')
 
+    # --- the worker ---------------------------------------------------------------------------
     def _work(self) -> None:
-        """Worker thread: one supervisor step per complete input set."""
-        while (job := self._jobs.get()) is not None:
-            try:
+        """Worker thread: one supervisor step for the newest complete input set."""
+        while True:
+            with self._cv:
+                self._cv.wait_for(lambda: bool(self._jobs) or not self._running)
+                if not self._running:
+                    return
+                job = self._jobs.popleft()
                 self._apply_pending()
-                outputs = self.runtime.step(job, self.now_s())
+                runtime = self.runtime
+            if runtime is None:
+                continue
+            try:
+                outputs = runtime.step(job, self.now_s())
             except Exception:  # a bug must not stop the node for good; it is logged in full
                 self.get_logger().error('supervisor step failed:\n' + traceback.format_exc())
                 outputs = [('/diagnostics', msgs.diagnostics(
                     self.now_s(), 'error', 'internal error (see the node log)',
                     {'input_stamp': f'{job.battery_stamp_s:.9f}', 'error': 'internal error'}))]
-            for topic, plain in outputs:
-                self._pubs[topic].publish(to_ros(plain, msgs.TOPIC_TYPES[topic]))
+            with self._lock:
+                if self.state != 'active':
+                    continue  # deactivated during the solve: no setpoints
+                for topic, plain in outputs:
+                    self._pubs[topic].publish(to_ros(plain, msgs.TOPIC_TYPES[topic]))
 
     def destroy_node(self) -> None:
-        """Stop the worker, then the node."""
-        self._jobs.put(None)
-        self._worker.join(timeout=10.0)
+        """Stop the worker, release the clock's jump callback and the timer, then the node."""
+        self._stop_worker()
+        self._jump.unregister()
+        self.destroy_timer(self._heartbeat)
         super().destroy_node()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Console script ``hev_ems_supervisor`` (also ``ros2 run hev_ems hev_ems_supervisor``)."""
+    """Console script ``hev_ems_supervisor``: spin until SIGINT or SIGTERM, then exit 0."""
     node = create_node(SupervisorNode, NODE_NAME, argv)
     if node is None:
         return 2
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    executor = None
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        executor, thread = spin_in_background(node)
+        while thread.is_alive():
+            # Not thread.join(): on Python 3.11 a signal handler raising inside join() marks
+            # the still-running thread as stopped, and the later join returns at once.
+            time.sleep(0.1)
+    except (KeyboardInterrupt, StopRequested):
         pass
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+        close(executor, node)
     return 0
 
 

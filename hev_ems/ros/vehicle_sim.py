@@ -7,12 +7,24 @@ advances only when the supervisor has answered the current step (its ``/diagnost
 battery stamp it planned with) or after ``step_timeout_s`` (a missed deadline: the previous
 setpoints are held). So a whole cycle runs as fast as the supervisor allows and gives the same
 result every run. Without lock-step the bus runs in (scaled) real time and never waits.
+
+When no setpoint comes for a step (the supervisor is slow, restarting or gone), the bus holds
+the last setpoints for at most ``hold_max_s`` (simulated time since the last answered step) as
+long as they meet the request, then applies its own safe default: the engine on whenever the
+motor alone cannot meet the request (:meth:`BusSimulator.fallback_setpoints`). Such steps are
+counted (missed, held, default); each outage is reported with the step at which a supervisor
+was discovered again (its input subscriptions matched) and the step it answered again.
+
+Exit status of ``hev_ems_vehicle_sim``: 0 when the drive completed with every step answered
+and less than 1 J of unmet demand, or when stopped by SIGINT/SIGTERM; 1 when the drive
+completed with missed steps or unmet demand; 2 on a bad parameter or no supervisor at start-up.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import random
 import sys
 import threading
 import time
@@ -25,8 +37,6 @@ from hev_ems.ros import env
 
 env.configure()
 
-import rclpy  # noqa: E402
-from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
@@ -35,9 +45,10 @@ from hev_ems.online.simulation import BusSimulator, PreviewParams  # noqa: E402
 from hev_ems.powertrain.config import load_vehicle  # noqa: E402
 from hev_ems.powertrain.cycles import load_cycle  # noqa: E402
 from hev_ems.ros.convert import message_class, to_plain, to_ros  # noqa: E402
-from hev_ems.ros.entry import create_node, spin_in_background  # noqa: E402
+from hev_ems.ros.entry import StopRequested, close, create_node, spin_in_background  # noqa: E402
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 Tap = Callable[[str, dict[str, Any], int], None]
 """Called with (topic, plain message, log time [ns on the simulated clock]) for every message
 the bus publishes or receives; the recorder uses it."""
@@ -54,6 +65,11 @@ class SimSummary:
     unmet_energy_j: float
     missed_deadlines: int
     wall_time_s: float
+    held_steps: int = 0
+    default_steps: int = 0
+    outages: tuple[dict[str, int], ...] = ()
+    """Each run of unanswered steps: first_missed_step, missed_steps, discovered_step (a
+    supervisor's input subscriptions matched again; -1 if not seen), answered_step."""
 
 
 class VehicleSimNode(Node):
@@ -65,7 +81,8 @@ class VehicleSimNode(Node):
             'cycle': 'nedc', 'time_step_s': 0.0, 'vehicle_config': '', 'initial_energy_frac': 0.5,
             'preview_steps': 300, 'preview_noise': 0.0, 'seed': 0, 'lockstep': True,
             'step_timeout_s': 5.0, 'startup_timeout_s': 60.0, 'real_time_factor': 1.0,
-            'result_file': '',
+            'result_file': '', 'hold_max_s': 2.0, 'qos_reliability': 'reliable', 'qos_depth': 10,
+            'drop_fraction': 0.0,
         }
         for name, value in p.items():
             self.declare_parameter(name, value)
@@ -86,7 +103,13 @@ class VehicleSimNode(Node):
         self._motor_power_w = 0.0
         self.bad_setpoints = 0
         self._log_time_ns = 0
-        self._pubs = {t: self.create_publisher(message_class(msgs.TOPIC_TYPES[t]), t, QOS)
+        data_qos = QoSProfile(depth=int(v['qos_depth']), reliability=(
+            ReliabilityPolicy.BEST_EFFORT if v['qos_reliability'] == 'best_effort'
+            else ReliabilityPolicy.RELIABLE))
+        # Fault injection (tests): each data input is left out with this probability.
+        self._drop = random.Random(int(v['seed']))
+        self._pubs = {t: self.create_publisher(message_class(msgs.TOPIC_TYPES[t]), t,
+                                               CLOCK_QOS if t == '/clock' else data_qos)
                       for t in msgs.INPUT_TOPICS}
         self._subs = [self.create_subscription(message_class(msgs.TOPIC_TYPES[t]), t,
                                                self._output_callback(t), QOS)
@@ -96,12 +119,17 @@ class VehicleSimNode(Node):
         return lambda message: self._on_output(topic, message)
 
     def _publish(self, topic: str, plain: dict[str, Any]) -> None:
+        drop = float(self.values['drop_fraction'])
+        if drop > 0.0 and topic != '/clock' and self._drop.random() < drop:
+            return
         if self.tap is not None:
             self.tap(topic, plain, self._log_time_ns)
         self._pubs[topic].publish(to_ros(plain, msgs.TOPIC_TYPES[topic]))
 
     def _on_output(self, topic: str, message: Any) -> None:
         plain = to_plain(message)
+        if topic == '/diagnostics' and 'input_stamp' not in msgs.diagnostic_values(plain):
+            return  # a heartbeat, not the answer to a step (and not recorded)
         with self._cv:
             if self.tap is not None:
                 self._log_time_ns += 1  # keeps the recorded order of the outputs
@@ -146,14 +174,24 @@ class VehicleSimNode(Node):
             time.sleep(0.02)
         return False
 
+    def subscribers(self) -> int:
+        """The fewest matched subscriptions over the four data inputs."""
+        return min(pub.get_subscription_count() for t, pub in self._pubs.items()
+                   if t != '/clock')
+
     def run(self, progress: Callable[[int, int], None] | None = None) -> SimSummary:
         """Drive the whole cycle; returns the totals."""
         started = time.perf_counter()
         bus = self.bus
         timeout = float(self.values['step_timeout_s'])
         lockstep = bool(self.values['lockstep'])
+        hold_max_s = float(self.values['hold_max_s'])
         period = bus.maps.time_step_s / max(float(self.values['real_time_factor']), 1e-6)
-        missed = 0
+        missed = held = defaulted = 0
+        last_answered_s = 0.0
+        outages: list[dict[str, int]] = []
+        outage: dict[str, int] | None = None
+        fewest = 0
         while not bus.done:
             t = bus.time_s
             stamp = f'{msgs.seconds_of(msgs.time_of(t)):.9f}'
@@ -166,8 +204,28 @@ class VehicleSimNode(Node):
                 else:  # real time: the step lasts its period, answered or not
                     self._cv.wait_for(lambda: False, timeout=period)
                     answered = self._answered_stamp == stamp
-                missed += not answered
                 engine_on, motor = self._engine_on, self._motor_power_w
+            if answered:
+                last_answered_s = t
+                if outage is not None:
+                    outage['answered_step'] = bus.step
+                    outages.append(outage)
+                    outage = None
+            else:
+                missed += 1
+                engine_on, motor, how = bus.fallback_setpoints(
+                    engine_on, motor, t - last_answered_s, hold_max_s)
+                held += how == 'held'
+                defaulted += how == 'default'
+                count = self.subscribers()
+                if outage is None:
+                    outage = {'first_missed_step': bus.step, 'missed_steps': 0,
+                              'discovered_step': -1, 'answered_step': -1}
+                    fewest = count
+                outage['missed_steps'] += 1
+                fewest = min(fewest, count)
+                if outage['discovered_step'] < 0 and count > fewest:
+                    outage['discovered_step'] = bus.step
             bus.apply(engine_on, motor)
             if progress is not None:
                 progress(bus.step, bus.maps.steps)
@@ -175,6 +233,8 @@ class VehicleSimNode(Node):
             steps=bus.step, fuel_j=bus.fuel_j, final_energy_j=bus.energy_j,
             final_energy_frac=bus.battery_fraction(), unmet_energy_j=bus.unmet_energy_j,
             missed_deadlines=missed, wall_time_s=time.perf_counter() - started,
+            held_steps=held, default_steps=defaulted,
+            outages=tuple(outages + ([outage] if outage is not None else [])),
         )
         if self.values['result_file']:
             Path(str(self.values['result_file'])).write_text(
@@ -187,8 +247,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     node = create_node(VehicleSimNode, 'hev_ems_vehicle_sim', argv)
     if node is None:
         return 2
-    executor, thread = spin_in_background(node)
+    executor = None
     try:
+        executor, _ = spin_in_background(node)
         if not node.wait_for_supervisor(float(node.values['startup_timeout_s'])):
             print('hev_ems_vehicle_sim: error: no supervisor answered within '
                   f'{node.values["startup_timeout_s"]} s (is hev_ems_supervisor running in '
@@ -197,12 +258,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         s = node.run()
         print(json.dumps(asdict(s), indent=2))
         return 0 if s.missed_deadlines == 0 and s.unmet_energy_j < 1.0 else 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 130
+    except (KeyboardInterrupt, StopRequested) as stop:
+        print(f'hev_ems_vehicle_sim: stopped ({stop or "SIGINT"}) at step {node.bus.step} of '
+              f'{node.bus.maps.steps}', file=sys.stderr)
+        return 0
     finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+        close(executor, node)
 
 
 if __name__ == '__main__':

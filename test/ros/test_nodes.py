@@ -49,6 +49,8 @@ class Bus(Node):
 
     def _collector(self, topic: str) -> Any:
         def collect(message: Any) -> None:
+            if topic == '/diagnostics' and 'heartbeat' in msgs.diagnostic_values(message):
+                return  # the periodic status, not a step's answer
             with self.lock:
                 self.got[topic].append(to_plain(message))
         return collect

@@ -1,0 +1,116 @@
+"""The supervisor node's ROS parameters: descriptors, validation, and the QoS profiles.
+
+The core's parameters (:class:`SupervisorParams`) come with their ranges and choices from
+:mod:`hev_ems.online.supervisor`; the node adds its own (``NODE_RANGES`` / ``NODE_CHOICES``):
+staleness, the step window, the heartbeat rate, ``autostart`` and the input and output QoS.
+The QoS defaults equal the profiles the bags record as ``offered_qos_profiles``
+(:mod:`hev_ems.bag.topics`), which a test checks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields
+from typing import Any
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from hev_ems.errors import ConfigError
+from hev_ems.online.supervisor import CHOICES, RANGES, SupervisorParams
+from hev_ems.powertrain.config import default_config_path, load_vehicle, read_yaml
+
+NODE_NAME = 'hev_ems_supervisor'
+
+DESCRIPTIONS = {
+    'horizon_steps': 'steps planned ahead; a longer received horizon is cut',
+    'time_step_s': 'time step of the horizons [s]',
+    'threshold_tol': 'TB-LP bisection tolerance [-]',
+    'threshold_rule': 'TB-LP threshold rule',
+    'time_budget_s': 'wall time allowed per step [s]',
+    'min_energy_frac': 'E_b,min / capacity [-]',
+    'max_energy_frac': 'E_b,max / capacity [-]',
+    'target_mode': 'final-energy target of each horizon',
+    'target_frac': 'E_b,target / capacity (the reference in reference mode) [-]',
+    'reference_time_constant_s': 'time constant of the reference mode [s]',
+    'k_eps': 'slack penalty k_eps of Eq. (36) [J/J]',
+    'backend': 'LP solver',
+    'strategy': 'energy management strategy',
+    'vehicle_config': "vehicle YAML ('' = the package's config/vehicle.yaml)",
+    'max_input_age_s': 'inputs older than this on the ROS clock are stale [s]',
+    'input_sync_window_s': 'inputs of one step are sent within this of each other (0: off) [s]',
+    'autostart': 'configure and activate at start-up (else wait for lifecycle transitions)',
+    'heartbeat_rate_hz': '/diagnostics heartbeat rate, also without inputs [Hz]',
+    'input_reliability': 'QoS reliability of the input subscriptions (read at configure)',
+    'input_depth': 'QoS keep-last depth of the input subscriptions (read at configure)',
+    'output_reliability': 'QoS reliability of the output publishers (read at configure)',
+    'output_depth': 'QoS keep-last depth of the output publishers (read at configure)',
+}
+"""Parameter descriptions."""
+
+NODE_RANGES: dict[str, tuple[float, float]] = {
+    'max_input_age_s': (0.01, 3600.0),
+    'input_sync_window_s': (0.0, 10.0),
+    'heartbeat_rate_hz': (0.01, 100.0),
+    'input_depth': (1, 1000),
+    'output_depth': (1, 1000),
+}
+NODE_CHOICES: dict[str, tuple[str, ...]] = {
+    'input_reliability': ('reliable', 'best_effort'),
+    'output_reliability': ('reliable', 'best_effort'),
+}
+#: Read once, at start-up (heartbeat) or at configure (QoS); a change applies from then on.
+AT_CONFIGURE = ('input_reliability', 'input_depth', 'output_reliability', 'output_depth')
+
+
+def defaults() -> dict[str, Any]:
+    """The node's defaults: the package's config/supervisor.yaml."""
+    data = read_yaml(default_config_path('supervisor.yaml'))
+    try:
+        return dict(data[NODE_NAME]['ros__parameters'])
+    except (KeyError, TypeError) as err:
+        raise ConfigError(f'supervisor.yaml lacks {NODE_NAME}: ros__parameters: ({err})') from err
+
+
+def descriptor(name: str) -> ParameterDescriptor:
+    """Description and range of a parameter (ranges from the core's table and NODE_RANGES)."""
+    d = ParameterDescriptor(name=name, description=DESCRIPTIONS.get(name, name))
+    span = NODE_RANGES.get(name) or RANGES.get(name)
+    choices = NODE_CHOICES.get(name) or CHOICES.get(name)
+    if choices:
+        d.additional_constraints = 'one of: ' + ', '.join(choices)
+    elif span is not None and isinstance(span[0], int) and isinstance(span[1], int):
+        d.integer_range = [IntegerRange(from_value=span[0], to_value=span[1], step=1)]
+    elif span is not None:
+        d.floating_point_range = [FloatingPointRange(
+            from_value=float(span[0]), to_value=float(span[1]), step=0.0)]
+    return d
+
+
+def params_of(values: dict[str, Any]) -> SupervisorParams:
+    """ROS parameters onto the core's dataclass (the one place this mapping lives)."""
+    known = {f.name for f in fields(SupervisorParams)}
+    return SupervisorParams(**{k: v for k, v in values.items() if k in known})
+
+
+def validate(merged: dict[str, Any], changes: dict[str, Any]) -> None:
+    """Check a parameter set (the node's own and the core's).
+
+    Raises:
+        HevEmsError: a value outside its range or choices, or an unreadable vehicle file.
+    """
+    params_of(merged)
+    if 'vehicle_config' in changes:
+        load_vehicle(str(changes['vehicle_config']) or None)
+    for name, (low, high) in NODE_RANGES.items():
+        if name in merged and not low <= float(merged[name]) <= high:
+            raise ConfigError(f'{name} = {merged[name]!r} is outside [{low:g}, {high:g}]')
+    for name, choices in NODE_CHOICES.items():
+        if name in merged and merged[name] not in choices:
+            raise ConfigError(f'{name} = {merged[name]!r}; allowed: {", ".join(choices)}')
+
+
+def qos(reliability: str, depth: int) -> QoSProfile:
+    """A keep-last, volatile QoS profile (as the bags record it: hev_ems.bag.topics)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth),
+                      reliability=ReliabilityPolicy.RELIABLE if reliability == 'reliable'
+                      else ReliabilityPolicy.BEST_EFFORT)
