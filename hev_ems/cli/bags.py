@@ -348,7 +348,8 @@ def cmd_play(args: argparse.Namespace) -> int:
     """``hev-ems play FILE``."""
     from hev_ems.ros.play import run
 
-    return run(args.file, rate=args.rate, wait_timeout_s=args.wait_timeout)
+    return run(args.file, rate=args.rate, wait_timeout_s=args.wait_timeout, clock=args.clock,
+               loops=args.loop)
 
 
 def int_list(text: str) -> list[int]:
@@ -442,6 +443,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                         'inputs a busy supervisor answers late then count as stale')
     p.add_argument('--wait-timeout', type=positive, default=30.0,
                    help='how long to wait for the supervisor to subscribe [s] (default 30)')
+    p.add_argument('--clock', choices=('recorded', 'generated', 'none'), default='recorded',
+                   help="/clock: the bag's (default), one made from the log times (as ros2 "
+                        'bag play --clock), or none (the four inputs only)')
+    p.add_argument('--loop', type=int, nargs='?', const=0, default=1, metavar='N',
+                   help='play N passes (no N: until Ctrl-C, as ros2 bag play --loop); the '
+                        'clock jumps back at each pass')
     p.set_defaults(handler=cmd_play)
 
     p = sub.add_parser('tune', help='closed-loop sweep of horizon x threshold tolerance over '

@@ -20,6 +20,7 @@ from hev_ems.ros import env
 env.configure()
 
 import rclpy  # noqa: E402
+from rclpy.context import Context  # noqa: E402
 from rclpy.exceptions import ParameterException  # noqa: E402
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
@@ -72,8 +73,8 @@ def create_node(factory: Callable[[], N], program: str, argv: Sequence[str] | No
 class BackgroundExecutor(SingleThreadedExecutor):
     """A single-threaded executor spinning in its own thread; ``shutdown()`` joins the thread."""
 
-    def __init__(self) -> None:
-        super().__init__()
+    def __init__(self, context: Context | None = None) -> None:
+        super().__init__(context=context)
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._loop, name='ros-executor', daemon=True)
 
@@ -92,9 +93,10 @@ class BackgroundExecutor(SingleThreadedExecutor):
         return bool(super().shutdown(timeout_sec))
 
 
-def spin_in_background(*nodes: Node) -> tuple[BackgroundExecutor, threading.Thread]:
+def spin_in_background(*nodes: Node, context: Context | None = None,
+                       ) -> tuple[BackgroundExecutor, threading.Thread]:
     """Spin nodes on one executor in a thread; ``executor.shutdown()`` stops and joins it."""
-    executor = BackgroundExecutor()
+    executor = BackgroundExecutor(context)
     for node in nodes:
         executor.add_node(node)
     executor.thread.start()

@@ -1,10 +1,21 @@
 """``hev-ems play``: publish a bag's recorded inputs to a running supervisor (rclpy).
 
-The five input topics of the bag (``/clock`` and the four inputs, under the relative names the
-supervisor subscribes to) are published in log-time order, paced by their log times divided by
-``rate`` (0: as fast as possible). The supervisor must run with ``use_sim_time:=true`` so that
-its clock follows the bag's ``/clock``. Playing starts once the supervisor subscribes to all
-four inputs; its ``/diagnostics`` answers are counted and reported.
+Only the input topics are played (the four inputs under the relative names the supervisor
+subscribes to, and a clock); the recorded outputs (``engine_on``, ``motor_power``,
+``plan/battery_energy``, ``/diagnostics``) never are, so they cannot collide with the live
+supervisor's. Messages go out in log-time order, paced by their log times divided by ``rate``
+(0: as fast as possible). The clock (``clock``):
+
+- ``recorded`` (default): the bag's own ``/clock`` messages, as ``ros2 bag play FILE --topics
+  /clock /horizon/velocity /horizon/gear /horizon/power_request /battery_state``;
+- ``generated``: a ``/clock`` made from the log times, as ``ros2 bag play FILE --clock --topics
+  /horizon/velocity /horizon/gear /horizon/power_request /battery_state``;
+- ``none``: the four inputs only; a supervisor on ``use_sim_time:=true`` then never gets a
+  clock and does not check input ages.
+
+``loops`` > 1 plays the bag again from its start (``ros2 bag play --loop``): the clock jumps
+back at each new pass, and the supervisor resets its state and counts the jump. Playing starts
+once the supervisor subscribes to all four inputs; its ``/diagnostics`` answers are counted.
 """
 
 from __future__ import annotations
@@ -31,10 +42,12 @@ from hev_ems import messages as msgs  # noqa: E402
 from hev_ems.bag import BagReader  # noqa: E402
 from hev_ems.errors import ConfigError, HevEmsError  # noqa: E402
 from hev_ems.ros.convert import message_class, to_ros  # noqa: E402
-from hev_ems.ros.entry import spin_in_background  # noqa: E402
+from hev_ems.ros.entry import close, spin_in_background  # noqa: E402
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 DATA_TOPICS = tuple(t for t in msgs.INPUT_TOPICS if t != '/clock')
+CLOCKS = ('recorded', 'generated', 'none')
+CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 class PlayError(HevEmsError, RuntimeError):
@@ -88,10 +101,12 @@ class BagPlayer(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('hev_ems_bag_player', **kwargs)
-        self._pubs = {t: self.create_publisher(message_class(msgs.TOPIC_TYPES[t]), t, QOS)
+        self._pubs = {t: self.create_publisher(message_class(msgs.TOPIC_TYPES[t]), t,
+                                               CLOCK_QOS if t == '/clock' else QOS)
                       for t in msgs.INPUT_TOPICS}
         self._lock = threading.Lock()
         self.answered: set[str] = set()
+        self.answer_count = 0
         self.create_subscription(message_class(msgs.TOPIC_TYPES['/diagnostics']),
                                  '/diagnostics', self._on_diagnostics, QOS)
 
@@ -100,11 +115,12 @@ class BagPlayer(Node):
         if stamp:
             with self._lock:
                 self.answered.add(stamp)
+                self.answer_count += 1
 
     def answers(self) -> int:
-        """Distinct steps the supervisor has answered so far."""
+        """Steps the supervisor has answered so far (each pass of a loop counts)."""
         with self._lock:
-            return len(self.answered)
+            return self.answer_count
 
     def subscribed(self) -> bool:
         """Whether every input publisher has a matched subscription."""
@@ -119,30 +135,56 @@ class BagPlayer(Node):
             time.sleep(0.01)
         return True
 
-    def play(self, items: Sequence[Played], rate: float = 1.0) -> int:
-        """Publish the messages, paced by log time / rate (rate 0: no pacing); returns steps."""
+    def play(self, items: Sequence[Played], rate: float = 1.0, clock: str = 'recorded',
+             loops: int = 1) -> int:
+        """Publish the messages, paced by log time / rate (rate 0: no pacing); returns steps.
+
+        Args:
+            items: the bag's inputs (:func:`bag_inputs`).
+            rate: playback speed, a multiple of real time (0: no pacing).
+            clock: 'recorded', 'generated' or 'none' (see the module docstring).
+            loops: passes over the bag (0: until interrupted).
+        """
         if not (math.isfinite(rate) and rate >= 0.0):
             raise ConfigError(f'rate = {rate!r} must be a finite number >= 0')
-        started = time.monotonic()
+        if clock not in CLOCKS:
+            raise ConfigError(f'clock = {clock!r}; allowed: {", ".join(CLOCKS)}')
+        if not (isinstance(loops, int) and loops >= 0):
+            raise ConfigError(f'loops = {loops!r} must be an integer >= 0 (0: forever)')
         first_ns = items[0].log_time_ns if items else 0
         steps = 0
-        for item in items:
-            if rate > 0.0:
-                delay = started + (item.log_time_ns - first_ns) * 1e-9 / rate - time.monotonic()
-                if delay > 0.0:
-                    time.sleep(delay)
-            self._pubs[item.topic].publish(to_ros(item.message, msgs.TOPIC_TYPES[item.topic]))
-            steps += item.topic == 'battery_state'
+        done = 0
+        while loops == 0 or done < loops:
+            started = time.monotonic()
+            last_clock_ns: int | None = None
+            for item in items:
+                if rate > 0.0:
+                    delay = (started + (item.log_time_ns - first_ns) * 1e-9 / rate
+                             - time.monotonic())
+                    if delay > 0.0:
+                        time.sleep(delay)
+                if item.topic == '/clock' and clock != 'recorded':
+                    continue
+                if clock == 'generated' and item.log_time_ns != last_clock_ns:
+                    last_clock_ns = item.log_time_ns
+                    self._pubs['/clock'].publish(to_ros(msgs.clock(item.log_time_ns * 1e-9),
+                                                        msgs.TOPIC_TYPES['/clock']))
+                self._pubs[item.topic].publish(to_ros(item.message,
+                                                      msgs.TOPIC_TYPES[item.topic]))
+                steps += item.topic == 'battery_state'
+            done += 1
         for topic in DATA_TOPICS:
             self._pubs[topic].wait_for_all_acked(Duration(seconds=5.0))
         return steps
 
 
-def run(path: str | Path, rate: float = 1.0, wait_timeout_s: float = 30.0) -> int:
+def run(path: str | Path, rate: float = 1.0, wait_timeout_s: float = 30.0,
+        clock: str = 'recorded', loops: int = 1) -> int:
     """Play a bag to a supervisor in this ROS domain (owns rclpy init and shutdown).
 
     Returns:
-        0 when the supervisor answered every step, 1 otherwise.
+        0 when the supervisor answered every step (or playing was interrupted: SIGINT ends a
+        ``--loop`` that runs forever), 1 otherwise.
 
     Raises:
         BagError: the file is not a valid bag.
@@ -159,7 +201,11 @@ def run(path: str | Path, rate: float = 1.0, wait_timeout_s: float = 30.0) -> in
                 f'{wait_timeout_s:g} s (start it first: hev_ems_supervisor --ros-args -p '
                 'use_sim_time:=true, in the same ROS_DOMAIN_ID)')
         started = time.perf_counter()
-        steps = node.play(items, rate)
+        try:
+            steps = node.play(items, rate, clock, loops)
+        except KeyboardInterrupt:
+            print(f'stopped; the supervisor answered {node.answers()} steps')
+            return 0
         deadline = time.monotonic() + wait_timeout_s
         while node.answers() < steps and time.monotonic() < deadline:
             time.sleep(0.01)
@@ -168,7 +214,4 @@ def run(path: str | Path, rate: float = 1.0, wait_timeout_s: float = 30.0) -> in
               f'{node.answers()} of {steps} steps')
         return 0 if node.answers() >= steps else 1
     finally:
-        executor.shutdown()
-        thread.join(timeout=5.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
+        close(executor, node)

@@ -8,12 +8,16 @@ battery stamp it planned with) or after ``step_timeout_s`` (a missed deadline: t
 setpoints are held). So a whole cycle runs as fast as the supervisor allows and gives the same
 result every run. Without lock-step the bus runs in (scaled) real time and never waits.
 
-When no setpoint comes for a step (the supervisor is slow, restarting or gone), the bus holds
-the last setpoints for at most ``hold_max_s`` (simulated time since the last answered step) as
-long as they meet the request, then applies its own safe default: the engine on whenever the
-motor alone cannot meet the request (:meth:`BusSimulator.fallback_setpoints`). Such steps are
-counted (missed, held, default); each outage is reported with the step at which a supervisor
-was discovered again (its input subscriptions matched) and the step it answered again.
+Lock-step starts with a handshake: the first step is published again every 0.25 s until the
+supervisor answers it (up to ``startup_timeout_s``), since discovery is not symmetric.
+
+When no setpoint comes for a step (the supervisor is slow, restarting or gone), the bus
+holds the last setpoints for at most ``hold_max_s`` (simulated time since the last answered
+step) as long as they meet the request, then applies its own safe default: the engine on
+whenever the motor alone cannot meet the request (:meth:`BusSimulator.fallback_setpoints`).
+Such steps are counted (missed, held, default); each outage is reported with the step at
+which a supervisor was discovered again (its input subscriptions matched) and the step it
+answered again.
 
 Exit status of ``hev_ems_vehicle_sim``: 0 when the drive completed with every step answered
 and less than 1 J of unmet demand, or when stopped by SIGINT/SIGTERM; 1 when the drive
@@ -49,6 +53,7 @@ from hev_ems.ros.entry import StopRequested, close, create_node, spin_in_backgro
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+RESEND_S = 0.25
 Tap = Callable[[str, dict[str, Any], int], None]
 """Called with (topic, plain message, log time [ns on the simulated clock]) for every message
 the bus publishes or receives; the recorder uses it."""
@@ -68,6 +73,8 @@ class SimSummary:
     held_steps: int = 0
     default_steps: int = 0
     outages: tuple[dict[str, int], ...] = ()
+    dropped_input_steps: tuple[int, ...] = ()
+    """Steps of which at least one input was left out (``drop_fraction``, fault tests)."""
     """Each run of unanswered steps: first_missed_step, missed_steps, discovered_step (a
     supervisor's input subscriptions matched again; -1 if not seen), answered_step."""
 
@@ -108,6 +115,7 @@ class VehicleSimNode(Node):
             else ReliabilityPolicy.RELIABLE))
         # Fault injection (tests): each data input is left out with this probability.
         self._drop = random.Random(int(v['seed']))
+        self.dropped_steps: list[int] = []
         self._pubs = {t: self.create_publisher(message_class(msgs.TOPIC_TYPES[t]), t,
                                                CLOCK_QOS if t == '/clock' else data_qos)
                       for t in msgs.INPUT_TOPICS}
@@ -121,6 +129,8 @@ class VehicleSimNode(Node):
     def _publish(self, topic: str, plain: dict[str, Any]) -> None:
         drop = float(self.values['drop_fraction'])
         if drop > 0.0 and topic != '/clock' and self._drop.random() < drop:
+            if not self.dropped_steps or self.dropped_steps[-1] != self.bus.step:
+                self.dropped_steps.append(self.bus.step)
             return
         if self.tap is not None:
             self.tap(topic, plain, self._log_time_ns)
@@ -174,6 +184,23 @@ class VehicleSimNode(Node):
             time.sleep(0.02)
         return False
 
+    def _handshake(self, stamp: str, inputs: list[tuple[str, dict[str, Any]]],
+                   timeout_s: float) -> bool:
+        """Wait for the first answer, publishing the step again every RESEND_S (cv held).
+
+        DDS discovery is not symmetric: when the bus sees the supervisor, the supervisor may
+        not see the bus yet, and a volatile publisher does not keep what it sent before.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if self._cv.wait_for(self._answer_check(stamp), timeout=min(RESEND_S, max(left, 0))):
+                return True
+            if left <= 0.0:
+                return False
+            for topic, plain in inputs:
+                self._pubs[topic].publish(to_ros(plain, msgs.TOPIC_TYPES[topic]))
+
     def subscribers(self) -> int:
         """The fewest matched subscriptions over the four data inputs."""
         return min(pub.get_subscription_count() for t, pub in self._pubs.items()
@@ -192,20 +219,26 @@ class VehicleSimNode(Node):
         outages: list[dict[str, int]] = []
         outage: dict[str, int] | None = None
         fewest = 0
+        ever_answered = False
         while not bus.done:
             t = bus.time_s
             stamp = f'{msgs.seconds_of(msgs.time_of(t)):.9f}'
             with self._cv:
                 self._log_time_ns = round(t * 1e9)
-                for topic, plain in bus.input_messages():
+                inputs = bus.input_messages()
+                for topic, plain in inputs:
                     self._publish(topic, plain)
-                if lockstep:
+                if lockstep and not ever_answered:
+                    answered = self._handshake(stamp, inputs,
+                                               float(self.values['startup_timeout_s']))
+                elif lockstep:
                     answered = self._cv.wait_for(self._answer_check(stamp), timeout=timeout)
                 else:  # real time: the step lasts its period, answered or not
                     self._cv.wait_for(lambda: False, timeout=period)
                     answered = self._answered_stamp == stamp
                 engine_on, motor = self._engine_on, self._motor_power_w
             if answered:
+                ever_answered = True
                 last_answered_s = t
                 if outage is not None:
                     outage['answered_step'] = bus.step
@@ -234,6 +267,7 @@ class VehicleSimNode(Node):
             final_energy_frac=bus.battery_fraction(), unmet_energy_j=bus.unmet_energy_j,
             missed_deadlines=missed, wall_time_s=time.perf_counter() - started,
             held_steps=held, default_steps=defaulted,
+            dropped_input_steps=tuple(self.dropped_steps),
             outages=tuple(outages + ([outage] if outage is not None else [])),
         )
         if self.values['result_file']:
