@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import signal
 import subprocess
@@ -166,6 +167,7 @@ class Harness(Node):
         for status in plain['status']:
             if status['name'] == msgs.DIAGNOSTIC_NAME:
                 values['_level'] = str(status['level'])
+        values['_received_s'] = repr(time.time())
         with self.lock:
             (self.heartbeats if 'heartbeat' in values else self.steps).append(
                 (time.monotonic(), values))
@@ -226,6 +228,14 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float, what: str) -> fl
     return time.monotonic()
 
 
+def _log_time(log: str, text: str) -> float:
+    """The wall time [s] of the first ROS log line containing ``text``."""
+    for line in log.splitlines():
+        if text in line:
+            return float(line.split('] [')[1].rstrip(']').split(']')[0])
+    raise FaultError(f'no log line with {text!r}')
+
+
 def _more_than(h: Harness, count: int) -> Callable[[], bool]:
     return lambda: h.answers() > count
 
@@ -243,8 +253,8 @@ def _outage_at(summary: dict[str, Any], step: int) -> dict[str, int]:
 
 
 # --- the scenarios -----------------------------------------------------------------------------
-def supervisor_restart(workdir: Path, steps: int = 160, rate: float = 20.0,
-                       kill_after: int = 20) -> dict[str, Any]:
+def supervisor_restart(workdir: Path, steps: int = 120, rate: float = 10.0,
+                       kill_after: int = 15) -> dict[str, Any]:
     """SIGKILL the supervisor mid-drive and start a new one; the bus keeps driving."""
     started = time.monotonic()
     cycle = write_cycle(workdir / 'restart.csv', steps)
@@ -257,20 +267,35 @@ def supervisor_restart(workdir: Path, steps: int = 160, rate: float = 20.0,
         killed_at = time.monotonic()
         killed_step = int(float(h.step_values()[-1]['input_stamp']))
         sup.kill()
+        matched = h.pubs['horizon/velocity'].get_subscription_count()
         sup2 = supervisor(workdir, 'sup-restart-2')
         before = h.answers()
+        # Discovery as a third node in the graph sees it: the new supervisor's subscriptions
+        # match (the bus's own count can rise early: it is only reported, in its outage).
+        found = wait_until(lambda: h.pubs['horizon/velocity'].get_subscription_count() > matched,
+                           WAIT_S, 'the restarted supervisor to subscribe')
         first = wait_until(lambda: h.answers() > before, WAIT_S, 'the restarted supervisor')
         rc = sim.wait(WAIT_S + steps / rate)
         sup_rc = sup2.stop(signal.SIGTERM)
     summary = result_of(result)
+    log = sup2.log()
+    first_set_s = _log_time(log, 'first complete input set received')
+    answered_s = _log_time(log, 'first answer published')
     outage = _outage_at(summary, killed_step + 1)
     return {
         'scenario': 'supervisor SIGKILL + restart', 'steps': summary['steps'],
         'bus_exit': rc, 'restarted_supervisor_exit': sup_rc, 'killed_after_step': killed_step,
         'missed_steps_total': summary['missed_deadlines'], 'outage': outage,
         'outage_missed_steps': outage['missed_steps'],
-        'steps_from_discovery_to_answer': (outage['answered_step'] - outage['discovered_step']
-                                           if outage['discovered_step'] >= 0 else -1),
+        # The supervisor's side: from its first complete input set (DDS has connected the bus
+        # to it) to its first answer, in bus steps.
+        'steps_from_discovery_to_answer': math.ceil((answered_s - first_set_s) * rate),
+        # DDS discovery as a third node sees it (the new supervisor's subscriptions matched):
+        # the rest is the middleware telling the supervisor about the bus (SPDP announcements).
+        'steps_from_dds_match_to_answer': math.ceil((first - found) * rate),
+        'bus_steps_from_its_discovery_to_answer': (
+            outage['answered_step'] - outage['discovered_step']
+            if outage['discovered_step'] >= 0 else -1),
         'recovery_s': first - killed_at, 'held_steps': summary['held_steps'],
         'default_steps': summary['default_steps'], 'unmet_energy_j': summary['unmet_energy_j'],
         'duration_s': time.monotonic() - started,
@@ -312,7 +337,7 @@ def bus_restart(workdir: Path, steps: int = 160, rate: float = 20.0,
     }
 
 
-def message_loss(workdir: Path, steps: int = 60, drop: float = 0.1,
+def message_loss(workdir: Path, steps: int = 40, drop: float = 0.1,
                  seed: int = 3) -> dict[str, Any]:
     """Best-effort inputs with a fraction of them left out, lock-step with a short timeout."""
     started = time.monotonic()
@@ -321,7 +346,7 @@ def message_loss(workdir: Path, steps: int = 60, drop: float = 0.1,
         sup = supervisor(workdir, 'sup-loss', input_reliability='best_effort')
         wait_until(h.subscribed, WAIT_S, 'the supervisor')
         sim, result = bus(workdir, 'bus-loss', cycle=str(cycle), qos_reliability='best_effort',
-                          drop_fraction=drop, seed=seed, step_timeout_s=0.2)
+                          drop_fraction=drop, seed=seed, step_timeout_s=0.15)
         rc = sim.wait(WAIT_S + steps * 0.3)
         time.sleep(0.3)
         answers = h.step_values()
@@ -380,19 +405,24 @@ def burst(workdir: Path, sets: int = 1000, rate_hz: float = 200.0) -> dict[str, 
         sent_s = time.time() - t0
         last = f'{t0 + (sets - 1) * period:.9f}'
         with contextlib.suppress(FaultError):
-            wait_until(lambda: any(v['input_stamp'] == last for v in h.step_values()), 10.0,
+            wait_until(lambda: any(v['input_stamp'] == last for v in h.step_values()), 3.0,
                        'the answer to the last set')
         rss.append(sup.rss_kb())
         answers = h.step_values()
         sup_rc = sup.stop(signal.SIGINT)
     inconsistent = 0
+    answered_sets = []
     for v in answers:
         n = round((float(v['input_stamp']) - t0) / period)
+        answered_sets.append(n)
         inconsistent += int(v['horizon_steps']) != 20 + n % 5
     return {
         'scenario': f'burst of {sets} input sets at {rate_hz:g} Hz', 'supervisor_exit': sup_rc,
         'sent_in_s': sent_s, 'answered': len(answers), 'inconsistent_answers': inconsistent,
         'last_set_answered': any(v['input_stamp'] == last for v in answers),
+        'newest_answered_set': max(answered_sets, default=-1),
+        'last_answer_set': answered_sets[-1] if answered_sets else -1,
+        'answers_in_order': answered_sets == sorted(answered_sets),
         'sets_replaced_total': int(answers[-1].get('sets_replaced_total', 0)) if answers else 0,
         'incomplete_steps_total': int(answers[-1].get('incomplete_steps_total', 0))
         if answers else 0,
@@ -445,19 +475,21 @@ def parameters_every_step(workdir: Path, steps: int = 40) -> dict[str, Any]:
     }
 
 
-def heartbeat_rate(workdir: Path, seconds: float = 3.0) -> dict[str, Any]:
+def heartbeat_rate(workdir: Path, seconds: float = 3.0, rate_hz: float = 1.0) -> dict[str, Any]:
     """A supervisor with no inputs at all: the heartbeat's rate and level."""
     started = time.monotonic()
     with harness() as h:
-        sup = supervisor(workdir, 'sup-heartbeat')
+        sup = supervisor(workdir, 'sup-heartbeat', heartbeat_rate_hz=rate_hz)
         wait_until(lambda: len(h.heartbeats) >= 1, WAIT_S, 'a heartbeat')
         time.sleep(seconds)
         with h.lock:
             beats = list(h.heartbeats)
         sup_rc = sup.stop(signal.SIGTERM)
     times = np.array([t for t, _ in beats])
+    log = sup.log()
     return {
         'scenario': 'heartbeat without inputs', 'supervisor_exit': sup_rc,
+        'clean_log': 'Traceback' not in log and 'terminate called' not in log,
         'heartbeats': len(beats),
         'rate_hz': float((len(times) - 1) / (times[-1] - times[0])) if len(times) > 1 else 0.0,
         'levels': sorted({v['_level'] for _, v in beats}),

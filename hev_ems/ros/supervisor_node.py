@@ -75,6 +75,8 @@ class SupervisorNode(LifecycleNode):
         self.runtime: SupervisorRuntime | None = None
         self.state = 'unconfigured'
         self._newest_input: float | None = None  # steady clock
+        self._first_set = True
+        self._first_answer = True
         self._subs: list[Any] = []
         self._pubs: dict[str, Any] = {}
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -122,10 +124,13 @@ class SupervisorNode(LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Take inputs and publish setpoints."""
         self.state = 'active'
+        self.get_logger().info('active: taking inputs, publishing setpoints')
+        self.publish_heartbeat()  # says so at once (a waiting bus learns it is back)
         return TransitionCallbackReturn.SUCCESS
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Stop taking inputs and publishing setpoints; the heartbeat says so at once."""
+        self.get_logger().info('inactive: no longer taking inputs or publishing setpoints')
         with self._lock:
             self.state = 'inactive'
             self._jobs.clear()
@@ -201,12 +206,16 @@ class SupervisorNode(LifecycleNode):
             now = self.now_s()
             reason = self.runtime.offer(topic, plain, now, sent)
             job, notes = self.runtime.ready(now)
+            first = job is not None and self._first_set
             if job is not None:
+                self._first_set = False
                 if len(self._jobs) >= JOB_QUEUE_DEPTH:
                     self._jobs.popleft()
                     self.runtime.sets_replaced += 1
                 self._jobs.append(job)
                 self._cv.notify_all()
+        if first:
+            self.get_logger().info('first complete input set received')
         for note in ([reason] if reason else []) + notes:
             self.get_logger().warning(f'input rejected: {note}', throttle_duration_sec=5.0)
 
@@ -284,6 +293,9 @@ class SupervisorNode(LifecycleNode):
                     continue  # deactivated during the solve: no setpoints
                 for topic, plain in outputs:
                     self._pubs[topic].publish(to_ros(plain, msgs.TOPIC_TYPES[topic]))
+                first, self._first_answer = self._first_answer, False
+            if first:
+                self.get_logger().info('first answer published')
 
     def destroy_node(self) -> None:
         """Stop the worker, release the clock's jump callback and the timer, then the node."""

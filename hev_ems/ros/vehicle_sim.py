@@ -15,9 +15,10 @@ When no setpoint comes for a step (the supervisor is slow, restarting or gone), 
 holds the last setpoints for at most ``hold_max_s`` (simulated time since the last answered
 step) as long as they meet the request, then applies its own safe default: the engine on
 whenever the motor alone cannot meet the request (:meth:`BusSimulator.fallback_setpoints`).
-Such steps are counted (missed, held, default); each outage is reported with the step at
-which a supervisor was discovered again (its input subscriptions matched) and the step it
-answered again.
+Such steps are counted (missed, held, default); each outage is reported with the steps at
+which a supervisor was discovered again (its input subscriptions matched; DDS may report this
+early), at which a freshly started one announced itself active (the heartbeat it sends on
+activation) and at which it answered again.
 
 Exit status of ``hev_ems_vehicle_sim``: 0 when the drive completed with every step answered
 and less than 1 J of unmet demand, or when stopped by SIGINT/SIGTERM; 1 when the drive
@@ -76,7 +77,8 @@ class SimSummary:
     dropped_input_steps: tuple[int, ...] = ()
     """Steps of which at least one input was left out (``drop_fraction``, fault tests)."""
     """Each run of unanswered steps: first_missed_step, missed_steps, discovered_step (a
-    supervisor's input subscriptions matched again; -1 if not seen), answered_step."""
+    supervisor's input subscriptions matched again; -1 if not seen), active_step (a freshly
+    started supervisor announced it is active: its heartbeat on activation), answered_step."""
 
 
 class VehicleSimNode(Node):
@@ -109,6 +111,7 @@ class VehicleSimNode(Node):
         self._engine_on = False
         self._motor_power_w = 0.0
         self.bad_setpoints = 0
+        self._fresh_supervisor = False
         self._log_time_ns = 0
         data_qos = QoSProfile(depth=int(v['qos_depth']), reliability=(
             ReliabilityPolicy.BEST_EFFORT if v['qos_reliability'] == 'best_effort'
@@ -139,6 +142,10 @@ class VehicleSimNode(Node):
     def _on_output(self, topic: str, message: Any) -> None:
         plain = to_plain(message)
         if topic == '/diagnostics' and 'input_stamp' not in msgs.diagnostic_values(plain):
+            values = msgs.diagnostic_values(plain)
+            if values.get('state') == 'active' and values.get('steps_total') == '0':
+                with self._cv:
+                    self._fresh_supervisor = True  # one that just became active
             return  # a heartbeat, not the answer to a step (and not recorded)
         with self._cv:
             if self.tap is not None:
@@ -253,8 +260,11 @@ class VehicleSimNode(Node):
                 count = self.subscribers()
                 if outage is None:
                     outage = {'first_missed_step': bus.step, 'missed_steps': 0,
-                              'discovered_step': -1, 'answered_step': -1}
+                              'discovered_step': -1, 'active_step': -1, 'answered_step': -1}
                     fewest = count
+                    self._fresh_supervisor = False
+                if outage['active_step'] < 0 and self._fresh_supervisor:
+                    outage['active_step'] = bus.step
                 outage['missed_steps'] += 1
                 fewest = min(fewest, count)
                 if outage['discovered_step'] < 0 and count > fewest:
