@@ -82,10 +82,20 @@ class InputAssembler:
     _pending: dict[Kind, _Pending] = field(default_factory=dict)
     _sent: dict[Kind, float] = field(default_factory=dict)
 
-    def clear(self) -> None:
-        """Drop every pending input (a reset: the source or the clock started over)."""
-        self._pending.clear()
-        self._sent.clear()
+    def clear(self, keep_sent_after_s: float | None = None) -> None:
+        """Drop the pending inputs (a reset: the source or the clock started over).
+
+        Args:
+            keep_sent_after_s: keep the pieces sent after this time [s] (the step that
+                revealed the restart; rule 5's send times), if the window is on.
+        """
+        if keep_sent_after_s is None or self.sync_window_s <= 0.0:
+            self._pending.clear()
+            self._sent.clear()
+            return
+        for kind in list(self._pending):
+            if self._sent.get(kind, -math.inf) < keep_sent_after_s:
+                del self._pending[kind]
 
     def _in_step(self, kind: Kind, sent_s: float | None) -> bool:
         """Rule 5: False if the piece belongs to an older step; drops an older incomplete step."""

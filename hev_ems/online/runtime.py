@@ -82,19 +82,26 @@ class SupervisorRuntime:
         self.assembler.max_input_age_s = seconds
 
     # --- state resets -------------------------------------------------------------------
-    def reset(self, reason: str) -> None:
-        """Forget the plan, the price hint and every pending input; counted with its reason."""
+    def reset(self, reason: str, keep_sent_after_s: float | None = None) -> None:
+        """Forget the plan, the price hint and the pending inputs; counted with its reason.
+
+        Args:
+            reason: what started over (logged and reported as ``last_reset``).
+            keep_sent_after_s: pending pieces sent after this [s] belong to the new source's
+                first step and are kept (needs the step window; else all are dropped).
+        """
         self.supervisor.reset()
-        self.assembler.clear()
+        self.assembler.clear(keep_sent_after_s)
         self._newest_stamp_s = -1.0
         self.resets += 1
         self.last_reset = reason
 
-    def clock_jumped(self, from_s: float, to_s: float) -> str:
+    def clock_jumped(self, from_s: float, to_s: float,
+                     keep_sent_after_s: float | None = None) -> str:
         """The ROS clock jumped backwards: count it and reset; returns the line to log."""
         self.clock_jumps += 1
         reason = f'clock jumped back from {from_s:.3f} s to {to_s:.3f} s'
-        self.reset(reason)
+        self.reset(reason, keep_sent_after_s)
         return reason
 
     # --- inputs ---------------------------------------------------------------------------
@@ -122,8 +129,9 @@ class SupervisorRuntime:
             except (KeyError, AttributeError, TypeError, ValueError):
                 return self.assembler.reject(Kind.BATTERY, 'malformed BatteryState')
             if stamp < self._newest_stamp_s:
+                window = self.assembler.sync_window_s
                 self.reset(f'battery stamp went back from {self._newest_stamp_s:.3f} s to '
-                           f'{stamp:.3f} s')
+                           f'{stamp:.3f} s', None if sent_s is None else sent_s - window)
             self._newest_stamp_s = max(self._newest_stamp_s, stamp)
             reason = self.assembler.offer_battery(percentage, stamp, now_s, sent_s)
             if reason is None:

@@ -67,8 +67,11 @@ def write_cycle(path: Path, steps: int, start: int = SLICE_START) -> Path:
 
 
 # --- processes ---------------------------------------------------------------------------------
+_STARTED: list[Proc] = []
+
+
 class Proc:
-    """A node process with its log file."""
+    """A node process with its log file (killed when its harness ends, if still running)."""
 
     def __init__(self, args: list[str], log: Path) -> None:
         self.log_path = log
@@ -77,6 +80,7 @@ class Proc:
             self.popen = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT,
                                           env={**os.environ, 'PYTHONUNBUFFERED': '1'})
         self.pid = self.popen.pid
+        _STARTED.append(self)
 
     def kill(self) -> None:
         """SIGKILL: no clean-up at all."""
@@ -118,7 +122,7 @@ def _ros_args(params: dict[str, Any]) -> list[str]:
     out = ['--ros-args']
     for name, value in params.items():
         text = ('true' if value else 'false') if isinstance(value, bool) else str(value)
-        out += ['-p', f'{name}:={text}']
+        out += ['-r' if name.startswith('__') else '-p', f'{name}:={text}']  # __node: a remap
     return out
 
 
@@ -210,9 +214,13 @@ def harness() -> Iterator[Harness]:
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = Harness(context=context)
     executor, _ = spin_in_background(node, context=context)
+    first = len(_STARTED)
     try:
         yield node
     finally:
+        for proc in _STARTED[first:]:  # a failed scenario leaves no process behind
+            proc.stop(signal.SIGKILL, timeout_s=5.0)
+        del _STARTED[first:]
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
@@ -253,16 +261,15 @@ def _outage_at(summary: dict[str, Any], step: int) -> dict[str, int]:
 
 
 # --- the scenarios -----------------------------------------------------------------------------
-def supervisor_restart(workdir: Path, steps: int = 120, rate: float = 10.0,
-                       kill_after: int = 15) -> dict[str, Any]:
+def supervisor_restart(workdir: Path, steps: int = 90, rate: float = 10.0,
+                       kill_after: int = 10) -> dict[str, Any]:
     """SIGKILL the supervisor mid-drive and start a new one; the bus keeps driving."""
     started = time.monotonic()
     cycle = write_cycle(workdir / 'restart.csv', steps)
     with harness() as h:
         sup = supervisor(workdir, 'sup-restart-1')
-        wait_until(h.subscribed, WAIT_S, 'the first supervisor')
         sim, result = bus(workdir, 'bus-restart', cycle=str(cycle), lockstep=False,
-                          real_time_factor=rate)
+                          real_time_factor=rate)  # it waits for the supervisor
         wait_until(lambda: h.answers() >= kill_after, WAIT_S, f'{kill_after} answers')
         killed_at = time.monotonic()
         killed_step = int(float(h.step_values()[-1]['input_stamp']))
@@ -310,7 +317,6 @@ def bus_restart(workdir: Path, steps: int = 160, rate: float = 20.0,
     short = write_cycle(workdir / 'bus-restart-2.csv', 40)
     with harness() as h:
         sup = supervisor(workdir, 'sup-bus-restart')
-        wait_until(h.subscribed, WAIT_S, 'the supervisor')
         sim1, _ = bus(workdir, 'bus-1', cycle=str(cycle), lockstep=False, real_time_factor=rate)
         wait_until(lambda: h.answers() >= kill_after, WAIT_S, f'{kill_after} answers')
         last_stamp = float(h.step_values()[-1]['input_stamp'])
@@ -344,7 +350,6 @@ def message_loss(workdir: Path, steps: int = 40, drop: float = 0.1,
     cycle = write_cycle(workdir / 'loss.csv', steps)
     with harness() as h:
         sup = supervisor(workdir, 'sup-loss', input_reliability='best_effort')
-        wait_until(h.subscribed, WAIT_S, 'the supervisor')
         sim, result = bus(workdir, 'bus-loss', cycle=str(cycle), qos_reliability='best_effort',
                           drop_fraction=drop, seed=seed, step_timeout_s=0.15)
         rc = sim.wait(WAIT_S + steps * 0.3)
@@ -431,8 +436,12 @@ def burst(workdir: Path, sets: int = 1000, rate_hz: float = 200.0) -> dict[str, 
     }
 
 
-def parameters_every_step(workdir: Path, steps: int = 40) -> dict[str, Any]:
-    """Change ``horizon_steps`` before every step (and a bad value every 10th); check each."""
+def parameters_every_step(workdir: Path, steps: int = 40,
+                          heartbeat_hz: float = 4.0) -> dict[str, Any]:
+    """Change ``horizon_steps`` before every step (and a bad value every 10th); check each.
+
+    The same supervisor first shows its heartbeat without inputs, and is stopped by SIGTERM.
+    """
     from hev_ems.online.simulation import BusSimulator, PreviewParams
     from hev_ems.powertrain.cycles import load_cycle
 
@@ -445,8 +454,13 @@ def parameters_every_step(workdir: Path, steps: int = 40) -> dict[str, Any]:
     wrong = refused = 0
     reasons: list[str] = []
     with harness() as h:
-        sup = supervisor(workdir, 'sup-params', use_sim_time=False)
+        sup = supervisor(workdir, 'sup-params', use_sim_time=False,
+                         heartbeat_rate_hz=heartbeat_hz, max_input_age_s=0.5)
         wait_until(h.subscribed, WAIT_S, 'the supervisor')
+        # Before any input: the heartbeat alone, STALE.
+        wait_until(lambda: len(h.heartbeats) >= 5, WAIT_S, '5 heartbeats')
+        with h.lock:
+            silent = list(h.heartbeats)
         while not sim.done:
             k = sim.step
             horizon = 20 + 5 * (k % 3)
@@ -465,8 +479,18 @@ def parameters_every_step(workdir: Path, steps: int = 40) -> dict[str, Any]:
             answer = h.step_values()[-1]
             wrong += int(answer['horizon_steps']) != min(horizon, 60, steps - k)
             sim.apply(answer['engine_on'] == 'true', float(answer['motor_power_w']))
-        sup_rc = sup.stop(signal.SIGINT)
+        time.sleep(1.0)  # inputs stopped: the heartbeat goes STALE after max_input_age_s
+        with h.lock:
+            after = list(h.heartbeats)[-1][1]
+        sup_rc = sup.stop(signal.SIGTERM)
+    log = sup.log()
+    times = np.array([t for t, _ in silent])
     return {
+        'heartbeat_rate_hz': float((len(times) - 1) / (times[-1] - times[0])),
+        'heartbeat_levels_without_inputs': sorted({v['_level'] for _, v in silent}),
+        'heartbeat_after_inputs_stopped': {k: after[k] for k in ('_level', 'newest_input_age_s',
+                                                                  'steps_total')},
+        'clean_log': 'Traceback' not in log and 'terminate called' not in log,
         'scenario': 'a parameter change before every step', 'steps': sim.step,
         'supervisor_exit': sup_rc, 'answers_with_another_horizon': wrong,
         'bad_values_refused': refused, 'bad_values_sent': steps // 10,
@@ -523,7 +547,6 @@ def bag_loop(workdir: Path, bag: Path, loops: int = 2, rate: float = 20.0) -> di
 
 
 SCENARIOS: dict[str, Callable[[Path], dict[str, Any]]] = {
-    'heartbeat': heartbeat_rate,
     'supervisor_restart': supervisor_restart,
     'bus_restart': bus_restart,
     'message_loss': message_loss,

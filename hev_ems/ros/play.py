@@ -154,6 +154,9 @@ class BagPlayer(Node):
         first_ns = items[0].log_time_ns if items else 0
         steps = 0
         done = 0
+        with self._lock:  # count this play's answers only
+            self.answered.clear()
+            self.answer_count = 0
         while loops == 0 or done < loops:
             started = time.monotonic()
             last_clock_ns: int | None = None
@@ -178,6 +181,12 @@ class BagPlayer(Node):
         return steps
 
 
+SETTLE_S = 0.5
+"""Pause after the supervisor's subscriptions match, before the first message (as ``ros2 bag
+play --delay``): discovery is not symmetric, and the supervisor's readers may not yet know
+this player's writers when the player already sees them."""
+
+
 def run(path: str | Path, rate: float = 1.0, wait_timeout_s: float = 30.0,
         clock: str = 'recorded', loops: int = 1) -> int:
     """Play a bag to a supervisor in this ROS domain (owns rclpy init and shutdown).
@@ -200,6 +209,7 @@ def run(path: str | Path, rate: float = 1.0, wait_timeout_s: float = 30.0,
                 f'no supervisor subscribed to {", ".join(DATA_TOPICS)} within '
                 f'{wait_timeout_s:g} s (start it first: hev_ems_supervisor --ros-args -p '
                 'use_sim_time:=true, in the same ROS_DOMAIN_ID)')
+        time.sleep(SETTLE_S)
         started = time.perf_counter()
         try:
             steps = node.play(items, rate, clock, loops)

@@ -225,6 +225,8 @@ class SupervisorNode(LifecycleNode):
         with self._lock:
             if self.runtime is None:
                 return
+            # Everything pending goes: a piece of the new timeline taken before its /clock costs
+            # that one step (counted), a piece of the old one can never be mixed in.
             line = self.runtime.clock_jumped(to_s - jump.delta.nanoseconds * 1e-9, to_s)
             self._jobs.clear()
         self.get_logger().warning(f'{line}: plan, price hint and pending inputs discarded')

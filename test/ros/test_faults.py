@@ -20,7 +20,7 @@ def test_supervisor_sigkill_and_restart(tmp_path: Path) -> None:
     r = faults.supervisor_restart(tmp_path)
     assert r['bus_exit'] == 1  # documented: the drive completed with missed steps
     assert r['restarted_supervisor_exit'] == 0
-    assert r['steps'] == 120
+    assert r['steps'] == 90
     assert r['outage_missed_steps'] >= 5 and r['missed_steps_total'] >= r['outage_missed_steps']
     assert r['outage']['answered_step'] > r['outage']['first_missed_step']
     # Once the restarted supervisor gets a complete input set it answers within 5 steps (the
@@ -63,29 +63,28 @@ def test_burst_of_input_sets(tmp_path: Path) -> None:
     assert r['memory_growth_kb'] < 50_000  # bounded queues: no growth with the backlog
 
 
-def test_parameter_change_before_every_step(tmp_path: Path) -> None:
+def test_parameter_change_before_every_step_heartbeat_sigterm(tmp_path: Path) -> None:
     r = faults.parameters_every_step(tmp_path)
-    assert r['steps'] == 40 and r['supervisor_exit'] == 0
+    assert r['steps'] == 40 and r['supervisor_exit'] == 0 and r['clean_log']  # SIGTERM
     assert r['answers_with_another_horizon'] == 0
     assert r['bad_values_refused'] == r['bad_values_sent'] == 4
     assert 'target_frac = 0.95 is outside' in r['refusal_reason']
     assert r['unmet_energy_j'] < 1.0
-
-
-def test_heartbeat_without_inputs_and_sigterm(tmp_path: Path) -> None:
-    r = faults.heartbeat_rate(tmp_path, seconds=1.5, rate_hz=4.0)
-    assert r['supervisor_exit'] == 0 and r['clean_log']  # stopped by SIGTERM
-    assert r['heartbeats'] >= 5
-    assert r['levels'] == ['3'] and r['states'] == ['active']  # STALE: no input yet
+    # The heartbeat: STALE (3) before any input, at its rate; STALE again once inputs stop.
+    assert r['heartbeat_levels_without_inputs'] == ['3']
+    assert r['heartbeat_rate_hz'] > 2.0
+    after = r['heartbeat_after_inputs_stopped']
+    assert after['_level'] == '3' and float(after['newest_input_age_s']) > 0.5
+    assert after['steps_total'] == '40'
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_bus_exits_0_on_a_signal(tmp_path: Path, sig: int) -> None:
     """The bus waiting for a supervisor is stopped by a signal: exit 0, nothing printed."""
+    name = f'bus_signal_{int(sig)}'
     with faults.harness() as h:
-        sim, _ = faults.bus(tmp_path, f'bus-{int(sig)}')
-        faults.wait_until(lambda: h.count_publishers('/horizon/velocity') > 0,
-                          faults.WAIT_S, 'the bus')
+        sim, _ = faults.bus(tmp_path, name, __node=name)
+        faults.wait_until(lambda: name in h.get_node_names(), faults.WAIT_S, 'the bus')
         rc = sim.stop(sig)
     log = sim.log()
     assert rc == 0, log

@@ -1,0 +1,65 @@
+"""Playing a bag as a ROS user would (issue 12): ``hev-ems play`` in its own process against a
+supervisor process, with the bag's /clock, a generated one, none, and --loop."""
+
+from __future__ import annotations
+
+import re
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from hev_ems.cli.bags import BagSpec, write_bag
+from hev_ems.ros import faults
+
+pytestmark = pytest.mark.ros
+STEPS = 30
+
+
+@pytest.fixture(scope='module')
+def short_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp('play')
+    cycle = faults.write_cycle(folder / 'slice.csv', STEPS)
+    path = folder / 'slice.mcap'
+    write_bag(path, BagSpec(name=path.name, description='30 s of the EUDC', cycle=str(cycle)),
+              quiet=True)
+    return path
+
+
+def answered(out: str) -> list[tuple[int, int]]:
+    """(answered, steps) of each play's summary line."""
+    return [(int(a), int(b)) for a, b in re.findall(r'answered (\d+) of (\d+) steps', out)]
+
+
+def test_play_clock_variants_and_loop(tmp_path: Path, short_bag: Path,
+                                      capsys: pytest.CaptureFixture[str]) -> None:
+    from hev_ems.ros.play import run
+
+    with faults.harness() as h:
+        sup = faults.supervisor(tmp_path, 'sup-play')
+        faults.wait_until(h.subscribed, faults.WAIT_S, 'the supervisor')
+        # Only the four inputs, no clock: sim time stays 0, ages are not checked.
+        run(short_bag, rate=40.0, clock='none', wait_timeout_s=3.0)
+        # The bag's own /clock (ros2 bag play --topics /clock + the inputs).
+        run(short_bag, rate=40.0, wait_timeout_s=3.0)
+        # A clock made from the log times (ros2 bag play --clock): starts again at 0.
+        run(short_bag, rate=40.0, clock='generated', wait_timeout_s=3.0)
+        # --loop 2: the clock jumps back once more between the passes.
+        run(short_bag, rate=40.0, loops=2, wait_timeout_s=3.0)
+        out = capsys.readouterr().out
+        time.sleep(0.3)
+        last = h.step_values()[-1]
+        total = h.answers()
+        assert sup.stop(signal.SIGINT) == 0
+    plays = answered(out)
+    assert [steps for _, steps in plays] == [STEPS, STEPS, STEPS, 2 * STEPS]
+    # Every step answered, but for at most one per clock jump (a piece of the first step of
+    # the new pass that the executor took before the /clock, on a busy machine).
+    assert plays[0][0] == plays[1][0] == STEPS
+    assert plays[2][0] >= STEPS - 1 and plays[3][0] >= 2 * STEPS - 2
+    assert total == sum(a for a, _ in plays)
+    # Three jumps back (recorded -> generated, generated -> loop, between the passes), each
+    # counted and logged once; the state is reset and the supervisor keeps answering.
+    assert last['clock_jumps_total'] == '3'
+    assert sup.log().count('clock jumped back') == 3
