@@ -12,7 +12,7 @@ HERE = Path(__file__).resolve().parent
 def main() -> int:
     args = sys.argv[1:]
     status = 0
-    for script in ('offline.py', 'online.py', 'baselines.py'):
+    for script in ('offline.py', 'online.py', 'baselines.py', 'faults.py'):
         print(f'\n=== bench/{script} {" ".join(args)}', flush=True)
         status |= subprocess.call([sys.executable, str(HERE / script), *args])
     return status

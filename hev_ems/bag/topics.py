@@ -15,6 +15,10 @@ rosbag2_storage), so ``ros2 bag play`` offers the same QoS the recording saw. Th
 - ``/diagnostics``: reliable, keep_last, depth 10, volatile, like the data topics: aggregators
   subscribe reliably, and a reliable offer serves both reliable and best-effort subscribers.
 
+The supervisor node's QoS parameters default to these profiles (``input_reliability`` /
+``input_depth``, ``output_reliability`` / ``output_depth``: reliable, 10; see
+``config/supervisor.yaml``), and ``test/ros/test_lifecycle.py`` checks that they stay equal.
+
 Deadline, lifespan and liveliness lease duration are infinite (sec 9223372036, nsec 854775807,
 ``RMW_DURATION_INFINITE``) and liveliness is automatic: the values a Jazzy recorder reads back
 from the middleware for a publisher that leaves these policies at their defaults.
