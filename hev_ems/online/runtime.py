@@ -255,6 +255,7 @@ class SupervisorRuntime:
             'superseded_total': sum(self.assembler.superseded.values()),
             **self.counters(),
         }
+        values.update({f'rejected[{k}]': v for k, v in sorted(self.assembler.rejected.items())})
         return msgs.diagnostics(now_s, level, message, values)
 
 

@@ -349,7 +349,10 @@ def message_loss(workdir: Path, steps: int = 40, drop: float = 0.1,
     started = time.monotonic()
     cycle = write_cycle(workdir / 'loss.csv', steps)
     with harness() as h:
-        sup = supervisor(workdir, 'sup-loss', input_reliability='best_effort')
+        sup = supervisor(workdir, 'sup-loss', input_reliability='best_effort',
+                         heartbeat_rate_hz=10.0)
+        # This harness must hear every answer: both directions of discovery done first.
+        wait_until(lambda: h.subscribed() and bool(h.heartbeats), WAIT_S, 'the supervisor')
         sim, result = bus(workdir, 'bus-loss', cycle=str(cycle), qos_reliability='best_effort',
                           drop_fraction=drop, seed=seed, step_timeout_s=0.15)
         rc = sim.wait(WAIT_S + steps * 0.3)
@@ -526,7 +529,8 @@ def bag_loop(workdir: Path, bag: Path, loops: int = 2, rate: float = 20.0) -> di
     """``hev-ems play --loop`` against a supervisor: /clock jumps back at every new pass."""
     started = time.monotonic()
     with harness() as h:
-        sup = supervisor(workdir, 'sup-loop')
+        # Steps come 1 / rate apart: the step window must be shorter (see inputs.py, rule 5).
+        sup = supervisor(workdir, 'sup-loop', input_sync_window_s=0.01)
         wait_until(h.subscribed, WAIT_S, 'the supervisor')
         play = Proc([sys.executable, '-m', 'hev_ems.cli', 'play', str(bag), '--rate', f'{rate:g}',
                      '--loop', str(loops)], workdir / 'play-loop.log')

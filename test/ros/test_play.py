@@ -37,7 +37,10 @@ def test_play_clock_variants_and_loop(tmp_path: Path, short_bag: Path,
     from hev_ems.ros.play import run
 
     with faults.harness() as h:
-        sup = faults.supervisor(tmp_path, 'sup-play')
+        # At 40x real time steps come 25 ms apart: the step window must be shorter than that
+        # (the default 50 ms suits a bus at real time), else a one-message lag on one topic
+        # can pair pieces of neighbouring steps, which their lengths then refuse every time.
+        sup = faults.supervisor(tmp_path, 'sup-play', input_sync_window_s=0.01)
         faults.wait_until(h.subscribed, faults.WAIT_S, 'the supervisor')
         # Only the four inputs, no clock: sim time stays 0, ages are not checked.
         run(short_bag, rate=40.0, clock='none', wait_timeout_s=3.0)
