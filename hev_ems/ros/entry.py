@@ -62,6 +62,9 @@ def create_node(factory: Callable[[], N], program: str, argv: Sequence[str] | No
     install_stop_signals()
     try:
         return factory()
+    except (KeyboardInterrupt, StopRequested):
+        rclpy.try_shutdown()  # a signal while the node was being built: a clean stop
+        raise
     except (HevEmsError, ParameterException) as err:
         # ParameterException: a --ros-args value outside its descriptor's range or of the wrong
         # type (rclpy checks them while the node declares its parameters).

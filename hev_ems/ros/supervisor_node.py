@@ -309,7 +309,10 @@ class SupervisorNode(LifecycleNode):
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``hev_ems_supervisor``: spin until SIGINT or SIGTERM, then exit 0."""
-    node = create_node(SupervisorNode, NODE_NAME, argv)
+    try:
+        node = create_node(SupervisorNode, NODE_NAME, argv)
+    except (KeyboardInterrupt, StopRequested):
+        return 0
     if node is None:
         return 2
     executor = None

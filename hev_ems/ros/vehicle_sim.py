@@ -288,7 +288,10 @@ class VehicleSimNode(Node):
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console script ``hev_ems_vehicle_sim``: drive the cycle once, print the totals."""
-    node = create_node(VehicleSimNode, 'hev_ems_vehicle_sim', argv)
+    try:
+        node = create_node(VehicleSimNode, 'hev_ems_vehicle_sim', argv)
+    except (KeyboardInterrupt, StopRequested):
+        return 0
     if node is None:
         return 2
     executor = None
