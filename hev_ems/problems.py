@@ -154,6 +154,11 @@ class EnergyProblem:
         schedule: engine on/off per step (SCHEDULED only).
         slack_penalty: k_eps [-] (Eq. 36).
         big_m_w: M of Eq. (3) [W] (big-M form only; default sup |P_e| over the cycle).
+        terminal_price: lambda [J of fuel per J of battery energy], or None. Given, the final
+            energy is valued instead of targeted (the economic terminal condition of the
+            receding-horizon supervisor): the objective gains -lambda E_b[N], the terminal row
+            is inactive and eps_T = 0; ``target_energy_j`` is then unused. Path bounds, E_b[N]
+            included, stay hard.
     """
 
     maps: StepMaps
@@ -166,6 +171,7 @@ class EnergyProblem:
     schedule: np.ndarray | None = None
     slack_penalty: float = DEFAULT_SLACK_PENALTY
     big_m_w: float | None = None
+    terminal_price: float | None = None
     _lp: list[LinearProgram] = field(default_factory=list, repr=False)
 
     def __post_init__(self) -> None:
@@ -179,6 +185,11 @@ class EnergyProblem:
             )
         if not self.slack_penalty > 0.0:
             raise ValueError(f'slack_penalty = {self.slack_penalty!r} must be positive')
+        if self.terminal_price is not None and not (
+            math.isfinite(self.terminal_price) and 0.0 <= self.terminal_price < self.slack_penalty
+        ):
+            raise ValueError(f'terminal_price = {self.terminal_price!r} is outside '
+                             f'[0, slack_penalty = {self.slack_penalty!r})')
         if self.kind is Kind.SCHEDULED:
             if self.schedule is None or np.shape(self.schedule) != (self.maps.steps,):
                 raise ValueError(
@@ -510,6 +521,10 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         problem.target_energy_j,
         [('battery_energy_j', 1.0, n), ('terminal_slack_j', 1.0, 0)],
     )
+    if problem.terminal_price is not None:
+        # Economic terminal condition: the row stays (same shape), but inactive.
+        asm.lower[-1] = np.array([-INF])
+        asm.upper[-1] = np.array([INF])
 
     lower = {name: np.full(size, -INF) for name, size in sizes.items()}
     upper = {name: np.full(size, INF) for name, size in sizes.items()}
@@ -531,6 +546,9 @@ def _build(problem: EnergyProblem) -> LinearProgram:
     cost['fuel_power_w'][:] = dt  # Eq. (23)
     cost['slack_power_w'][:] = problem.slack_penalty * dt  # Eq. (36)
     cost['terminal_slack_j'][:] = problem.slack_penalty * TERMINAL_SLACK_WEIGHT
+    if problem.terminal_price is not None:
+        cost['battery_energy_j'][n] = -problem.terminal_price  # -lambda E_b[N]
+        upper['terminal_slack_j'][:] = 0.0
 
     integrality = None
     if problem.kind is Kind.MILP:

@@ -327,8 +327,13 @@ def _tpbvp(
     segment: tuple[int, int],
     initial_energy_j: float,
     final_energy_j: float,
+    terminal_price: float | None = None,
 ) -> tuple[LpSolution, np.ndarray]:
     """Algorithm 1 on one part: the chosen scheduled LP and its schedule.
+
+    With a ``terminal_price`` (the part's final energy valued at lambda, not targeted) no search
+    is needed: each step's engine runs where it pays at lambda (the price rule at the known
+    price, for either rule), which is the MILP's own choice of that part without path bounds.
 
     Raises:
         BudgetExhaustedError: the deadline passed; ``run.search.best`` holds the best feasible
@@ -341,8 +346,21 @@ def _tpbvp(
         slack_penalty=opts.slack_penalty,
         formulation=opts.formulation,
     )
+    if terminal_price is not None:
+        common['terminal_price'] = terminal_price
     search = _Search(run, scheduled(maps, maps.engine_available, **common), segment)
     run.search = search
+    if terminal_price is not None:
+        tables, offset = run.advantage_tables(maps)
+        rows = slice(offset, offset + maps.steps)
+        schedule = (engine_advantage_w(tables, rows, terminal_price) < 0.0) & search.avail
+        search.evaluate(schedule, terminal_price)
+        threshold = terminal_price
+        sol, rec = search.seen[np.packbits(schedule).tobytes()]
+        run.records.append(replace(rec, stage='final', solve_time_s=0.0, iterations=0,
+                                   cached=True))
+        run.thresholds.append(threshold)
+        return sol, schedule
     rlx, _ = run.solve(relaxed(maps, **common), 'relaxed', segment, math.nan)
     if opts.rule is ThresholdRule.PAPER:
         b_rlx = (
@@ -386,6 +404,7 @@ def tblp(
     deadline: float | None = None,
     price_hint: float | None = None,
     clock: Callable[[], float] = time.perf_counter,
+    terminal_price: float | None = None,
 ) -> StrategyResult:
     """Run TB-LP (relaxed LP, TPBVP, MPBVP, polish) on a cycle.
 
@@ -404,6 +423,11 @@ def tblp(
             the whole-horizon search; with none of these the result has no values.
         price_hint: battery-energy price to start the price rule's search from (warm start).
         clock: the clock ``deadline`` refers to.
+        terminal_price: lambda [-], or None: value the final energy at lambda instead of
+            targeting ``target_energy_j`` (:class:`~hev_ems.problems.EnergyProblem`); the
+            last MPBVP part is then priced, the others end at their split bounds. A priced end
+            outside [min_energy_j, max_energy_j] is solved again with that bound as the target
+            (the optimum lies there, the objective being convex in the final energy).
 
     Returns:
         The result; ``status`` is OPTIMAL when every part found a feasible schedule,
@@ -424,7 +448,8 @@ def tblp(
         start: int, stop: int, e0: float, e1: float
     ) -> tuple[tuple[LpSolution, np.ndarray], np.ndarray]:
         window = maps if (start, stop) == (0, maps.steps) else maps.window(start, stop)
-        sol, schedule = _tpbvp(run, window, (start, stop), e0, e1)
+        price = terminal_price if stop == maps.steps else None
+        sol, schedule = _tpbvp(run, window, (start, stop), e0, e1, price)
         if not sol.has_solution:
             raise SolverError(
                 f'TB-LP: the scheduled LP of steps [{start}, {stop}) has no solution '
@@ -494,6 +519,7 @@ def tblp(
             max_energy_j=max_energy_j,
             slack_penalty=opts.slack_penalty,
             formulation=opts.formulation,
+            terminal_price=terminal_price,
         )
         try:
             polished, _ = run.solve(problem, 'polish', (0, maps.steps), math.nan)
@@ -501,6 +527,18 @@ def tblp(
                 values, objective = _copy(polished.values), polished.objective
         except BudgetExhaustedError:
             status = SolveStatus.TIME_LIMIT
+    if terminal_price is not None:
+        end = float(values['battery_energy_j'][-1])
+        if not min_energy_j - 1e-6 * scale <= end <= max_energy_j + 1e-6 * scale:
+            bound = min_energy_j if end < min_energy_j else max_energy_j
+            again = tblp(maps, backend, initial_energy_j=initial_energy_j, target_energy_j=bound,
+                         min_energy_j=min_energy_j, max_energy_j=max_energy_j, options=opts,
+                         deadline=deadline, price_hint=price_hint, clock=clock)
+            if again.has_solution:
+                end = float(again.values['battery_energy_j'][-1])
+                return replace(again, objective_j=again.objective_j - terminal_price * end,
+                               lp_solves=again.lp_solves + sum(1 for r in run.records
+                                                               if not r.cached))
     slack = float(
         np.sum(values['slack_power_w']) * maps.time_step_s + values['terminal_slack_j'][0]
     )

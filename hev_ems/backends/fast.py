@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -225,6 +225,17 @@ class FastBackend:
                 backend=self.name,
             )
         penalty = tables.penalty
+        if problem.terminal_price is not None:
+            values, objective, events = self._priced(problem, stack, penalty, offset, modes)
+            return LpSolution(
+                status=SolveStatus.OPTIMAL,
+                objective=objective,
+                values=values,
+                solve_time_s=time.perf_counter() - started,
+                iterations=events,
+                backend=self.name,
+                energy_price=problem.terminal_price,
+            )
         if not problem.has_path_bounds:
             values, objective, price, events = _two_point(
                 stack,
@@ -279,6 +290,90 @@ class FastBackend:
             backend=self.name,
             energy_price=price,
         )
+
+    def _priced(
+        self,
+        problem: EnergyProblem,
+        stack: _ModeTable,
+        penalty: float,
+        offset: int,
+        modes: np.ndarray,
+    ) -> tuple[dict[str, np.ndarray], float, int]:
+        """The economic terminal condition: values, objective, event count.
+
+        Without path bounds every step runs its envelope's vertex at lambda. With them the
+        horizon is split as for a target (the parts before a split point end at the bound,
+        the last part is priced); where the priced end itself leaves [E_min, E_max], the
+        objective V(E_N) - lambda E_N is convex in E_N, so the optimum ends at that bound:
+        solved as the problem with that target.
+        """
+        maps = problem.maps
+        n = maps.steps
+        price = float(problem.terminal_price)  # type: ignore[arg-type]
+
+        def solve_part(
+            start: int, stop: int, e0: float, e1: float
+        ) -> tuple[tuple[dict[str, np.ndarray], float, int], np.ndarray]:
+            window = maps.window(start, stop)
+            if stop == n:
+                vals, obj, ev = _priced_part(
+                    stack, penalty, offset + start, window, modes[start:stop], e0, price
+                )
+            else:
+                vals, obj, _, ev = _two_point(
+                    stack, penalty, offset + start, window, modes[start:stop], e0, e1, 1.0
+                )
+            return (vals, obj, ev), vals['battery_energy_j']
+
+        e0 = problem.initial_energy_j
+        if not problem.has_path_bounds:
+            (values, objective, events), _ = solve_part(0, n, e0, e0)
+            return values, objective, events
+        segments, _ = split_at_violations(
+            solve_part, n, e0, e0, problem.min_energy_j, problem.max_energy_j, PATH_TOLERANCE_J
+        )
+        values = join_parts([seg.result[0] for seg in segments])
+        end = float(values['battery_energy_j'][-1])
+        low, high = problem.min_energy_j, problem.max_energy_j
+        if low - PATH_TOLERANCE_J <= end <= high + PATH_TOLERANCE_J:
+            objective = sum(seg.result[1] for seg in segments)
+            return values, objective, sum(seg.result[2] for seg in segments)
+        bound = low if end < low else high
+        sol = self.solve(replace(problem, terminal_price=None, target_energy_j=bound, _lp=[]))
+        values = dict(sol.values)
+        objective = sol.objective - price * float(values['battery_energy_j'][-1])
+        return values, objective, sol.iterations
+
+
+def _priced_part(
+    stack: _ModeTable,
+    penalty: float,
+    offset: int,
+    maps: StepMaps,
+    modes: np.ndarray,
+    initial_energy_j: float,
+    price: float,
+) -> tuple[dict[str, np.ndarray], float, int]:
+    """Every step at its optimum for the price lambda: values, objective, event count.
+
+    min sum (P_f + k_eps eps) Ts - lambda E_N = sum (P_f + k_eps eps + lambda P_i) Ts - lambda E_0
+    separates by step; the step's envelope vertex at lambda is its optimum (at a breakpoint
+    either neighbour is; the one keeping more energy is taken).
+    """
+    n = maps.steps
+    dt = maps.time_step_s
+    rows = np.arange(offset, offset + n)
+    choice = np.sum(stack.event_price[modes, rows] <= price, axis=1)
+    table = stack.values[:, modes, rows, choice]
+    values = dict(zip(LP_FIELDS, table, strict=True))
+    energy = initial_energy_j - np.concatenate(([0.0], np.cumsum(values['internal_power_w'] * dt)))
+    values['battery_energy_j'] = energy
+    values['terminal_slack_j'] = np.zeros(1)
+    objective = float(
+        np.sum(values['fuel_power_w'] + penalty * values['slack_power_w']) * dt
+        - price * energy[-1]
+    )
+    return values, objective, int(np.sum(choice))
 
 
 def _two_point(
