@@ -10,9 +10,20 @@ hev_ems_supervisor:
     time_budget_s: 0.1          # wall time allowed per step [s]
     min_energy_frac: 0.2        # E_b,min / capacity
     max_energy_frac: 0.8        # E_b,max / capacity
-    target_mode: fixed          # fixed | reference
-    target_frac: 0.5            # E_b,target / capacity (the reference in reference mode)
+    target_mode: price          # price | fixed | reference
+    target_frac: 0.5            # E_b,target / capacity (the reference in reference/price mode)
     reference_time_constant_s: 600.0  # tau of the reference mode [s]
+    # Price mode: each horizon's final energy is valued at lambda [J fuel / J battery]:
+    # lambda = filtered base + K_p e + K_i integral(e), e = (E_ref - E_b) / capacity,
+    # E_ref = target - price_kinetic_weight x kinetic energy (hev_ems/online/price.py).
+    # price_default: the multiplier of NEDC's charge-sustaining offline optimum (MILP, window
+    # [0.2, 0.8], 0.5 -> 0.5): a constant lambda of 3.00 ends NEDC at 0.42, 3.05 at 0.59.
+    price_default: 3.0          # lambda_0 [-]
+    price_gain_p: 2.0           # K_p [-]
+    price_gain_i: 0.003         # K_i [1/s]
+    price_time_constant_s: 600.0  # tau of the preview-price filter [s]
+    price_preview_weight: 0.0   # w: weight of the horizon's relaxed-LP price in the base [-]
+    price_kinetic_weight: 0.5   # share of the kinetic energy expected back by braking [-]
     k_eps: 100.0                # slack penalty k_eps, Eq. (36) [J/J]
     backend: fast               # fast | highs
     strategy: tblp              # tblp | ecms

@@ -70,9 +70,9 @@ def test_replay_detects_another_parameter(change: str, value: float) -> None:
 def test_replay_cli_exit_codes(ece_bag: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(['replay', str(ece_bag)]) == 0
     assert 'MATCH' in capsys.readouterr().out
-    assert main(['replay', str(ece_bag), '--set', 'horizon_steps=20', '--json']) == 1
+    assert main(['replay', str(ece_bag), '--set', 'target_mode=fixed', '--json']) == 1
     data = json.loads(capsys.readouterr().out)
-    assert data['ok'] is False and data['overrides'] == {'horizon_steps': 20}
+    assert data['ok'] is False and data['overrides'] == {'target_mode': 'fixed'}
     assert data['steps_recorded'] == data['steps_replayed'] == 195
     assert main(['replay', str(ece_bag), '--set', 'horizon_steps=0']) == 2
     err = capsys.readouterr().err

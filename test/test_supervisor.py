@@ -50,8 +50,8 @@ class SlowBackend(FastBackend):
 def test_budget_is_enforced_with_a_slow_solver(vehicle, nedc_maps, capacity) -> None:  # noqa: ANN001
     clock = FakeClock()
     backend = SlowBackend(clock, lp_s=0.03)
-    sup = Supervisor(vehicle, SupervisorParams(horizon_steps=120, time_budget_s=0.1),
-                     clock=clock)
+    sup = Supervisor(vehicle, SupervisorParams(horizon_steps=120, time_budget_s=0.1,
+                                               target_mode='fixed'), clock=clock)
     sup._backend = backend  # inject
     outs = []
     for k in range(300, 310):
@@ -107,7 +107,8 @@ def test_empty_result_falls_back(vehicle, nedc_maps, capacity) -> None:  # noqa:
 
 @pytest.mark.parametrize('start', [0.1, 0.95])
 def test_soft_bounds_steer_back(vehicle, nedc_maps, capacity, start: float) -> None:  # noqa: ANN001
-    params = SupervisorParams(min_energy_frac=0.3, max_energy_frac=0.7, horizon_steps=300)
+    params = SupervisorParams(min_energy_frac=0.3, max_energy_frac=0.7, horizon_steps=300,
+                              target_mode='fixed')
     out = Supervisor(vehicle, params).step(horizon_at(nedc_maps, 780, 300, start * capacity))
     d = out.diagnostics
     assert d.fallback == 'none'
@@ -123,7 +124,8 @@ def test_soft_bounds_steer_back(vehicle, nedc_maps, capacity, start: float) -> N
 
 
 def test_unreachable_target_is_reported(vehicle, nedc_maps, capacity) -> None:  # noqa: ANN001
-    params = SupervisorParams(min_energy_frac=0.0, max_energy_frac=1.0, target_frac=0.9)
+    params = SupervisorParams(min_energy_frac=0.0, max_energy_frac=1.0, target_frac=0.9,
+                              target_mode='fixed')
     # Idling at the start of the NEDC: the engine cannot charge in gear 0.
     out = Supervisor(vehicle, params).step(horizon_at(nedc_maps, 0, 10, 0.5 * capacity))
     assert out.diagnostics.status == 'infeasible'
@@ -187,7 +189,8 @@ def test_closed_loop_short_cycle(vehicle, nedc_maps, capacity) -> None:  # noqa:
     machine and the test checks the planning alone.
     """
     m = nedc_maps.window(780, 1180)
-    sup = Supervisor(vehicle, SupervisorParams(horizon_steps=120), clock=FakeClock())
+    sup = Supervisor(vehicle, SupervisorParams(horizon_steps=120, target_mode='fixed'),
+                     clock=FakeClock())
     energy = 0.5 * capacity
     fuel = 0.0
     for k in range(m.steps):

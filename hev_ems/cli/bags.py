@@ -88,6 +88,11 @@ BAG_SPECS = (
             description='From 0.25 towards the default target 0.5, which the first horizons '
                         'cannot reach: their plans end short of the target (terminal slack) '
                         'and the battery climbs back over the cycle.'),
+    BagSpec(name='nedc-price-short-noisy-preview.mcap', changes=(('horizon_steps', 30),),
+            preview_steps=30, preview_noise=0.1, seed=1,
+            description='The default price terminal condition with a short, noisy preview: '
+                        'the bus publishes 30 steps (sigma 0.1 at the far end, seed 1), the '
+                        'horizon is 30 steps, lambda is estimated online.'),
 )
 
 

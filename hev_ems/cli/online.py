@@ -101,6 +101,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                         'same messages without DDS')
     p.add_argument('--virtual-clock', action='store_true',
                    help='solve times read 0 and the budget never binds: byte-identical reruns')
+    p.add_argument('--json', action='store_true', help='print one JSON object')
     p.set_defaults(handler=cmd_record)
 
 
@@ -167,8 +168,25 @@ def cmd_record(args: argparse.Namespace) -> int:
     """``hev-ems record``."""
     setup = setup_from(args)
     total, collector, wall = run_drive(args, setup, args.transport, args.out,
-                                       args.virtual_clock, args.out.parent, quiet=False)
+                                       args.virtual_clock, args.out.parent, quiet=args.json)
     s = summarize_outputs(collector.diagnostics)
+    if args.json:
+        from hev_ems.report import fuel_mass_g
+
+        print_json({
+            'bag': str(args.out), 'cycle': setup.cycle.name,
+            'horizon_steps': setup.params.horizon_steps, 'target_mode': setup.params.target_mode,
+            'preview_steps': setup.preview.steps, 'preview_noise': setup.preview.noise,
+            'seed': setup.preview.seed, 'fuel_j': total.fuel_j,
+            'fuel_g': fuel_mass_g(total.fuel_j, setup.vehicle),
+            'final_energy_frac': total.final_energy_frac, 'steps': s['steps'],
+            'fallbacks': s['fallbacks'],
+            'deadline_misses': s['deadline_misses'] + total.missed_deadlines,
+            'solve_time_p50_s': s['solve_time_p50_s'], 'solve_time_p99_s': s['solve_time_p99_s'],
+            'unmet_energy_j': total.unmet_energy_j, 'messages': collector.recorder.count,
+            'wall_time_s': wall,
+        })
+        return 0
     print(f'recorded {args.out} ({args.out.stat().st_size / 1e6:.2f} MB, '
           f'{collector.recorder.count} messages) in {wall:.1f} s')
     print(f'fuel {total.fuel_j / 1e6:.4f} MJ, final battery {total.final_energy_frac:.4f}, '

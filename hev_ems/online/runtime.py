@@ -9,6 +9,7 @@ DDS therefore reproduces the node's outputs.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -16,7 +17,7 @@ from typing import Any
 from hev_ems import messages as msgs
 from hev_ems.errors import HevEmsError
 from hev_ems.online.inputs import InputAssembler, Kind
-from hev_ems.online.supervisor import Horizon, StepOutput, Supervisor
+from hev_ems.online.supervisor import Diagnostics, Horizon, StepOutput, Supervisor
 
 _HORIZON_TOPICS = {
     'horizon/velocity': Kind.VELOCITY,
@@ -145,6 +146,12 @@ class SupervisorRuntime:
             'rejected_total': rejected,
             'superseded_total': job.superseded,
             'error': d.error,
+            'unmet_future_j': d.unmet_future_j,
+            'price': d.price,
+            'price_base': d.price_base,
+            'price_proportional': d.price_proportional,
+            'price_integral': d.price_integral,
+            'price_preview': d.price_preview,
         }
         values.update({f'rejected[{k}]': v for k, v in sorted(counts.items())})
         message = d.error or f'{d.status}, fallback {d.fallback}'
@@ -152,10 +159,18 @@ class SupervisorRuntime:
             ('engine_on', msgs.boolean(out.engine_on)),
             ('motor_power', msgs.float64(out.motor_power_w)),
             ('plan/battery_energy', msgs.float_array(out.planned_battery_energy_j,
-                                                     'battery_energy_j')),
+                                                     _plan_label(d))),
             ('/diagnostics', msgs.diagnostics(stamp_s, 'warn' if degraded else 'ok', message,
                                               values)),
         ]
+
+
+def _plan_label(d: Diagnostics) -> str:
+    """The plan's dimension label; in the price mode it carries lambda and its parts."""
+    if math.isnan(d.price):
+        return 'battery_energy_j'
+    return (f'battery_energy_j; price {d.price:.9g} = base {d.price_base:.9g} + p '
+            f'{d.price_proportional:.9g} + i {d.price_integral:.9g}')
 
 
 def _as_dict(stamp: Any) -> dict[str, Any]:

@@ -23,11 +23,21 @@ Soft bounds
     objective per J of shortfall; Eq. 36 prices unmet request at k_eps). Both are reported in
     the diagnostics.
 
-Terminal target
+Terminal condition
+    ``price`` (the default): no target; the horizon's final energy is valued at the online
+    battery-energy price lambda (:mod:`hev_ems.online.price`): minimise sum P_f Ts - lambda E_N
+    plus the slack terms, the path bounds still hard. With the price right, each step decides
+    as the offline optimum would, however short the preview.
     ``fixed``: E_b,target = target_frac x capacity at the end of every horizon.
     ``reference``: the target follows a reference: E_ref + (E_meas - E_ref) exp(-H Ts / tau),
     i.e. the plan closes the gap to the reference E_ref = target_frac x capacity with the time
     constant ``reference_time_constant_s``.
+
+Unmet request
+    A plan that leaves request unmet beyond its first step (a noisy preview may predict more
+    than the powertrain can deliver) is kept: that part is priced at k_eps in the LPs (Eq. 36)
+    and reported as ``unmet_future_j``. Only a plan that cannot meet the first step, the one
+    commanded now, falls back.
 """
 
 from __future__ import annotations
@@ -43,6 +53,7 @@ import numpy as np
 from hev_ems.algorithms.tblp import TblpOptions, ThresholdRule, tblp
 from hev_ems.backends import Backend, BackendName, make_backend
 from hev_ems.errors import ConfigError, CycleError, HevEmsError
+from hev_ems.online.price import PriceEstimate, PriceEstimator
 from hev_ems.powertrain.config import VehicleParams
 from hev_ems.powertrain.model import (
     StepMaps,
@@ -52,7 +63,13 @@ from hev_ems.powertrain.model import (
     transmitted_w,
 )
 from hev_ems.powertrain.plant import is_real
-from hev_ems.problems import DEFAULT_SLACK_PENALTY, MAX_SLACK_PENALTY, MIN_SLACK_PENALTY
+from hev_ems.problems import (
+    DEFAULT_SLACK_PENALTY,
+    MAX_SLACK_PENALTY,
+    MIN_SLACK_PENALTY,
+    TERMINAL_SLACK_WEIGHT,
+    relaxed,
+)
 from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult
 from hev_ems.solution import SolveStatus
 
@@ -60,6 +77,7 @@ from hev_ems.solution import SolveStatus
 class TargetMode(enum.Enum):
     """How the horizon's final battery energy is chosen."""
 
+    PRICE = 'price'
     FIXED = 'fixed'
     REFERENCE = 'reference'
 
@@ -73,6 +91,14 @@ class Fallback(enum.Enum):
 
 
 MAX_HORIZON_STEPS = 3600
+
+DEFAULT_PRICE = 3.0
+"""lambda_0 [J of fuel per J of battery energy]: the multiplier of the charge-sustaining
+condition of the offline optimum of NEDC (default car, window [0.2, 0.8], start = end = 0.5):
+a constant price lambda makes every step choose as the MILP with the final energy that lambda
+reaches, and on NEDC lambda = 3.00 ends at 0.42, 3.05 at 0.59 (the cruise steps switch there),
+so lambda* lies in [3.00, 3.05]. The best constant ECMS factors of the built-in cycles are
+2.98-3.07 (:data:`hev_ems.algorithms.ecms.DEFAULT_FACTOR`), the same quantity."""
 STRATEGIES = ('tblp', 'ecms')
 
 RANGES: dict[str, tuple[float, float]] = {
@@ -85,6 +111,12 @@ RANGES: dict[str, tuple[float, float]] = {
     'target_frac': (0.0, 1.0),
     'reference_time_constant_s': (1.0, 1e9),
     'k_eps': (MIN_SLACK_PENALTY, MAX_SLACK_PENALTY),
+    'price_default': (0.0, 10.0),
+    'price_gain_p': (0.0, 100.0),
+    'price_gain_i': (0.0, 1.0),
+    'price_time_constant_s': (1.0, 1e9),
+    'price_preview_weight': (0.0, 1.0),
+    'price_kinetic_weight': (0.0, 1.0),
 }
 """Allowed range of each numeric parameter (integer bounds: an integer parameter); the ROS node
 builds its parameter descriptors from this table."""
@@ -110,9 +142,16 @@ class SupervisorParams:
         time_budget_s: wall time allowed per step [s].
         min_energy_frac: E_b,min as a fraction of the capacity [-].
         max_energy_frac: E_b,max as a fraction of the capacity [-].
-        target_mode: 'fixed' or 'reference'.
-        target_frac: target (fixed) or reference (reference mode) fraction [-].
+        target_mode: 'price', 'fixed' or 'reference'.
+        target_frac: target (fixed) or reference (reference and price modes) fraction [-].
         reference_time_constant_s: tau of the reference mode [s].
+        price_default: lambda_0, the price mode's starting price [J fuel / J battery].
+        price_gain_p: K_p of the price estimate, per unit of energy-fraction error [-].
+        price_gain_i: K_i of the price estimate [1/s].
+        price_time_constant_s: tau of the filter of the preview price [s].
+        price_preview_weight: w, weight of the preview price in the base price [-].
+        price_kinetic_weight: share of the kinetic energy the price mode expects back by
+            regenerative braking; its reference is lowered by that much [-].
         k_eps: slack penalty of Eq. (36) [-].
         backend: 'fast' or 'highs'.
         strategy: 'tblp' (receding-horizon TB-LP) or 'ecms' (causal ECMS with a PI-adapted
@@ -126,9 +165,15 @@ class SupervisorParams:
     time_budget_s: float = 0.1
     min_energy_frac: float = 0.2
     max_energy_frac: float = 0.8
-    target_mode: str = 'fixed'
+    target_mode: str = 'price'
     target_frac: float = 0.5
     reference_time_constant_s: float = 600.0
+    price_default: float = DEFAULT_PRICE
+    price_gain_p: float = 2.0
+    price_gain_i: float = 0.003
+    price_time_constant_s: float = 600.0
+    price_preview_weight: float = 0.0
+    price_kinetic_weight: float = 0.5
     k_eps: float = DEFAULT_SLACK_PENALTY
     backend: str = 'fast'
     strategy: str = 'tblp'
@@ -197,6 +242,9 @@ class Diagnostics:
         target_shortfall_j: how far the plan ends below its target [J].
         horizon_steps: steps actually planned.
         error: the reason of a failed solve ('' if none).
+        unmet_future_j: request the plan leaves unmet beyond its first step [J].
+        price: lambda of the price mode (nan in the other modes) [-].
+        price_base, price_proportional, price_integral, price_preview: its parts [-].
     """
 
     status: str
@@ -210,6 +258,12 @@ class Diagnostics:
     target_shortfall_j: float
     horizon_steps: int
     error: str = ''
+    unmet_future_j: float = 0.0
+    price: float = math.nan
+    price_base: float = math.nan
+    price_proportional: float = math.nan
+    price_integral: float = math.nan
+    price_preview: float = math.nan
 
 
 @dataclass(frozen=True, kw_only=True, slots=True, eq=False)
@@ -263,6 +317,7 @@ class Supervisor:
     _previous: _Plan | None = field(default=None, repr=False)
     _price_hint: float | None = field(default=None, repr=False)
     _longest_lp_s: float = field(default=0.0, repr=False)
+    _estimator: PriceEstimator = field(default_factory=PriceEstimator, repr=False)
 
     def set_params(self, params: SupervisorParams) -> None:
         """Apply new parameters from the next step on."""
@@ -345,6 +400,8 @@ class Supervisor:
             rule=ThresholdRule(p.threshold_rule),
             slack_penalty=p.k_eps,
         )
+        estimate = self._price(maps, e0) if p.target_mode == TargetMode.PRICE.value else None
+        priced = {} if estimate is None else {'terminal_price': estimate.price}
         # Leave room for one more LP: the deadline is when the last one may start.
         deadline = started + p.time_budget_s - self._longest_lp_s
         result: StrategyResult | None = None
@@ -361,6 +418,7 @@ class Supervisor:
                 deadline=deadline,
                 price_hint=self._price_hint,
                 clock=self.clock,
+                **priced,
             )
         except HevEmsError as err:
             error = str(err)
@@ -374,10 +432,13 @@ class Supervisor:
         shortfall = 0.0
         lp_solves = 0 if result is None else result.lp_solves
         threshold = math.nan
+        future_unmet = 0.0
         if result is not None and result.has_solution:
             v = result.values
             shortfall = float(v['terminal_slack_j'][0])
-            request_slack = float(np.sum(v['slack_power_w']) * maps.time_step_s)
+            slack_j = np.asarray(v['slack_power_w'], dtype=float) * maps.time_step_s
+            request_slack = float(slack_j[0])
+            future_unmet = float(np.sum(slack_j[1:]))
             if request_slack <= SLACK_TOLERANCE_J:
                 plan = _Plan(
                     engine_on=np.asarray(v['engine_on']) >= 0.5,
@@ -395,7 +456,8 @@ class Supervisor:
                     if p.threshold_rule == ThresholdRule.PRICE.value and threshold > 0.0:
                         self._price_hint = threshold
             else:
-                error = f'the plan leaves {request_slack:.0f} J of the request unmet'
+                error = (f"the plan leaves {request_slack:.0f} J of the first step's request "
+                         'unmet')
         elif result is not None and not error:
             error = f'no plan within the budget ({result.status.value})'
         if plan is None:
@@ -421,7 +483,38 @@ class Supervisor:
                 target_shortfall_j=shortfall,
                 horizon_steps=n,
                 error=error,
+                unmet_future_j=future_unmet if fallback is Fallback.NONE else 0.0,
+                **_price_fields(estimate),
             ),
+        )
+
+    def _price(self, maps: StepMaps, e0: float) -> PriceEstimate:
+        """Lambda of this step (advances the estimator; see :mod:`hev_ems.online.price`)."""
+        p = self.params
+        cap = self.vehicle.battery.energy_capacity_j
+        preview = math.nan
+        if p.price_preview_weight > 0.0:
+            try:
+                sol = self.backend.solve(relaxed(maps, initial_energy_j=e0, target_energy_j=e0,
+                                                 slack_penalty=p.k_eps))
+                preview = sol.energy_price if sol.has_solution else math.nan
+            except HevEmsError:
+                preview = math.nan
+        chassis = self.vehicle.chassis
+        kinetic = 0.5 * chassis.mass_kg * (1.0 + chassis.rotational_inertia_factor) * float(
+            maps.speed_m_s[0]) ** 2
+        reference = max(p.target_frac * cap - p.price_kinetic_weight * kinetic,
+                        p.min_energy_frac * cap)
+        return self._estimator.update(
+            error_frac=(reference - e0) / cap,
+            time_step_s=p.time_step_s,
+            default=p.price_default,
+            gain_p=p.price_gain_p,
+            gain_i=p.price_gain_i,
+            filter_time_constant_s=p.price_time_constant_s,
+            preview_weight=p.price_preview_weight,
+            preview_price=preview,
+            max_price=p.k_eps * TERMINAL_SLACK_WEIGHT,
         )
 
     def _fallback(self, maps: StepMaps, e0: float) -> tuple[_Plan, Fallback]:
@@ -437,6 +530,14 @@ class Supervisor:
             if first.unmet_power_w[0] <= 1e-6 * max(1.0, abs(maps.power_request_w[0])):
                 return shifted, Fallback.SHIFTED_PLAN
         return rule_plan(maps, e0), Fallback.RULE
+
+
+def _price_fields(estimate: PriceEstimate | None) -> dict[str, float]:
+    if estimate is None:
+        return {}
+    return {'price': estimate.price, 'price_base': estimate.base,
+            'price_proportional': estimate.proportional, 'price_integral': estimate.integral,
+            'price_preview': estimate.preview}
 
 
 def bound_violation_j(energy_j: float, low_j: float, high_j: float) -> float:
