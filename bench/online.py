@@ -1,7 +1,14 @@
-"""Benchmarks of the online supervisor (issue 3): per-step solve time, closed-loop fuel, demo.
+"""Benchmarks of the online supervisor (issues 3, 10): solve time, closed-loop fuel, demo.
 
-Run: ``.venv/bin/python bench/online.py [--quick] [--json FILE]``. Prints medians and p99; never
-fails on a wall-clock number.
+Run: ``.venv/bin/python bench/online.py [--quick] [--json FILE]``, or ``--terminal`` for the
+table of issue 10. Prints medians and p99; never fails on a wall-clock number.
+
+- ``--terminal`` (issue 10): every built-in cycle, preview noise 0.1, horizons 10, 30 and 120
+  (the bus publishes as many steps as the horizon), 3 seeds, fast backend, in process on the
+  real clock at the 100 ms budget: the price mode (the default) and the fixed mode (seed 0 only),
+  adaptive ECMS and the best constant-factor ECMS (tuned offline on the whole cycle), each
+  against the MILP over the same cycle and window solved with E_target = the energy that drive
+  ended with.
 
 - Closed-loop NEDC in one process (the node's exact message exchange, real clock) for horizons
   of 30, 60, 120 and 300 steps at dt = 1 s: solve time p50/p99/max per step, deadline misses at
@@ -13,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import subprocess
@@ -36,6 +44,96 @@ from hev_ems.powertrain.cycles import nedc  # noqa: E402
 from hev_ems.powertrain.model import step_maps  # noqa: E402
 
 HORIZONS = (30, 60, 120, 300)
+TERMINAL_HORIZONS = (10, 30, 120)
+SEEDS = (0, 1, 2)
+NOISE = 0.1
+
+
+def _milp_at(maps: Any, cap: float, base: SupervisorParams, final_energy_j: float,
+             cache: dict[float, float]) -> float:
+    """MILP fuel over the window with E_target = the final energy of a drive [J]."""
+    key = round(final_energy_j, 3)
+    if key not in cache:
+        res = solve_milp(maps, HighsBackend(time_limit_s=120), initial_energy_j=0.5 * cap,
+                         target_energy_j=final_energy_j,
+                         min_energy_j=base.min_energy_frac * cap,
+                         max_energy_j=base.max_energy_frac * cap)
+        cache[key] = res.fuel_j
+    return cache[key]
+
+
+def terminal_table(cycles: tuple[str, ...]) -> list[dict[str, Any]]:
+    """Issue 10's table: price vs fixed vs ECMS against the MILP at each drive's final energy."""
+    from hev_ems.algorithms.ecms import EcmsOptions, best_constant_factor, ecms
+    from hev_ems.online.simulation import PreviewParams
+    from hev_ems.powertrain.cycles import BUILTIN_CYCLES
+
+    vehicle = load_vehicle()
+    cap = vehicle.battery.energy_capacity_j
+    base = SupervisorParams()
+    window = dict(initial_energy_j=0.5 * cap, target_energy_j=0.5 * cap,
+                  min_energy_j=base.min_energy_frac * cap,
+                  max_energy_j=base.max_energy_frac * cap)
+    rows: list[dict[str, Any]] = []
+    for name in cycles:
+        cycle = BUILTIN_CYCLES[name]()
+        maps = step_maps(vehicle, cycle)
+        cache: dict[float, float] = {}
+
+        def row(method: str, h: int, seed: int, fuel_j: float, end_j: float, *,
+                _name: str = name, _maps: Any = maps, _cache: dict[float, float] = cache,
+                **extra: Any) -> dict[str, Any]:
+            ref = _milp_at(_maps, cap, base, end_j, _cache)
+            out = {'cycle': _name, 'method': method, 'horizon_steps': h, 'seed': seed,
+                   'fuel_mj': fuel_j / 1e6, 'milp_fuel_mj': ref / 1e6,
+                   'gap_pct': (fuel_j / ref - 1.0) * 100.0, 'final_frac': end_j / cap, **extra}
+            print(f'  {_name:<12}{method:<14}{h:>5}{seed:>5}{out["gap_pct"]:>+9.3f}%'
+                  f'{out["final_frac"]:>8.4f}', flush=True)
+            return out
+
+        for h in TERMINAL_HORIZONS:
+            for mode in ('price', 'fixed'):
+                for seed in SEEDS if mode == 'price' else SEEDS[:1]:
+                    setup = DriveSetup(vehicle=vehicle, cycle=cycle,
+                                       params=base.with_changes(horizon_steps=h,
+                                                                target_mode=mode),
+                                       preview=PreviewParams(steps=h, noise=NOISE, seed=seed))
+                    res = drive(setup)
+                    t = np.asarray(res.solve_times_s)
+                    rows.append(row(mode, h, seed, res.fuel_j, res.final_energy_j,
+                                    fallbacks=res.fallbacks,
+                                    deadline_misses=res.deadline_misses + res.missed_deadlines,
+                                    p50_ms=1e3 * float(np.median(t)),
+                                    p99_ms=1e3 * float(np.percentile(t, 99))))
+        setup = DriveSetup(vehicle=vehicle, cycle=cycle, params=base.with_changes(
+            strategy='ecms'), preview=PreviewParams(steps=30, noise=NOISE, seed=0))
+        res = drive(setup)
+        rows.append(row('ecms-adaptive', 0, 0, res.fuel_j, res.final_energy_j,
+                        fallbacks=res.fallbacks, deadline_misses=res.deadline_misses))
+        factor = best_constant_factor(maps, **window)
+        const = ecms(maps, options=EcmsOptions(mode='constant', factor=factor), **window)
+        rows.append(row('ecms-best', 0, 0, const.fuel_j,
+                        float(const.values['battery_energy_j'][-1]), factor=factor))
+    return rows
+
+
+def summarize_terminal(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Means over seeds per (cycle, method, horizon)."""
+    groups: dict[tuple[str, str, int], list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r['cycle'], r['method'], r['horizon_steps']), []).append(r)
+    out = []
+    for (cycle, method, h), rs in groups.items():
+        out.append({
+            'cycle': cycle, 'method': method, 'horizon_steps': h, 'runs': len(rs),
+            'gap_pct': float(np.mean([r['gap_pct'] for r in rs])),
+            'final_frac': float(np.mean([r['final_frac'] for r in rs])),
+            'worst_final_dev': float(max(abs(r['final_frac'] - 0.5) for r in rs)),
+            'fallbacks': sum(r.get('fallbacks', 0) for r in rs),
+            'deadline_misses': sum(r.get('deadline_misses', 0) for r in rs),
+            'p99_ms': max((r['p99_ms'] for r in rs if 'p99_ms' in r), default=math.nan),
+        })
+    return out
 
 
 def closed_loop(horizons: tuple[int, ...], strategy: str = 'tblp') -> list[dict[str, Any]]:
@@ -96,7 +194,12 @@ def main() -> int:
     ap.add_argument('--repeat', type=int, default=1, help='demo runs (median reported)')
     ap.add_argument('--json', type=Path, default=None)
     ap.add_argument('--strategies', default='tblp', help='comma-separated: tblp,ecms')
+    ap.add_argument('--terminal', action='store_true', help="issue 10's table only")
+    ap.add_argument('--cycles', default='nedc,ece15,eudc,nedc-hilly,synthetic-1,synthetic-2',
+                    help='--terminal: comma-separated built-in cycles')
     args = ap.parse_args()
+    if args.terminal:
+        return main_terminal(args)
     horizons = (30, 120) if args.quick else HORIZONS
     print(f'Machine: {cpu_model()}, {os.cpu_count()} cores; Python {platform.python_version()}')
     print('Closed-loop NEDC in one process (node message exchange, real clock), dt = 1 s, '
@@ -130,6 +233,28 @@ def main() -> int:
         report['demo'] = [r[2] for r in runs]
     if args.json:
         args.json.write_text(json.dumps(report, indent=2) + '\n')
+    return 0
+
+
+def main_terminal(args: argparse.Namespace) -> int:
+    """Print (and optionally store) issue 10's table."""
+    print(f'Machine: {cpu_model()}, {os.cpu_count()} cores; Python {platform.python_version()}')
+    print(f'Closed loops in one process (real clock, 100 ms budget, fast backend), preview noise '
+          f'{NOISE}, bus preview = horizon, seeds {SEEDS} (fixed mode: seed 0); gap to the MILP '
+          "solved with E_target = the drive's final energy, window [0.2, 0.8]")
+    rows = terminal_table(tuple(args.cycles.split(',')))
+    summary = summarize_terminal(rows)
+    head = (f'{"cycle":<13}{"method":<15}{"H":>5}{"runs":>5}{"vs MILP":>10}{"E_end":>8}'
+            f'{"|dE| max":>9}{"fallb.":>7}{"misses":>7}{"p99 ms":>8}')
+    print(head)
+    print('-' * len(head))
+    for r in summary:
+        print(f'{r["cycle"]:<13}{r["method"]:<15}{r["horizon_steps"]:>5}{r["runs"]:>5}'
+              f'{r["gap_pct"]:>+9.3f}%{r["final_frac"]:>8.4f}{r["worst_final_dev"]:>9.4f}'
+              f'{r["fallbacks"]:>7}{r["deadline_misses"]:>7}{r["p99_ms"]:>8.2f}')
+    if args.json:
+        args.json.write_text(json.dumps({'machine': cpu_model(), 'runs': rows,
+                                         'summary': summary}, indent=2) + '\n')
     return 0
 
 

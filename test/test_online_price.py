@@ -131,3 +131,30 @@ def test_record_json_prints_one_object(tmp_path: Path, capsys: pytest.CaptureFix
         assert key in data, key
     assert data['steps'] == 195 and data['fuel_j'] > 0.0 and out.exists()
     assert data['fuel_g'] == pytest.approx(data['fuel_j'] / 42.6e3, rel=0.2)
+
+
+def test_one_lp_as_long_as_the_budget_does_not_stop_planning(vehicle, nedc_maps, capacity) -> None:  # noqa: ANN001
+    """After an LP that took the whole budget, later steps plan again (the peak decays)."""
+    from hev_ems.backends.fast import FastBackend
+
+    class Clock:
+        now = 0.0
+
+        def __call__(self) -> float:
+            return self.now
+
+    clock = Clock()
+
+    class OnceSlow(FastBackend):
+        calls = 0
+
+        def solve(self, problem, *, time_limit_s=None):  # noqa: ANN001, ANN201
+            OnceSlow.calls += 1
+            if OnceSlow.calls == 1:
+                clock.now += 0.5  # five budgets
+            return super().solve(problem)
+
+    sup = Supervisor(vehicle, SupervisorParams(horizon_steps=30), clock=clock)
+    sup._backend = OnceSlow()
+    outs = [sup.step(horizon_at(nedc_maps, k, 30, 0.5 * capacity)) for k in range(300, 400)]
+    assert outs[-1].diagnostics.fallback == 'none' and outs[-1].diagnostics.lp_solves > 0

@@ -422,10 +422,11 @@ class Supervisor:
             )
         except HevEmsError as err:
             error = str(err)
-        if result is not None and result.records:
-            # A decaying peak: one slow outlier does not shrink every later budget for good.
-            longest = max(r.solve_time_s for r in result.records)
-            self._longest_lp_s = max(0.95 * self._longest_lp_s, longest)
+        # A decaying peak: one slow outlier does not shrink every later budget for good, and a
+        # step that started no LP (the peak left no room) still lets it decay, else one LP as
+        # long as the budget would stop every later step from planning.
+        longest = max((r.solve_time_s for r in result.records), default=0.0) if result else 0.0
+        self._longest_lp_s = max(0.95 * self._longest_lp_s, longest)
         plan: _Plan | None = None
         status = 'fallback'
         fallback = Fallback.NONE
