@@ -21,6 +21,7 @@ hev_ems_supervisor:
     price_default: 3.0          # lambda_0 [-]
     price_gain_p: 2.0           # K_p [-]
     price_gain_i: 0.003         # K_i [1/s]
+    price_gain_cubic: 0.0       # K_3 on e^3 [-] (300: closer to target_frac, more fuel; README)
     price_time_constant_s: 600.0  # tau of the preview-price filter [s]
     price_preview_weight: 0.0   # w: weight of the horizon's relaxed-LP price in the base [-]
     price_kinetic_weight: 0.5   # share of the kinetic energy expected back by braking [-]

@@ -158,3 +158,10 @@ def test_one_lp_as_long_as_the_budget_does_not_stop_planning(vehicle, nedc_maps,
     sup._backend = OnceSlow()
     outs = [sup.step(horizon_at(nedc_maps, k, 30, 0.5 * capacity)) for k in range(300, 400)]
     assert outs[-1].diagnostics.fallback == 'none' and outs[-1].diagnostics.lp_solves > 0
+
+
+def test_cubic_gain_pulls_hard_only_on_large_errors() -> None:
+    small, large = PriceEstimator(), PriceEstimator()
+    kw = dict(ESTIMATOR, gain_p=0.0, gain_i=0.0, gain_cubic=1000.0)
+    assert small.update(error_frac=0.01, **kw).proportional == pytest.approx(1e-3)
+    assert large.update(error_frac=0.1, **kw).proportional == pytest.approx(1.0)

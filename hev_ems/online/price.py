@@ -11,7 +11,7 @@ seen, without knowing the cycle:
     e_k = (E_ref - E_b[k]) / E_cap                                  [-]
     b_k = b_{k-1} + min(1, Ts / tau) (w pi_k + (1 - w) lambda_0 - b_{k-1}),  b_0 = lambda_0
     I_k = I_{k-1} + K_i Ts e_k          (not advanced while lambda is clipped: anti-windup)
-    lambda_k = clip(b_k + K_p e_k + I_k, 0, k_T)
+    lambda_k = clip(b_k + K_p e_k + K_3 e_k^3 + I_k, 0, k_T)
 
 with E_ref = target_frac x E_cap - w_kin m_eq v^2 / 2 (not below E_min): the reference is
 lowered by the share w_kin (``price_kinetic_weight``) of the vehicle's kinetic energy that
@@ -21,7 +21,10 @@ default price (``price_default``: the price of an offline solve of a representat
 see config/supervisor.yaml), pi_k the preview
 price (the multiplier of the relaxed LP, Eq. 32, that keeps this horizon charge-neutral;
 computed only when the weight w = ``price_preview_weight`` > 0), tau
-``price_time_constant_s``, K_p ``price_gain_p`` and K_i ``price_gain_i`` [1/s]. The
+``price_time_constant_s``, K_p ``price_gain_p``, K_i ``price_gain_i`` [1/s] and K_3
+``price_gain_cubic``: the cubic term leaves small deviations (the swings an optimal drive
+makes) nearly unpriced and pulls hard on large ones, as the cubic correction of the
+equivalence factor in adaptive ECMS (Sciarretta, Back and Guzzella 2004, IEEE TCST 12(3)). The
 upper clip k_T = k_eps / 10 is the terminal slack's weight: no battery-energy price exceeds
 it. Everything is a function of the measurements and the previews, so a replay reproduces
 every lambda bit for bit.
@@ -40,7 +43,7 @@ class PriceEstimate:
     Attributes:
         price: lambda used for the horizon's final energy.
         base: the filtered base b_k.
-        proportional: K_p e_k.
+        proportional: K_p e_k + K_3 e_k^3.
         integral: I_k.
         preview: pi_k (nan when not computed).
     """
@@ -78,6 +81,7 @@ class PriceEstimator:
         gain_p: float,
         gain_i: float,
         filter_time_constant_s: float,
+        gain_cubic: float = 0.0,
         preview_weight: float,
         preview_price: float,
         max_price: float,
@@ -91,6 +95,7 @@ class PriceEstimator:
             gain_p: K_p [-].
             gain_i: K_i [1/s].
             filter_time_constant_s: tau [s].
+            gain_cubic: K_3 [-].
             preview_weight: w [-].
             preview_price: pi_k [-] (ignored unless finite and w > 0).
             max_price: upper clip [-].
@@ -102,7 +107,7 @@ class PriceEstimator:
         base = default if self.base is None else self.base
         base += min(1.0, time_step_s / filter_time_constant_s) * (goal - base)
         self.base = base
-        proportional = gain_p * error_frac
+        proportional = gain_p * error_frac + gain_cubic * error_frac**3
         step = gain_i * time_step_s * error_frac
         raw = base + proportional + self.integral + step
         # Anti-windup: integrate only while unclipped, or when the error pulls back inside.

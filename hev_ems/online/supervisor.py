@@ -114,6 +114,7 @@ RANGES: dict[str, tuple[float, float]] = {
     'price_default': (0.0, 10.0),
     'price_gain_p': (0.0, 100.0),
     'price_gain_i': (0.0, 1.0),
+    'price_gain_cubic': (0.0, 1e5),
     'price_time_constant_s': (1.0, 1e9),
     'price_preview_weight': (0.0, 1.0),
     'price_kinetic_weight': (0.0, 1.0),
@@ -148,6 +149,7 @@ class SupervisorParams:
         price_default: lambda_0, the price mode's starting price [J fuel / J battery].
         price_gain_p: K_p of the price estimate, per unit of energy-fraction error [-].
         price_gain_i: K_i of the price estimate [1/s].
+        price_gain_cubic: K_3 of the price estimate, on the cube of the error [-].
         price_time_constant_s: tau of the filter of the preview price [s].
         price_preview_weight: w, weight of the preview price in the base price [-].
         price_kinetic_weight: share of the kinetic energy the price mode expects back by
@@ -171,6 +173,7 @@ class SupervisorParams:
     price_default: float = DEFAULT_PRICE
     price_gain_p: float = 2.0
     price_gain_i: float = 0.003
+    price_gain_cubic: float = 0.0
     price_time_constant_s: float = 600.0
     price_preview_weight: float = 0.0
     price_kinetic_weight: float = 0.5
@@ -512,6 +515,7 @@ class Supervisor:
             default=p.price_default,
             gain_p=p.price_gain_p,
             gain_i=p.price_gain_i,
+            gain_cubic=p.price_gain_cubic,
             filter_time_constant_s=p.price_time_constant_s,
             preview_weight=p.price_preview_weight,
             preview_price=preview,

@@ -64,6 +64,7 @@ DESCRIPTIONS = {
     'price_default': 'price mode: starting battery-energy price lambda_0 [J fuel / J battery]',
     'price_gain_p': 'price mode: proportional gain on the energy-fraction error [-]',
     'price_gain_i': 'price mode: integral gain on the energy-fraction error [1/s]',
+    'price_gain_cubic': 'price mode: gain on the cube of the energy-fraction error [-]',
     'price_time_constant_s': 'price mode: time constant of the preview-price filter [s]',
     'price_preview_weight': 'price mode: weight of the preview price in the base price [-]',
     'price_kinetic_weight': 'price mode: share of kinetic energy expected back by braking [-]',
