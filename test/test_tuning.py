@@ -81,7 +81,9 @@ def test_sweep_sequential_and_parallel_agree(ece_bag: Path) -> None:
         assert a.steps == b.steps == 195
         assert a.fuel_j == b.fuel_j and a.final_energy_j == b.final_energy_j
         assert a.solve_time_p50_s > 0.0 and a.lp_solves_mean > 1.0
-    assert one[0].fuel_j != one[1].fuel_j
+    # In the default price mode (issue 10) the commanded steps do not depend on the horizon
+    # while no battery bound binds, so the two horizons may drive alike.
+    assert one[0].horizon_steps != one[1].horizon_steps
 
 
 def test_sweep_rejects_bad_grids(ece_bag: Path) -> None:

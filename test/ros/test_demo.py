@@ -32,8 +32,9 @@ def test_demo_json_over_dds(tmp_path: Path) -> None:
     assert set(data) >= DEMO_KEYS
     assert data['deadline_misses'] == 0 and data['fallbacks'] == 0
     assert data['unmet_energy_j'] < 1e-3
-    assert data['milp_fuel_g'] <= data['closed_loop_fuel_g']
-    assert data['final_battery_frac'] == pytest.approx(0.5, abs=1e-3)
+    # The default price mode ends near, not at, the start: compare at the MILP's final energy.
+    assert data['milp_fuel_g'] <= data['closed_loop_fuel_corrected_g'] * (1.0 + 1e-3)
+    assert data['final_battery_frac'] == pytest.approx(0.5, abs=0.02)
     assert Path(data['png']).stat().st_size > 0
     assert bag.stat().st_size > 0
     from hev_ems.bag import BagReader

@@ -239,6 +239,6 @@ def test_closed_loop_with_the_bus_node() -> None:
             sim.destroy_node()
     a, b = results
     assert a.steps == 195 and a.missed_deadlines == 0 and a.unmet_energy_j < 1e-6
-    assert a.final_energy_frac == pytest.approx(0.5, abs=1e-3)
+    assert a.final_energy_frac == pytest.approx(0.5, abs=0.02)  # price mode: charge-sustaining
     assert a.fuel_j == b.fuel_j and a.final_energy_j == b.final_energy_j
     assert np.isfinite(a.fuel_j) and a.fuel_j > 0
