@@ -50,15 +50,14 @@ NOISE = 0.1
 
 
 def _milp_at(maps: Any, cap: float, base: SupervisorParams, final_energy_j: float,
-             cache: dict[float, float]) -> float:
-    """MILP fuel over the window with E_target = the final energy of a drive [J]."""
+             cache: dict[float, Any]) -> Any:
+    """The MILP over the window with E_target = the final energy of a drive."""
     key = round(final_energy_j, 3)
     if key not in cache:
-        res = solve_milp(maps, HighsBackend(time_limit_s=120), initial_energy_j=0.5 * cap,
-                         target_energy_j=final_energy_j,
-                         min_energy_j=base.min_energy_frac * cap,
-                         max_energy_j=base.max_energy_frac * cap)
-        cache[key] = res.fuel_j
+        cache[key] = solve_milp(maps, HighsBackend(time_limit_s=120), initial_energy_j=0.5 * cap,
+                                target_energy_j=final_energy_j,
+                                min_energy_j=base.min_energy_frac * cap,
+                                max_energy_j=base.max_energy_frac * cap)
     return cache[key]
 
 
@@ -78,17 +77,19 @@ def terminal_table(cycles: tuple[str, ...]) -> list[dict[str, Any]]:
     for name in cycles:
         cycle = BUILTIN_CYCLES[name]()
         maps = step_maps(vehicle, cycle)
-        cache: dict[float, float] = {}
+        cache: dict[float, Any] = {}
 
         def row(method: str, h: int, seed: int, fuel_j: float, end_j: float, *,
-                _name: str = name, _maps: Any = maps, _cache: dict[float, float] = cache,
+                _name: str = name, _maps: Any = maps, _cache: dict[float, Any] = cache,
                 **extra: Any) -> dict[str, Any]:
-            ref = _milp_at(_maps, cap, base, end_j, _cache)
+            milp = _milp_at(_maps, cap, base, end_j, _cache)
+            ref = milp.fuel_j
             out = {'cycle': _name, 'method': method, 'horizon_steps': h, 'seed': seed,
                    'fuel_mj': fuel_j / 1e6, 'milp_fuel_mj': ref / 1e6,
+                   'milp_status': milp.status.value, 'milp_gap': milp.mip_gap,
                    'gap_pct': (fuel_j / ref - 1.0) * 100.0, 'final_frac': end_j / cap, **extra}
             print(f'  {_name:<12}{method:<14}{h:>5}{seed:>5}{out["gap_pct"]:>+9.3f}%'
-                  f'{out["final_frac"]:>8.4f}', flush=True)
+                  f'{out["final_frac"]:>8.4f}  MILP {milp.status.value}', flush=True)
             return out
 
         for h in TERMINAL_HORIZONS:
