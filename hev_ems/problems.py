@@ -179,6 +179,11 @@ class EnergyProblem:
         final_energy: E_b[N] >= target (default) or = target (Eq. 25).
         slack_penalty: k_eps [-] (Eq. 36).
         big_m_w: M of Eq. (3) [W] (big-M form only; default sup |P_e| over the cycle).
+        terminal_price: lambda [J of fuel per J of battery energy], or None. Given, the final
+            energy is valued instead of targeted (the economic terminal condition of the
+            receding-horizon supervisor): the objective gains -lambda E_b[N], the terminal row
+            is inactive and eps_T = 0; ``target_energy_j`` is then unused. Path bounds, E_b[N]
+            included, stay hard.
     """
 
     maps: StepMaps
@@ -192,6 +197,7 @@ class EnergyProblem:
     final_energy: FinalEnergy = FinalEnergy.AT_LEAST
     slack_penalty: float = DEFAULT_SLACK_PENALTY
     big_m_w: float | None = None
+    terminal_price: float | None = None
     _lp: list[LinearProgram] = field(default_factory=list, repr=False)
 
     def __post_init__(self) -> None:
@@ -205,6 +211,11 @@ class EnergyProblem:
             )
         if not self.slack_penalty > 0.0:
             raise ValueError(f'slack_penalty = {self.slack_penalty} must be positive')
+        if self.terminal_price is not None and not (
+            math.isfinite(self.terminal_price) and 0.0 <= self.terminal_price < self.slack_penalty
+        ):
+            raise ValueError(f'terminal_price = {self.terminal_price} is outside '
+                             f'[0, slack_penalty = {self.slack_penalty})')
         if self.kind is Kind.SCHEDULED:
             if self.schedule is None or np.shape(self.schedule) != (self.maps.steps,):
                 raise ValueError(
@@ -240,16 +251,17 @@ class EnergyProblem:
 
 
 def objective_j(values: Mapping[str, np.ndarray], time_step_s: float,
-                slack_penalty: float) -> float:
+                slack_penalty: float, terminal_price: float | None = None) -> float:
     """The objective of Eqs. (23) and (36) for given trajectories [J].
 
-    sum (P_f + k_eps eps) Ts + k_T eps_T - delta E_b[N], k_T = k_eps x TERMINAL_SLACK_WEIGHT,
-    delta = TIE_BREAK_PRICE: what the LPs minimise, so strategies that are not LPs (DP, ECMS)
-    report comparable objectives.
+    sum (P_f + k_eps eps) Ts + k_T eps_T - (delta + lambda) E_b[N], k_T = k_eps x
+    TERMINAL_SLACK_WEIGHT, delta = TIE_BREAK_PRICE, lambda the terminal price (0 without):
+    what the LPs minimise, so strategies that are not LPs (DP, ECMS) report comparable
+    objectives.
     """
     per_step = np.sum(values['fuel_power_w']) + slack_penalty * np.sum(values['slack_power_w'])
     terminal = slack_penalty * TERMINAL_SLACK_WEIGHT * float(values['terminal_slack_j'][0])
-    kept = TIE_BREAK_PRICE * float(values['battery_energy_j'][-1])
+    kept = (TIE_BREAK_PRICE + (terminal_price or 0.0)) * float(values['battery_energy_j'][-1])
     return float(per_step * time_step_s + terminal - kept)
 
 
@@ -539,6 +551,10 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         problem.target_energy_j if exact else INF,
         [('battery_energy_j', 1.0, n), ('terminal_slack_j', 1.0, 0)],
     )
+    if problem.terminal_price is not None:
+        # Economic terminal condition: the row stays (same shape), but inactive.
+        asm.lower[-1] = np.array([-INF])
+        asm.upper[-1] = np.array([INF])
 
     lower = {name: np.full(size, -INF) for name, size in sizes.items()}
     upper = {name: np.full(size, INF) for name, size in sizes.items()}
@@ -560,7 +576,10 @@ def _build(problem: EnergyProblem) -> LinearProgram:
     cost['fuel_power_w'][:] = dt  # Eq. (23)
     cost['slack_power_w'][:] = problem.slack_penalty * dt  # Eq. (36)
     cost['terminal_slack_j'][:] = problem.slack_penalty * TERMINAL_SLACK_WEIGHT
-    cost['battery_energy_j'][n] = -TIE_BREAK_PRICE
+    # the tie-break delta rewards the energy left, and so does the price lambda (if any)
+    cost['battery_energy_j'][n] = -TIE_BREAK_PRICE - (problem.terminal_price or 0.0)
+    if problem.terminal_price is not None:
+        upper['terminal_slack_j'][:] = 0.0
 
     integrality = None
     if problem.kind is Kind.MILP:

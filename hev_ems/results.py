@@ -146,12 +146,15 @@ def realised(
     max_energy_j: float = math.inf,
     final_energy: FinalEnergy = FinalEnergy.AT_LEAST,
     slack_penalty: float,
+    terminal_price: float | None = None,
 ) -> StrategyResult:
     """The result with its trajectory realised on the exact plant and checked.
 
     The realised trajectory replaces the solver's (the same up to the tolerances where the check
     passes, see :mod:`hev_ems.powertrain.plant_check`) and the objective is recomputed from it
-    (:func:`~hev_ems.problems.objective_j`). A result that fails the check is flagged
+    (:func:`~hev_ems.problems.objective_j`). With a ``terminal_price`` the final energy is
+    valued, not targeted, so only the path bounds are checked at the end. A result that fails
+    the check is flagged
     NOT_REALIZABLE instead of OPTIMAL (with :data:`STRICT_PLANT_CHECK_ENV` set, the check
     raises instead). A result without trajectories is returned unchanged.
 
@@ -164,10 +167,10 @@ def realised(
         maps,
         result.values,
         initial_energy_j=initial_energy_j,
-        target_energy_j=target_energy_j,
+        target_energy_j=target_energy_j if terminal_price is None else -math.inf,
         min_energy_j=min_energy_j,
         max_energy_j=max_energy_j,
-        exact_final=final_energy is FinalEnergy.EXACT,
+        exact_final=final_energy is FinalEnergy.EXACT and terminal_price is None,
     )
     values['terminal_slack_j'] = np.asarray(result.values['terminal_slack_j'], dtype=float)
     for name, extra in result.values.items():  # e.g. ECMS's equivalence factor
@@ -182,7 +185,7 @@ def realised(
         result,
         status=status,
         values=values,
-        objective_j=objective_j(values, maps.time_step_s, slack_penalty),
+        objective_j=objective_j(values, maps.time_step_s, slack_penalty, terminal_price),
         plant_check=check,
     )
 

@@ -108,7 +108,9 @@ def test_sweep_is_the_same_inline_and_on_a_two_worker_cluster(ece_bag: Path) -> 
         assert (a.fuel_j, a.final_energy_j, a.fallbacks) == (b.fuel_j, b.final_energy_j,
                                                              b.fallbacks)
         assert a.step_time_p50_s > 0.0 and a.lp_solves_mean > 1.0
-    assert one[0].fuel_j != one[1].fuel_j
+    # In the default price mode (issue 10) the commanded steps do not depend on the horizon
+    # while no battery bound binds, so the two horizons may drive alike.
+    assert one[0].horizon_steps != one[1].horizon_steps
 
 
 def test_sweep_results_do_not_depend_on_the_machine_or_its_load(ece_bag: Path) -> None:

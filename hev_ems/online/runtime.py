@@ -23,7 +23,7 @@ from typing import Any
 from hev_ems import messages as msgs
 from hev_ems.errors import HevEmsError
 from hev_ems.online.inputs import InputAssembler, Kind
-from hev_ems.online.supervisor import Horizon, StepOutput, Supervisor
+from hev_ems.online.supervisor import Diagnostics, Horizon, StepOutput, Supervisor
 
 _HORIZON_TOPICS = {
     'horizon/velocity': Kind.VELOCITY,
@@ -196,6 +196,12 @@ class SupervisorRuntime:
             # the committed bags, stay as they were).
             **{k: v for k, v in self.counters().items() if v},
             'error': d.error,
+            'unmet_future_j': d.unmet_future_j,
+            'price': d.price,
+            'price_base': d.price_base,
+            'price_proportional': d.price_proportional,
+            'price_integral': d.price_integral,
+            'price_preview': d.price_preview,
         }
         values.update({f'rejected[{k}]': v for k, v in sorted(counts.items())})
         message = d.error or f'{d.status}, fallback {d.fallback}'
@@ -203,7 +209,7 @@ class SupervisorRuntime:
             ('engine_on', msgs.boolean(out.engine_on)),
             ('motor_power', msgs.float64(out.motor_power_w)),
             ('plan/battery_energy', msgs.float_array(out.planned_battery_energy_j,
-                                                     'battery_energy_j')),
+                                                     _plan_label(d))),
             ('/diagnostics', msgs.diagnostics(stamp_s, 'warn' if degraded else 'ok', message,
                                               values)),
         ]
@@ -257,6 +263,14 @@ class SupervisorRuntime:
         }
         values.update({f'rejected[{k}]': v for k, v in sorted(self.assembler.rejected.items())})
         return msgs.diagnostics(now_s, level, message, values)
+
+
+def _plan_label(d: Diagnostics) -> str:
+    """The plan's dimension label; in the price mode it carries lambda and its parts."""
+    if math.isnan(d.price):
+        return 'battery_energy_j'
+    return (f'battery_energy_j; price {d.price:.9g} = base {d.price_base:.9g} + p '
+            f'{d.price_proportional:.9g} + i {d.price_integral:.9g}')
 
 
 def _as_dict(stamp: Any) -> dict[str, Any]:

@@ -175,11 +175,11 @@ def realise(
     bounds = max(_largest_positive(min_energy_j - path), _largest_positive(path - max_energy_j))
     final = float(out['battery_energy_j'][-1])
     allowed = float(np.asarray(values['terminal_slack_j'])[0])
-    gap = target_energy_j - allowed - final
+    gap = target_energy_j - allowed - final  # -inf without a target (a priced final energy)
     if exact_final:
         gap = max(gap, final - target_energy_j)
-    magnitude = max([abs(initial_energy_j), abs(target_energy_j)]
-                    + [abs(x) for x in (min_energy_j, max_energy_j) if math.isfinite(x)])
+    magnitude = max(abs(x) for x in (initial_energy_j, target_energy_j, min_energy_j,
+                                      max_energy_j, 0.0) if math.isfinite(x))
     check = PlantCheck(
         power_residual_w=power,
         energy_residual_j=energy,
