@@ -141,8 +141,11 @@ def test_sweep_rejects_bad_grids(ece_bag: Path) -> None:
         tuning.sweep(meta, {'horizon_steps': [], 'threshold_tol': [0.1]})
     with pytest.raises(ConfigError, match='lists a value twice'):
         tuning.sweep(meta, {'horizon_steps': [30, 30]})
-    with pytest.raises(ConfigError, match="target_mode = 'price' is not one of"):
-        tuning.sweep(meta, {'target_mode': ['price']})
+    with pytest.raises(ConfigError, match="target_mode = 'bogus' is not one of"):
+        tuning.sweep(meta, {'target_mode': ['bogus']})
+    # the terminal mode and the price gains are ordinary axes
+    assert tuning.check_grid(meta, {'target_mode': ['fixed', 'price'],
+                                    'price_gain_p': [1.0, 2.0]}) == []
 
 
 def test_tune_cli_writes_table_png_and_json(ece_bag: Path, tmp_path: Path,
