@@ -127,9 +127,13 @@ def plot_scan(
         milp = np.asarray(fuel_g['MILP'], dtype=float)
         for name, fuel in fuel_g.items():
             if name != 'MILP':
+                value = np.asarray(fuel, dtype=float)
+                # no fuel at all (0 / 0): no difference where both burn none, else not drawn
+                ratio = np.divide(value, milp, out=np.where(value == milp, 1.0, np.nan),
+                                  where=milp > 0.0)
                 ax2.plot(
                     delta_frac,
-                    (np.asarray(fuel, dtype=float) / milp - 1.0) * 100,
+                    (ratio - 1.0) * 100,
                     's-',
                     ms=4,
                     label=name,
