@@ -63,6 +63,7 @@ from hev_ems.powertrain.model import (
     transmitted_w,
 )
 from hev_ems.powertrain.plant import is_real
+from hev_ems.powertrain.plant_check import POWER_TOLERANCE_W
 from hev_ems.problems import (
     DEFAULT_SLACK_PENALTY,
     MAX_SLACK_PENALTY,
@@ -448,7 +449,8 @@ class Supervisor:
             slack_j = np.asarray(v['slack_power_w'], dtype=float) * maps.time_step_s
             request_slack = float(slack_j[0])
             future_unmet = float(np.sum(slack_j[1:]))
-            if request_slack <= SLACK_TOLERANCE_J:
+            # A first step short by less than the plant check's 1 W is round-off at a bound.
+            if request_slack <= POWER_TOLERANCE_W * maps.time_step_s:
                 plan = _Plan(
                     engine_on=np.asarray(v['engine_on']) >= 0.5,
                     motor_power_w=np.asarray(v['motor_power_w'], dtype=float),
@@ -465,7 +467,7 @@ class Supervisor:
                     if p.threshold_rule == ThresholdRule.PRICE.value and threshold > 0.0:
                         self._price_hint = threshold
             else:
-                error = (f"the plan leaves {request_slack:.0f} J of the first step's request "
+                error = (f"the plan leaves {request_slack:.3g} J of the first step's request "
                          'unmet')
         elif result is not None and not error:
             error = f'no plan within the budget ({result.status.value})'
