@@ -356,12 +356,18 @@ def _build(problem: EnergyProblem) -> LinearProgram:
     eta_gm = m.motor_gear_efficiency
     eta_fd = m.final_drive_efficiency
 
+    convex = m.fuel_segment_slope is not None and m.fuel_segment_intercept_w is not None
+    if convex and problem.formulation is Formulation.BIG_M and problem.kind is not Kind.RELAXED:
+        raise ValueError('the big-M form (Eq. 3) takes the Willans line only; use the hull '
+                         'form with a convex fuel map')
     # Engine, Eq. (1): hull, big-M (Eq. 3) or, for the big-M relaxed LP, Eqs. (30)-(31).
     if problem.formulation is Formulation.HULL:
+        # A convex map: P_f >= (P_e + P_e,0 b_e) / e and P_f >= a_j P_e + c_j b_e, the
+        # perspective of the map (exact for on/off), and P_e >= -P_e,0 b_e.
         asm.add(
             'willans',
             n,
-            0.0,
+            -INF if convex else 0.0,
             0.0,
             [
                 ('engine_power_w', 1.0, 0),
@@ -369,6 +375,26 @@ def _build(problem: EnergyProblem) -> LinearProgram:
                 ('engine_on', m.engine_drag_power_w, 0),
             ],
         )
+        if m.fuel_segment_slope is not None and m.fuel_segment_intercept_w is not None:
+            for j in range(m.fuel_segment_slope.shape[1]):
+                asm.add(
+                    f'fuel_segment_{j}',
+                    n,
+                    0.0,
+                    INF,
+                    [
+                        ('fuel_power_w', 1.0, 0),
+                        ('engine_power_w', -m.fuel_segment_slope[:, j], 0),
+                        ('engine_on', -m.fuel_segment_intercept_w[:, j], 0),
+                    ],
+                )
+            asm.add(
+                'engine_min',
+                n,
+                0.0,
+                INF,
+                [('engine_power_w', 1.0, 0), ('engine_on', m.engine_drag_power_w, 0)],
+            )
         asm.add(
             'fuel_max',
             n,
@@ -457,6 +483,16 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         INF,
         [('motor_electric_w', 1.0, 0), ('motor_power_w', -1.0 / m.motor_efficiency, 0)],
     )
+    # Convex motor map: P_m,dc >= a_k P_m + c_k
+    if m.motor_segment_slope is not None and m.motor_segment_intercept_w is not None:
+        for k in range(m.motor_segment_slope.shape[1]):
+            asm.add(
+                f'motor_segment_{k}',
+                n,
+                m.motor_segment_intercept_w[:, k],
+                INF,
+                [('motor_electric_w', 1.0, 0), ('motor_power_w', -m.motor_segment_slope[:, k], 0)],
+            )
     # Eq. (10): P_m,gb <= P_m / eta_gb,m, P_m,gb <= eta_gb,m P_m
     asm.add(
         'motor_gear_neg',
@@ -491,6 +527,15 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         INF,
         [('internal_power_w', 1.0, 0), ('battery_power_w', -1.0 / m.discharge_efficiency, 0)],
     )
+    # Convex battery map: P_i >= a_l P_b + c_l
+    for k, (slope, intercept) in enumerate(m.battery_segments):
+        asm.add(
+            f'battery_segment_{k}',
+            n,
+            intercept,
+            INF,
+            [('internal_power_w', 1.0, 0), ('battery_power_w', -slope, 0)],
+        )
     # Eq. (14)/(27): P_p = P_m,gb + P_e,gb
     asm.add(
         'power_sum',

@@ -18,6 +18,12 @@ Engine breakpoints: off {0}; on {-P_e,0, 0, P_e,max} with P_f = (P_e + P_e,0)/e 
 {0, P_e,max} on the line P_f = P_e P_f,max / P_e,max (Eqs. 30-31). Motor breakpoints:
 {P_m,min, P_m0, 0, P_m,max} with P_m0 = -P_aux / eta_g where the battery power changes sign.
 
+Convex maps (issue 11): the kinks of the fuel map join the engine's breakpoints, those of the
+motor and battery maps (the latter mapped to P_m) the motor's, so the vertices stay complete.
+Relaxed, the fuel is the convex hull of the engine-off point and the on-engine map: the line
+from the origin to the best-efficiency point P* (the kink or end with the least P_f / P_e),
+then the map itself (:func:`relaxed_knee_w`).
+
 :func:`price_envelope` turns a table of candidates into every step's lower envelope over the
 price, which is what the fast backend (:mod:`hev_ems.backends.fast`) solves with.
 """
@@ -33,8 +39,12 @@ import numpy as np
 
 from hev_ems.powertrain.model import (
     StepMaps,
+    engine_fuel_w,
+    engine_kinks_w,
     internal_battery_power_w,
     motor_electric_power_w,
+    motor_kinks_w,
+    motor_power_of_electric_w,
     required_input_w,
     transmitted_w,
 )
@@ -52,7 +62,8 @@ class EngineMode(enum.IntEnum):
 class Candidates:
     """Candidate vertices of every step's LP, shape (N, C); invalid ones have inf cost.
 
-    C <= 26: candidates that no step of the cycle can use are left out.
+    C <= 26 for the paper's model (more with convex maps): candidates that no step of the cycle
+    can use are left out.
 
     Attributes:
         engine_power_w, motor_power_w, slack_power_w: the decision variables [W].
@@ -84,7 +95,7 @@ _CACHE_LOCK = threading.Lock()
 def _engine_breakpoints(
     maps: StepMaps, mode: EngineMode
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Engine breakpoints (3, N), their validity, and the engine's range (N,) x 2."""
+    """Engine breakpoints (3 + P, N), their validity, and the engine's range (N,) x 2."""
     n = maps.steps
     zeros = np.zeros(n)
     p_max = maps.engine_max_power_w
@@ -92,15 +103,52 @@ def _engine_breakpoints(
     avail = maps.engine_available
     always = np.ones(n, dtype=bool)
     never = np.zeros(n, dtype=bool)
+    kinks = engine_kinks_w(maps).T  # (P, N); none without convex segments
     if mode is EngineMode.OFF:
         return np.stack([zeros, zeros, zeros]), np.stack([never, always, never]), zeros, zeros
     if mode is EngineMode.ON:
-        points = np.stack([-drag, zeros, p_max])
-        valid = np.stack([avail, always, avail])
+        points = np.concatenate((np.stack([-drag, zeros, p_max]), kinks))
+        valid = np.concatenate((np.stack([avail, always, avail]),
+                                np.broadcast_to(avail, kinks.shape)))
         return points, valid, np.where(avail, -drag, 0.0), np.where(avail, p_max, 0.0)
     points = np.stack([zeros, zeros, p_max])
     valid = np.stack([never, always, avail])
+    if kinks.shape[0]:
+        knee, _ = relaxed_knee_w(maps)
+        extra = np.concatenate((knee[None, :], np.maximum(kinks, 0.0)))
+        points = np.concatenate((points, extra))
+        valid = np.concatenate((valid, np.broadcast_to(avail, extra.shape)))
     return points, valid, zeros, np.where(avail, p_max, 0.0)
+
+
+def relaxed_knee_w(maps: StepMaps) -> tuple[np.ndarray, np.ndarray]:
+    """The best-efficiency point P* of every step's fuel map and P_f(P*), (N,) x 2 [W].
+
+    P* minimises P_f / P_e over the kinks in (0, P_e,max] and P_e,max (ties: the lowest);
+    the relaxed engine's fuel is P_e P_f(P*) / P* below P* and the map above. P_e,max where
+    the map has no convex segments (the Willans line's best point), 0 where unavailable.
+    """
+    p_max = maps.engine_max_power_w
+    points = np.concatenate((engine_kinks_w(maps), p_max[:, None]), axis=1)
+    fuel = engine_fuel_w(maps, points, steps_first=True)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        ratio = np.where(points > 1e-9 * np.maximum(p_max, 1.0)[:, None], fuel / points, np.inf)
+    best = np.argmin(ratio, axis=1)
+    rows = np.arange(maps.steps)
+    knee = np.where(maps.engine_available, points[rows, best], 0.0)
+    return knee, np.where(maps.engine_available, fuel[rows, best], 0.0)
+
+
+def relaxed_engine_on(maps: StepMaps, engine_power_w: np.ndarray) -> np.ndarray:
+    """b_e of relaxed operating points, steps along axis 0: P_e / P* below P*, else 1."""
+    p = np.asarray(engine_power_w, dtype=float)
+    shape = (-1,) + (1,) * (p.ndim - 1)
+    if maps.fuel_segment_slope is None:
+        p_max = maps.engine_max_power_w.reshape(shape)
+        return np.divide(p, p_max, out=np.zeros_like(p), where=p_max > 0.0)
+    knee = relaxed_knee_w(maps)[0].reshape(shape)
+    on = np.divide(p, knee, out=np.zeros_like(p), where=knee > 0.0)
+    return np.minimum(on, 1.0)
 
 
 def fuel_power_w(maps: StepMaps, engine_power_w: np.ndarray, mode: EngineMode) -> np.ndarray:
@@ -113,10 +161,16 @@ def fuel_power_w(maps: StepMaps, engine_power_w: np.ndarray, mode: EngineMode) -
     if mode is EngineMode.OFF:
         return np.zeros_like(p)
     if mode is EngineMode.ON:
-        drag = maps.engine_drag_power_w.reshape(shape)
-        e = maps.willans_efficiency.reshape(shape)
-        return (p + drag) / e
+        return engine_fuel_w(maps, p, steps_first=True)
     p_max = maps.engine_max_power_w.reshape(shape)
+    if maps.fuel_segment_slope is not None:
+        knee, knee_fuel = relaxed_knee_w(maps)
+        line = p * np.divide(
+            knee_fuel, knee, out=np.zeros(maps.steps), where=knee > 0.0
+        ).reshape(shape)
+        above = engine_fuel_w(maps, p, steps_first=True)
+        fuel = np.where(p <= knee.reshape(shape), line, above)
+        return np.where(p_max > 0.0, fuel, 0.0)
     slope = np.divide(
         maps.fuel_max_power_w,
         maps.engine_max_power_w,
@@ -182,17 +236,21 @@ def _compute_candidates(maps: StepMaps, mode: EngineMode, slack_penalty: float) 
     e_pts, e_valid, e_lo, e_hi = _engine_breakpoints(maps, mode)
     m_min = maps.motor_min_power_w
     m_max = maps.motor_max_power_w
-    m0 = np.clip(-maps.auxiliary_power_w / maps.generator_efficiency, m_min, 0.0)
-    m_pts = np.stack([m_min, m0, np.zeros(n), m_max])
+    m0 = -maps.auxiliary_power_w / maps.generator_efficiency
+    if maps.motor_segment_slope is not None:
+        m0 = motor_power_of_electric_w(maps, np.full(n, -maps.auxiliary_power_w))
+    m0 = np.clip(m0, m_min, 0.0)
+    m_pts = np.concatenate((np.stack([m_min, m0, np.zeros(n), m_max]), motor_kinks_w(maps).T))
+    n_e, n_m = e_pts.shape[0], m_pts.shape[0]
     req = maps.power_request_w
     demand0 = required_input_w(req, eta_fd)  # P_p that meets the request exactly (Eq. 16)
     he = transmitted_w(e_pts, eta_gb)
     hm = transmitted_w(m_pts, eta_gm)
     # (A) pairs of breakpoints (engine-major), slack = what they leave unmet
-    supplied = transmitted_w(he[:, None, :] + hm[None, :, :], eta_fd).reshape(12, n)
-    pe_list = [np.repeat(e_pts, 4, axis=0)]
-    pm_list = [np.tile(m_pts, (3, 1))]
-    ok_list = [np.repeat(e_valid, 4, axis=0)]
+    supplied = transmitted_w(he[:, None, :] + hm[None, :, :], eta_fd).reshape(n_e * n_m, n)
+    pe_list = [np.repeat(e_pts, n_m, axis=0)]
+    pm_list = [np.tile(m_pts, (n_e, 1))]
+    ok_list = [np.repeat(e_valid, n_m, axis=0)]
     eps_list = [np.maximum(req - supplied, 0.0)]
     # (B) one actuator at a breakpoint, the other closing the balance at P_p = target
     for target, eps, usable in (
@@ -207,7 +265,7 @@ def _compute_candidates(maps: StepMaps, mode: EngineMode, slack_penalty: float) 
             e_valid & usable & (pm >= m_min - 1e-9) & (pm <= m_max + 1e-9),
             usable & (pe >= e_lo - 1e-9) & (pe <= e_hi + 1e-9),
         ]
-        eps_list.append(np.broadcast_to(eps, (7, n)))
+        eps_list.append(np.broadcast_to(eps, (n_e + n_m, n)))
     pm_all = np.clip(np.concatenate(pm_list), m_min, m_max)
     pe_all = np.clip(np.concatenate(pe_list), e_lo, e_hi)
     ok = np.concatenate(ok_list)

@@ -48,11 +48,12 @@ from hev_ems.problems import (
     TIE_BREAK_PRICE,
     EnergyProblem,
     FinalEnergy,
+    Formulation,
     Kind,
 )
 from hev_ems.segments import Segment, join_parts, split_at_violations
 from hev_ems.solution import LpSolution, SolveStatus
-from hev_ems.stepopt import EngineMode, candidates, price_envelope
+from hev_ems.stepopt import EngineMode, candidates, price_envelope, relaxed_engine_on
 
 PATH_TOLERANCE_J = 1e-6
 """Violations of the path bounds up to this size are accepted [J], plus
@@ -138,8 +139,7 @@ def _lift(
     p_e = engine_power_w
     p_m = motor_power_w
     if mode is EngineMode.RELAXED:
-        p_max = maps.engine_max_power_w[:, None]
-        on = np.divide(p_e, p_max, out=np.zeros_like(p_e), where=p_max > 0.0)
+        on = relaxed_engine_on(maps, p_e)
     else:
         on = np.full_like(p_e, float(mode is EngineMode.ON))
     p_e_gb = transmitted_w(p_e, maps.gearbox_efficiency)
@@ -237,6 +237,11 @@ class FastBackend:
         started = time.perf_counter()
         maps = problem.maps
         n = maps.steps
+        if (problem.kind is Kind.RELAXED and problem.formulation is Formulation.BIG_M
+                and maps.fuel_segment_slope is not None):
+            # Eqs. (30)-(31) draw the line to full load, not the hull of a convex map's
+            # best point: not the relaxation the tables hold.
+            return self._exact(problem, started)
         tables, offset = self._tables(maps, problem.slack_penalty)
         if problem.kind is Kind.RELAXED:
             modes = np.full(n, int(EngineMode.RELAXED))

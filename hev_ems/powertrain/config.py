@@ -75,6 +75,54 @@ def _check_speed_table(field: str, speeds: Sequence[float]) -> None:
             )
 
 
+MAX_SEGMENTS = 8
+"""Most extra affine segments a convex map takes (each adds LP rows and candidate vertices)."""
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class SpeedSegment:
+    """One extra affine piece y >= slope(w) x + intercept(w) of a convex piecewise-linear map.
+
+    A map is the maximum of its base line(s) (the Willans line, the constant efficiencies) and
+    its extra segments, so it stays convex at every speed and in between (the slopes and
+    intercepts are interpolated linearly over the map's speed table).
+
+    Attributes:
+        slope: dy/dx at each speed of the table [-] (> 0: the map increases).
+        intercept_w: y at x = 0 at each speed of the table [W].
+    """
+
+    slope: tuple[float, ...]
+    intercept_w: tuple[float, ...]
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class BatterySegment:
+    """One extra affine piece P_i >= slope P_b + intercept_w of the battery's convex map.
+
+    Attributes:
+        slope: dP_i/dP_b [-] (> 0).
+        intercept_w: P_i at P_b = 0 [W].
+    """
+
+    slope: float
+    intercept_w: float
+
+    def __post_init__(self) -> None:
+        _check_range('battery.internal_segments.slope', self.slope, 0.0, 10.0, low_open=True)
+        _check_range('battery.internal_segments.intercept_w', self.intercept_w, -1e6, 1e6)
+
+
+def _check_segments(field: str, segments: Sequence[SpeedSegment], length: int) -> None:
+    if len(segments) > MAX_SEGMENTS:
+        raise ConfigError(f'{field} has {len(segments)} segments; at most {MAX_SEGMENTS}')
+    for j, seg in enumerate(segments):
+        if not isinstance(seg, SpeedSegment):
+            raise ConfigError(f'{field}[{j}] must be a mapping with slope and intercept_w')
+        _check_table(f'{field}[{j}].slope', seg.slope, length, 0.0, 10.0, low_open=True)
+        _check_table(f'{field}[{j}].intercept_w', seg.intercept_w, length, -1e6, 1e6)
+
+
 @dataclass(frozen=True, kw_only=True, slots=True)
 class ChassisParams:
     """Longitudinal dynamics of the vehicle body.
@@ -148,6 +196,11 @@ class EngineParams:
         max_speed_rad_s: highest engine speed [rad/s].
         fuel_lower_heating_value_j_kg: lower heating value of the fuel [J/kg].
         fuel_density_kg_m3: fuel density [kg/m3].
+        fuel_segments: extra affine pieces of the fuel map, P_f >= slope P_e + intercept_w
+            when on (issue 11): P_f is the maximum of the Willans line and these, a convex
+            piecewise-linear map whose best efficiency may lie at part load. None: the paper's
+            Willans line alone.
+        start_fuel_j: fuel energy of one engine start [J] (0: starts are free, as in the paper).
     """
 
     speed_table_rad_s: tuple[float, ...]
@@ -158,6 +211,8 @@ class EngineParams:
     max_speed_rad_s: float
     fuel_lower_heating_value_j_kg: float
     fuel_density_kg_m3: float
+    fuel_segments: tuple[SpeedSegment, ...] = ()
+    start_fuel_j: float = 0.0
 
     def __post_init__(self) -> None:
         _check_speed_table('engine.speed_table_rad_s', self.speed_table_rad_s)
@@ -179,6 +234,8 @@ class EngineParams:
             'engine.fuel_lower_heating_value_j_kg', self.fuel_lower_heating_value_j_kg, 1e6, 2e8
         )
         _check_range('engine.fuel_density_kg_m3', self.fuel_density_kg_m3, 100.0, 2000.0)
+        _check_segments('engine.fuel_segments', self.fuel_segments, n)
+        _check_range('engine.start_fuel_j', self.start_fuel_j, 0.0, 1e7)
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -195,6 +252,9 @@ class MotorParams:
         max_speed_rad_s: highest motor speed [rad/s].
         gear_ratio: motor speed / gearbox output speed [-].
         gear_efficiency: efficiency of the motor gear set eta_gb,m [-] (Eq. 9).
+        electric_segments: extra affine pieces P_m,dc >= slope P_m + intercept_w (issue 11):
+            P_m,dc is the maximum of the two efficiency lines of Eq. (6) and these, a convex
+            piecewise-linear map whose losses grow with the torque.
     """
 
     speed_table_rad_s: tuple[float, ...]
@@ -205,6 +265,7 @@ class MotorParams:
     max_speed_rad_s: float
     gear_ratio: float
     gear_efficiency: float
+    electric_segments: tuple[SpeedSegment, ...] = ()
 
     def __post_init__(self) -> None:
         _check_speed_table('motor.speed_table_rad_s', self.speed_table_rad_s)
@@ -218,6 +279,7 @@ class MotorParams:
         _check_range('motor.max_speed_rad_s', self.max_speed_rad_s, 0.0, 5000.0, low_open=True)
         _check_range('motor.gear_ratio', self.gear_ratio, 0.1, 20.0)
         _check_range('motor.gear_efficiency', self.gear_efficiency, 0.0, 1.0, low_open=True)
+        _check_segments('motor.electric_segments', self.electric_segments, n)
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -230,12 +292,16 @@ class BatteryParams:
         charge_efficiency: loss coefficient eta_b^c when charging [-] (P_i = eta_c P_b).
         discharge_efficiency: loss coefficient eta_b^d when discharging [-] (P_i = P_b / eta_d).
         auxiliary_power_w: constant auxiliary load P_aux [W] (Eq. 11).
+        internal_segments: extra affine pieces P_i >= slope P_b + intercept_w (issue 11): P_i
+            is the maximum of the two lines of Eq. (12) and these, e.g. tangents of an
+            internal-resistance model's convex curve.
     """
 
     energy_capacity_j: float
     charge_efficiency: float
     discharge_efficiency: float
     auxiliary_power_w: float
+    internal_segments: tuple[BatterySegment, ...] = ()
 
     def __post_init__(self) -> None:
         _check_range('battery.energy_capacity_j', self.energy_capacity_j, 0.0, 1e10, low_open=True)
@@ -244,6 +310,9 @@ class BatteryParams:
             'battery.discharge_efficiency', self.discharge_efficiency, 0.0, 1.0, low_open=True
         )
         _check_range('battery.auxiliary_power_w', self.auxiliary_power_w, 0.0, 1e5)
+        if len(self.internal_segments) > MAX_SEGMENTS:
+            raise ConfigError(f'battery.internal_segments has {len(self.internal_segments)} '
+                              f'segments; at most {MAX_SEGMENTS}')
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -259,7 +328,21 @@ class VehicleParams:
 
     def to_dict(self) -> dict[str, Any]:
         """Return the parameters as plain data (the YAML layout), e.g. for bag metadata."""
-        return _plain(dataclasses.asdict(self))
+        data = _plain(dataclasses.asdict(self))
+        for section, key in _OPTIONAL:
+            if data[section][key] in ([], 0.0):
+                del data[section][key]
+        return data  # type: ignore[no-any-return]
+
+
+_OPTIONAL = (
+    ('engine', 'fuel_segments'),
+    ('engine', 'start_fuel_j'),
+    ('motor', 'electric_segments'),
+    ('battery', 'internal_segments'),
+)
+"""Optional fields left out of :meth:`VehicleParams.to_dict` at their defaults (the paper's
+model), so that plain data of a vehicle without them is what it was before they existed."""
 
 
 def _plain(value: Any) -> Any:
@@ -310,6 +393,10 @@ def _build_section(name: str, cls: type, data: Any) -> Any:
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
         field = f'{name}.{key}'
+        if key.endswith('_segments'):
+            kwargs[key] = _segments(field, value, BatterySegment if name == 'battery' else
+                                    SpeedSegment)
+            continue
         table = str(fields[key].type).startswith('tuple')  # a per-speed table or the gear ratios
         if table and isinstance(value, list):
             kwargs[key] = tuple(_number(f'{field}[{i}]', v) for i, v in enumerate(value))
@@ -321,6 +408,29 @@ def _build_section(name: str, cls: type, data: Any) -> Any:
         else:
             kwargs[key] = _number(field, value)
     return cls(**kwargs)
+
+
+def _segments(field: str, value: Any, cls: type) -> tuple[Any, ...]:
+    """A list of segment mappings (``slope``, ``intercept_w``) as segment dataclasses."""
+    if not isinstance(value, list):
+        raise ConfigError(f'{field} = {value!r} must be a list of segments')
+    out = []
+    for j, item in enumerate(value):
+        if not isinstance(item, Mapping) or set(item) != {'slope', 'intercept_w'}:
+            raise ConfigError(f'{field}[{j}] = {item!r} must be a mapping with exactly the '
+                              'fields slope and intercept_w')
+        kwargs = {}
+        for key in ('slope', 'intercept_w'):
+            sub = f'{field}[{j}].{key}'
+            raw = item[key]
+            if cls is SpeedSegment:
+                if not isinstance(raw, list):
+                    raise ConfigError(f'{sub} = {raw!r} must be a list of numbers')
+                kwargs[key] = tuple(_number(f'{sub}[{i}]', v) for i, v in enumerate(raw))
+            else:
+                kwargs[key] = _number(sub, raw)
+        out.append(cls(**kwargs))
+    return tuple(out)
 
 
 def vehicle_from_dict(data: Mapping[str, Any]) -> VehicleParams:

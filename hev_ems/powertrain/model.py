@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from hev_ems.errors import CycleError, InfeasibleError
-from hev_ems.powertrain.config import VehicleParams
+from hev_ems.powertrain.config import SpeedSegment, VehicleParams
 from hev_ems.powertrain.cycles import Cycle
 
 SPEED_EPS_M_S = 1e-6
@@ -118,6 +118,14 @@ class StepMaps:
         charge_efficiency: eta_b^c [-] (Eq. 12).
         discharge_efficiency: eta_b^d [-] (Eq. 12).
         auxiliary_power_w: P_aux [W] (Eq. 11).
+        fuel_segment_slope, fuel_segment_intercept_w: the fuel map's extra affine pieces at
+            each step, (N, J) [-], [W] (None: the Willans line alone); the map is
+            P_f = max((P_e + P_e,0) / e, max_j slope_j P_e + intercept_j) when on.
+        motor_segment_slope, motor_segment_intercept_w: the motor's extra pieces, (N, K);
+            P_m,dc = max(eta_g P_m, P_m / eta_m, max_k slope_k P_m + intercept_k).
+        battery_segments: the battery's extra pieces (slope, intercept [W]);
+            P_i = max(eta_c P_b, P_b / eta_d, max_l slope_l P_b + intercept_l).
+        start_fuel_j: fuel energy of one engine start [J].
         origin: for a window, the maps it was cut from and its first step (lets solvers reuse
             per-step tables computed on the whole cycle).
     """
@@ -143,6 +151,12 @@ class StepMaps:
     charge_efficiency: float
     discharge_efficiency: float
     auxiliary_power_w: float
+    fuel_segment_slope: np.ndarray | None = None
+    fuel_segment_intercept_w: np.ndarray | None = None
+    motor_segment_slope: np.ndarray | None = None
+    motor_segment_intercept_w: np.ndarray | None = None
+    battery_segments: tuple[tuple[float, float], ...] = ()
+    start_fuel_j: float = 0.0
     origin: tuple[StepMaps, int] | None = None
 
     @property
@@ -223,6 +237,14 @@ def maps_from_signals(
         available, np.interp(w_e, eng.speed_table_rad_s, eng.drag_torque_n_m) * w_e, 0.0
     )
     p_e_max = np.where(available, engine_max_power_w(vehicle, w_e), 0.0)
+    fuel_slope, fuel_intercept = _segment_tables(eng.fuel_segments, eng.speed_table_rad_s, w_e)
+    motor_slope, motor_intercept = _segment_tables(
+        mot.electric_segments, mot.speed_table_rad_s, w_m
+    )
+    fuel_max = (p_e_max + drag) / e  # Eq. (31)
+    if fuel_slope is not None and fuel_intercept is not None:
+        top = np.max(fuel_slope * p_e_max[:, None] + fuel_intercept, axis=1)
+        fuel_max = np.where(available, np.maximum(fuel_max, top), fuel_max)
     torque_m = np.interp(w_m, mot.speed_table_rad_s, mot.max_torque_n_m)
     # At standstill the motor speed is 0 and so is its power: nothing to drive.
     p_m_max = np.where(
@@ -239,7 +261,7 @@ def maps_from_signals(
         willans_efficiency=e,
         engine_drag_power_w=drag,
         engine_max_power_w=p_e_max,
-        fuel_max_power_w=(p_e_max + drag) / e,  # Eq. (31)
+        fuel_max_power_w=fuel_max,
         motor_min_power_w=-p_m_max,
         motor_max_power_w=p_m_max,
         motor_efficiency=np.interp(w_m, mot.speed_table_rad_s, mot.motor_efficiency),
@@ -250,7 +272,196 @@ def maps_from_signals(
         charge_efficiency=vehicle.battery.charge_efficiency,
         discharge_efficiency=vehicle.battery.discharge_efficiency,
         auxiliary_power_w=vehicle.battery.auxiliary_power_w,
+        fuel_segment_slope=fuel_slope,
+        fuel_segment_intercept_w=fuel_intercept,
+        motor_segment_slope=motor_slope,
+        motor_segment_intercept_w=motor_intercept,
+        battery_segments=tuple(
+            (seg.slope, seg.intercept_w) for seg in vehicle.battery.internal_segments
+        ),
+        start_fuel_j=eng.start_fuel_j,
     )
+
+
+def _segment_tables(
+    segments: tuple[SpeedSegment, ...], table_rad_s: tuple[float, ...], speed_rad_s: np.ndarray
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Slopes and intercepts of a map's extra segments at every step, (N, J) each (or None)."""
+    if not segments:
+        return None, None
+    slope = np.stack([np.interp(speed_rad_s, table_rad_s, seg.slope) for seg in segments], 1)
+    intercept = np.stack(
+        [np.interp(speed_rad_s, table_rad_s, seg.intercept_w) for seg in segments], 1
+    )
+    return slope, intercept
+
+
+def _steps_axis(array: np.ndarray, like: np.ndarray, steps_first: bool) -> np.ndarray:
+    return array.reshape((-1,) + (1,) * (like.ndim - 1)) if steps_first else array
+
+
+def convex_max_w(
+    base_w: np.ndarray,
+    x_w: np.ndarray,
+    slope: np.ndarray | None,
+    intercept_w: np.ndarray | None,
+    *,
+    steps_first: bool = False,
+) -> np.ndarray:
+    """max(base, max_j slope_j x + intercept_j): a map's extra segments on top of its base.
+
+    Args:
+        base_w: the base map's value at x [W].
+        x_w: the argument, steps on the last axis (``steps_first``: on the first) [W].
+        slope: (N, J) per-step slopes, or None (then ``base_w`` is returned) [-].
+        intercept_w: (N, J) per-step intercepts [W].
+        steps_first: whether the steps are on the first axis of ``x_w``.
+    """
+    if slope is None or intercept_w is None:
+        return base_w
+    out = base_w
+    for j in range(slope.shape[1]):
+        a = _steps_axis(slope[:, j], x_w, steps_first)
+        c = _steps_axis(intercept_w[:, j], x_w, steps_first)
+        out = np.maximum(out, a * x_w + c)
+    return out
+
+
+def convex_inverse_w(
+    base_w: np.ndarray,
+    y_w: np.ndarray,
+    slope: np.ndarray | None,
+    intercept_w: np.ndarray | None,
+    *,
+    steps_first: bool = False,
+) -> np.ndarray:
+    """The x with max(base(x), segments(x)) = y, given base^-1(y): min of the lines' inverses.
+
+    An increasing maximum of lines is at most y exactly where every line is, so its inverse is
+    the minimum of the lines' inverses (y - intercept_j) / slope_j and the base's.
+    """
+    if slope is None or intercept_w is None:
+        return base_w
+    out = base_w
+    for j in range(slope.shape[1]):
+        a = _steps_axis(slope[:, j], y_w, steps_first)
+        c = _steps_axis(intercept_w[:, j], y_w, steps_first)
+        out = np.minimum(out, (y_w - c) / a)
+    return out
+
+
+def battery_segment_arrays(
+    segments: tuple[tuple[float, float], ...], steps: int
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The battery's extra segments as (N, L) slope and intercept tables (or None)."""
+    if not segments:
+        return None, None
+    slope = np.broadcast_to(np.array([a for a, _ in segments]), (steps, len(segments)))
+    intercept = np.broadcast_to(np.array([c for _, c in segments]), (steps, len(segments)))
+    return slope, intercept
+
+
+def _pairwise_kinks(
+    lines: list[tuple[np.ndarray, np.ndarray]], low: np.ndarray, high: np.ndarray, first: int
+) -> np.ndarray:
+    """The x of the crossings of lines i < j with j >= ``first``, clipped to [low, high], (N, P).
+
+    Every kink of the maximum of the lines is one of these crossings (others are harmless
+    extra points); parallel lines give ``low``.
+    """
+    points = []
+    for j in range(max(first, 1), len(lines)):
+        for i in range(j):
+            (a_i, c_i), (a_j, c_j) = lines[i], lines[j]
+            da = a_j - a_i
+            with np.errstate(divide='ignore', invalid='ignore'):
+                x = np.where(np.abs(da) > 1e-12, (c_i - c_j) / np.where(da == 0, 1.0, da), low)
+            points.append(np.clip(x, low, high))
+    if not points:
+        return np.zeros((low.size, 0))
+    return np.stack(points, axis=1)
+
+
+def engine_kinks_w(maps: StepMaps) -> np.ndarray:
+    """Engine powers where the on-engine fuel map max(0, Willans, segments) kinks, (N, P) [W].
+
+    Only the crossings that involve an extra segment (the Willans line meets P_f = 0 at
+    -P_e,0, a breakpoint already); none without extra segments. 0 where unavailable.
+    """
+    n = maps.steps
+    low = np.where(maps.engine_available, -maps.engine_drag_power_w, 0.0)
+    high = np.where(maps.engine_available, maps.engine_max_power_w, 0.0)
+    if maps.fuel_segment_slope is None or maps.fuel_segment_intercept_w is None:
+        return np.zeros((n, 0))
+    e = maps.willans_efficiency
+    lines = [(np.zeros(n), np.zeros(n)), (1.0 / e, maps.engine_drag_power_w / e)]
+    lines += [
+        (maps.fuel_segment_slope[:, j], maps.fuel_segment_intercept_w[:, j])
+        for j in range(maps.fuel_segment_slope.shape[1])
+    ]
+    return _pairwise_kinks(lines, low, high, 2)
+
+
+def engine_fuel_w(
+    maps: StepMaps, engine_power_w: np.ndarray, *, steps_first: bool = False
+) -> np.ndarray:
+    """Fuel power of the running engine, (P_e + P_e,0) / e and the extra segments [W]."""
+    p = np.asarray(engine_power_w, dtype=float)
+    drag = _steps_axis(maps.engine_drag_power_w, p, steps_first)
+    e = _steps_axis(maps.willans_efficiency, p, steps_first)
+    return convex_max_w(
+        (p + drag) / e,
+        p,
+        maps.fuel_segment_slope,
+        maps.fuel_segment_intercept_w,
+        steps_first=steps_first,
+    )
+
+
+def motor_power_of_electric_w(maps: StepMaps, electric_w: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`motor_electric_power_w`: the P_m that draws P_m,dc (steps last) [W]."""
+    y = np.asarray(electric_w, dtype=float)
+    base = np.where(y >= 0.0, y * maps.motor_efficiency, y / maps.generator_efficiency)
+    return convex_inverse_w(base, y, maps.motor_segment_slope, maps.motor_segment_intercept_w)
+
+
+def battery_power_of_internal_w(maps: StepMaps, internal_w: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`internal_battery_power_w`: the P_b that draws P_i [W]."""
+    y = np.asarray(internal_w, dtype=float)
+    base = np.where(y >= 0.0, y * maps.discharge_efficiency, y / maps.charge_efficiency)
+    slope, intercept = battery_segment_arrays(maps.battery_segments, maps.steps)
+    return convex_inverse_w(base, y, slope, intercept)
+
+
+def motor_kinks_w(maps: StepMaps) -> np.ndarray:
+    """Motor powers where P_m,dc(P_m) or P_i(P_b(P_m)) kinks beyond the base ones, (N, P) [W].
+
+    The base kinks (P_m = 0 and P_m0, where P_b changes sign) are not repeated; the
+    battery's kinks in P_b are mapped to P_m through the inverse motor map.
+    """
+    n = maps.steps
+    low, high = maps.motor_min_power_w, maps.motor_max_power_w
+    parts = []
+    if maps.motor_segment_slope is not None and maps.motor_segment_intercept_w is not None:
+        lines = [(maps.generator_efficiency, np.zeros(n)), (1.0 / maps.motor_efficiency,
+                                                            np.zeros(n))]
+        lines += [
+            (maps.motor_segment_slope[:, j], maps.motor_segment_intercept_w[:, j])
+            for j in range(maps.motor_segment_slope.shape[1])
+        ]
+        parts.append(_pairwise_kinks(lines, low, high, 2))
+    if maps.battery_segments:
+        ones = np.ones(n)
+        lines = [(maps.charge_efficiency * ones, 0.0 * ones),
+                 (ones / maps.discharge_efficiency, 0.0 * ones)]
+        lines += [(a * ones, c * ones) for a, c in maps.battery_segments]
+        big = np.full(n, 1e12)
+        battery = _pairwise_kinks(lines, -big, big, 2)
+        motor = motor_power_of_electric_w(maps, (battery - maps.auxiliary_power_w).T).T
+        parts.append(np.clip(motor, low[:, None], high[:, None]))
+    if not parts:
+        return np.zeros((n, 0))
+    return np.concatenate(parts, axis=1)
 
 
 # --- the piecewise-affine relations, exact (non-relaxed) form ------------------------------
@@ -268,20 +479,28 @@ def required_input_w(output_w: np.ndarray, efficiency: float | np.ndarray) -> np
 
 def motor_electric_power_w(maps: StepMaps, motor_power_w: np.ndarray) -> np.ndarray:
     """Electrical motor power P_m,dc (Eq. 6) [W]."""
-    return np.where(
+    base = np.where(
         motor_power_w >= 0.0,
         motor_power_w / maps.motor_efficiency,
         maps.generator_efficiency * motor_power_w,
     )
+    return convex_max_w(base, motor_power_w, maps.motor_segment_slope,
+                        maps.motor_segment_intercept_w)
 
 
 def internal_battery_power_w(maps: StepMaps, battery_power_w: np.ndarray) -> np.ndarray:
-    """Internal battery power P_i (Eq. 12) [W]; > 0 discharges."""
-    return np.where(
+    """Internal battery power P_i (Eq. 12 and the extra segments) [W]; > 0 discharges."""
+    base = np.where(
         battery_power_w >= 0.0,
         battery_power_w / maps.discharge_efficiency,
         maps.charge_efficiency * battery_power_w,
     )
+    if not maps.battery_segments:
+        return base
+    out = base
+    for slope, intercept in maps.battery_segments:
+        out = np.maximum(out, slope * np.asarray(battery_power_w) + intercept)
+    return out
 
 
 def max_deliverable_power_w(maps: StepMaps) -> np.ndarray:
@@ -373,7 +592,7 @@ def simulate(
     else:
         p_e = np.clip(np.asarray(engine_power_w, dtype=float), low, maps.engine_max_power_w)
     p_e = np.where(on, p_e, 0.0)
-    p_f = np.where(on, (p_e + maps.engine_drag_power_w) / maps.willans_efficiency, 0.0)
+    p_f = np.where(on, engine_fuel_w(maps, p_e), 0.0)
     p_e_gb = transmitted_w(p_e, maps.gearbox_efficiency)
     p_p = p_e_gb + p_m_gb
     p_fd = transmitted_w(p_p, maps.final_drive_efficiency)

@@ -14,7 +14,17 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from hev_ems.errors import ConfigError
-from hev_ems.powertrain.model import PlantTrajectory, StepMaps, required_input_w, transmitted_w
+from hev_ems.powertrain.model import (
+    PlantTrajectory,
+    StepMaps,
+    battery_segment_arrays,
+    convex_inverse_w,
+    convex_max_w,
+    engine_kinks_w,
+    motor_kinks_w,
+    required_input_w,
+    transmitted_w,
+)
 
 ENGINE_ON_TOLERANCE_W = 1e-6
 """The engine starts only for a shortfall above this: round-off at the engine-off boundary."""
@@ -70,6 +80,11 @@ class PlantStep:
             (15) [-].
         charge_efficiency, discharge_efficiency: Eq. (12) [-].
         auxiliary_power_w: P_aux (Eq. 11) [W].
+        fuel_segment_slope, fuel_segment_intercept_w, motor_segment_slope,
+            motor_segment_intercept_w, battery_segments: the convex maps' extra segments, as
+            in :class:`~hev_ems.powertrain.model.StepMaps` (the plant is their maximum).
+        engine_kink_w: engine powers where the fuel map kinks, (N, P) [W].
+        motor_kink_w: motor powers where P_m,dc or P_i kinks beyond P_m = 0 and P_m0, (N, Q).
     """
 
     time_step_s: float
@@ -89,6 +104,14 @@ class PlantStep:
     charge_efficiency: float
     discharge_efficiency: float
     auxiliary_power_w: float
+    engine_kink_w: np.ndarray
+    motor_kink_w: np.ndarray
+    fuel_segment_slope: np.ndarray | None = None
+    fuel_segment_intercept_w: np.ndarray | None = None
+    motor_segment_slope: np.ndarray | None = None
+    motor_segment_intercept_w: np.ndarray | None = None
+    battery_segment_slope: np.ndarray | None = None
+    battery_segment_intercept_w: np.ndarray | None = None
 
     @classmethod
     def from_maps(cls, maps: StepMaps) -> PlantStep:
@@ -98,6 +121,9 @@ class PlantStep:
         need = demand - transmitted_w(p_e_max, maps.gearbox_efficiency)
         lowest = np.maximum(
             maps.motor_min_power_w, required_input_w(need, maps.motor_gear_efficiency)
+        )
+        battery_slope, battery_intercept = battery_segment_arrays(
+            maps.battery_segments, maps.steps
         )
         return cls(
             time_step_s=maps.time_step_s,
@@ -117,6 +143,14 @@ class PlantStep:
             charge_efficiency=maps.charge_efficiency,
             discharge_efficiency=maps.discharge_efficiency,
             auxiliary_power_w=maps.auxiliary_power_w,
+            engine_kink_w=engine_kinks_w(maps),
+            motor_kink_w=motor_kinks_w(maps),
+            fuel_segment_slope=maps.fuel_segment_slope,
+            fuel_segment_intercept_w=maps.fuel_segment_intercept_w,
+            motor_segment_slope=maps.motor_segment_slope,
+            motor_segment_intercept_w=maps.motor_segment_intercept_w,
+            battery_segment_slope=battery_slope,
+            battery_segment_intercept_w=battery_intercept,
         )
 
     @property
@@ -145,12 +179,16 @@ class PlantStep:
             p / self._col(self.motor_efficiency, p),
             self._col(self.generator_efficiency, p) * p,
         )  # Eq. (6)
+        electric = convex_max_w(electric, p, self.motor_segment_slope,
+                                self.motor_segment_intercept_w, steps_first=True)
         battery = electric + self.auxiliary_power_w  # Eq. (11)
-        return np.where(
+        internal = np.where(
             battery >= 0.0,
             battery / self.discharge_efficiency,
             self.charge_efficiency * battery,
         )  # Eq. (12)
+        return convex_max_w(internal, battery, self.battery_segment_slope,
+                            self.battery_segment_intercept_w, steps_first=True)
 
     def motor_power_w(self, internal_power_w: np.ndarray) -> np.ndarray:
         """P_m that draws P_i (Eqs. 12, 11, 6 inverted), clipped to the feasible range [W]."""
@@ -158,29 +196,54 @@ class PlantStep:
         battery = np.where(
             p_i >= 0.0, p_i * self.discharge_efficiency, p_i / self.charge_efficiency
         )
+        battery = convex_inverse_w(battery, p_i, self.battery_segment_slope,
+                                   self.battery_segment_intercept_w, steps_first=True)
         electric = battery - self.auxiliary_power_w
         motor = np.where(
             electric >= 0.0,
             electric * self._col(self.motor_efficiency, p_i),
             electric / self._col(self.generator_efficiency, p_i),
         )
+        motor = convex_inverse_w(motor, electric, self.motor_segment_slope,
+                                 self.motor_segment_intercept_w, steps_first=True)
         return np.clip(
             motor, self._col(self.motor_lowest_w, p_i), self._col(self.motor_highest_w, p_i)
         )
 
     def breakpoints_w(self) -> np.ndarray:
-        """The kinks of P_f(P_m) and P_i(P_m) and the range ends, (N, 5) [W].
+        """The kinks of P_f(P_m) and P_i(P_m) and the range ends, (N, 5 + P + Q) [W].
 
         P_m at the feasible limits, at 0 (motor/generator), where the battery power changes
-        sign (P_m0 = -P_aux / eta_g), and where the motor alone meets the request.
+        sign (P_m0, P_m,dc(P_m0) = -P_aux), and where the motor alone meets the request; then
+        where the engine, supplying the rest, reaches a kink of its fuel map, and the kinks of
+        the motor and battery maps (convex maps only).
         """
         zero = np.zeros(self.steps)
         battery_zero = -self.auxiliary_power_w / self.generator_efficiency
+        if self.motor_segment_slope is not None:
+            battery_zero = self._motor_of_electric(zero - self.auxiliary_power_w)
         motor_alone = required_input_w(self.powertrain_demand_w, self.motor_gear_efficiency)
-        points = np.stack(
-            [self.motor_lowest_w, battery_zero, zero, motor_alone, self.motor_highest_w], axis=1
-        )
+        columns = [self.motor_lowest_w, battery_zero, zero, motor_alone, self.motor_highest_w]
+        points = np.stack(columns, axis=1)
+        if self.engine_kink_w.shape[1]:
+            rest = self.powertrain_demand_w[:, None] - transmitted_w(
+                self.engine_kink_w, self.gearbox_efficiency
+            )
+            engine = required_input_w(rest, self.motor_gear_efficiency)
+            points = np.concatenate((points, engine), axis=1)
+        if self.motor_kink_w.shape[1]:
+            points = np.concatenate((points, self.motor_kink_w), axis=1)
         return np.clip(points, self.motor_lowest_w[:, None], self.motor_highest_w[:, None])
+
+    def _motor_of_electric(self, electric_w: np.ndarray) -> np.ndarray:
+        """P_m that draws P_m,dc = ``electric_w`` (N,) [W]."""
+        motor = np.where(
+            electric_w >= 0.0,
+            electric_w * self.motor_efficiency,
+            electric_w / self.generator_efficiency,
+        )
+        return convex_inverse_w(motor, electric_w, self.motor_segment_slope,
+                                self.motor_segment_intercept_w, steps_first=True)
 
     def evaluate(self, motor_power_w: np.ndarray) -> StepPoint:
         """Engine, fuel and battery of motor powers (steps along axis 0), the exact model.
@@ -198,10 +261,16 @@ class PlantStep:
         engine = np.where(on, np.minimum(needed, self._col(self.engine_max_power_w, p)), 0.0)
         fuel = np.where(
             on,
-            (engine + self._col(self.engine_drag_power_w, p))
-            / self._col(self.willans_efficiency, p),
+            convex_max_w(
+                (engine + self._col(self.engine_drag_power_w, p))
+                / self._col(self.willans_efficiency, p),
+                engine,
+                self.fuel_segment_slope,
+                self.fuel_segment_intercept_w,
+                steps_first=True,
+            ),
             0.0,
-        )  # Eq. (1)
+        )  # Eq. (1), or the convex map
         supplied = transmitted_w(
             transmitted_w(engine, self.gearbox_efficiency) + motor_gb, self.final_drive_efficiency
         )
