@@ -179,6 +179,10 @@ class EnergyProblem:
         final_energy: E_b[N] >= target (default) or = target (Eq. 25).
         slack_penalty: k_eps [-] (Eq. 36).
         big_m_w: M of Eq. (3) [W] (big-M form only; default sup |P_e| over the cycle).
+        initial_engine_on: whether the engine runs before step 0 (then a start at step 0 is
+            free); starts cost ``maps.start_fuel_j`` each: start variables in the MILP, a
+            constant in the scheduled LP (:meth:`start_cost_j`), nothing in the relaxed LP
+            (a lower bound).
     """
 
     maps: StepMaps
@@ -192,6 +196,7 @@ class EnergyProblem:
     final_energy: FinalEnergy = FinalEnergy.AT_LEAST
     slack_penalty: float = DEFAULT_SLACK_PENALTY
     big_m_w: float | None = None
+    initial_engine_on: bool = False
     _lp: list[LinearProgram] = field(default_factory=list, repr=False)
 
     def __post_init__(self) -> None:
@@ -230,6 +235,12 @@ class EnergyProblem:
             self._lp.append(_build(self))
         return self._lp[0]
 
+    def start_cost_j(self) -> float:
+        """The start fuel of a scheduled LP's fixed schedule [J] (0 for the other kinds)."""
+        if self.kind is not Kind.SCHEDULED or self.maps.start_fuel_j == 0.0:
+            return 0.0
+        return self.maps.start_fuel_j * engine_starts(self.schedule, self.initial_engine_on)
+
     def engine_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the b_e columns: the only ones a new schedule changes."""
         avail = self.maps.engine_available.astype(float)
@@ -239,18 +250,31 @@ class EnergyProblem:
         return np.zeros_like(avail), avail
 
 
+def engine_starts(engine_on: np.ndarray | None, initially_on: bool = False) -> int:
+    """Number of off-to-on transitions of b_e (>= 0.5: on), the state before step 0 given."""
+    if engine_on is None:
+        return 0
+    on = np.asarray(engine_on, dtype=float) >= 0.5
+    before = np.concatenate(([initially_on], on[:-1]))
+    return int(np.sum(on & ~before))
+
+
 def objective_j(values: Mapping[str, np.ndarray], time_step_s: float,
-                slack_penalty: float) -> float:
+                slack_penalty: float, start_fuel_j: float = 0.0,
+                initially_on: bool = False) -> float:
     """The objective of Eqs. (23) and (36) for given trajectories [J].
 
     sum (P_f + k_eps eps) Ts + k_T eps_T - delta E_b[N], k_T = k_eps x TERMINAL_SLACK_WEIGHT,
-    delta = TIE_BREAK_PRICE: what the LPs minimise, so strategies that are not LPs (DP, ECMS)
-    report comparable objectives.
+    delta = TIE_BREAK_PRICE, plus the start fuel of every engine start: what the LPs minimise,
+    so strategies that are not LPs (DP, ECMS) report comparable objectives.
     """
     per_step = np.sum(values['fuel_power_w']) + slack_penalty * np.sum(values['slack_power_w'])
     terminal = slack_penalty * TERMINAL_SLACK_WEIGHT * float(values['terminal_slack_j'][0])
     kept = TIE_BREAK_PRICE * float(values['battery_energy_j'][-1])
-    return float(per_step * time_step_s + terminal - kept)
+    total = float(per_step * time_step_s + terminal - kept)
+    if start_fuel_j:
+        total += start_fuel_j * engine_starts(values['engine_on'], initially_on)
+    return total
 
 
 def milp(maps: StepMaps, **kwargs: object) -> EnergyProblem:
@@ -289,7 +313,8 @@ STEP_VARIABLES = (
 )
 """The variables with one value per step (the table above, without the energies)."""
 
-_BLOCKS = (*STEP_VARIABLES, 'battery_energy_j', 'terminal_slack_j')
+_BLOCKS = (*STEP_VARIABLES, 'battery_energy_j', 'terminal_slack_j', 'engine_start')
+"""Column blocks; ``engine_start`` (s_k >= b_k - b_k-1) only in a MILP with a start cost."""
 
 
 class _Assembler:
@@ -350,6 +375,8 @@ def _build(problem: EnergyProblem) -> LinearProgram:
     sizes = {name: n for name in _BLOCKS}
     sizes['battery_energy_j'] = n + 1
     sizes['terminal_slack_j'] = 1
+    starts = problem.kind is Kind.MILP and m.start_fuel_j > 0.0
+    sizes['engine_start'] = n if starts else 0
     asm = _Assembler(sizes)
     e = m.willans_efficiency
     eta_gb = m.gearbox_efficiency
@@ -585,6 +612,20 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         [('battery_energy_j', 1.0, n), ('terminal_slack_j', 1.0, 0)],
     )
 
+    if starts:
+        # s_k >= b_k - b_k-1 (b_-1: the engine before the horizon), s_k >= 0, cost per start
+        previous = np.ones(n)
+        previous[0] = 0.0
+        first = np.zeros(n)
+        first[0] = -1.0 if problem.initial_engine_on else 0.0
+        asm.add(
+            'engine_start',
+            n,
+            first,
+            INF,
+            [('engine_start', 1.0, 0), ('engine_on', -1.0, 0), ('engine_on', previous, -1)],
+        )
+
     lower = {name: np.full(size, -INF) for name, size in sizes.items()}
     upper = {name: np.full(size, INF) for name, size in sizes.items()}
     lower['fuel_power_w'][:] = 0.0
@@ -606,6 +647,8 @@ def _build(problem: EnergyProblem) -> LinearProgram:
     cost['slack_power_w'][:] = problem.slack_penalty * dt  # Eq. (36)
     cost['terminal_slack_j'][:] = problem.slack_penalty * TERMINAL_SLACK_WEIGHT
     cost['battery_energy_j'][n] = -TIE_BREAK_PRICE
+    lower['engine_start'][:] = 0.0
+    cost['engine_start'][:] = m.start_fuel_j
 
     integrality = None
     if problem.kind is Kind.MILP:
@@ -613,7 +656,11 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         on = asm.start['engine_on']
         integrality[on : on + n] = 1
     start, index, value = asm.csc()
-    columns = {name: slice(asm.start[name], asm.start[name] + sizes[name]) for name in _BLOCKS}
+    columns = {
+        name: slice(asm.start[name], asm.start[name] + sizes[name])
+        for name in _BLOCKS
+        if sizes[name] or name != 'engine_start'
+    }
     return LinearProgram(
         cost=np.concatenate([cost[name] for name in _BLOCKS]),
         col_lower=np.concatenate([lower[name] for name in _BLOCKS]),

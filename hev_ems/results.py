@@ -75,6 +75,7 @@ class StrategyResult:
         backend: solver backend name.
         plant_check: the trajectory re-simulated through the exact plant (None for a
             relaxation, which is a bound, not a trajectory).
+        start_fuel_j: fuel of one engine start [J] (the vehicle's; counted in ``fuel_j``).
     """
 
     method: str
@@ -91,6 +92,7 @@ class StrategyResult:
     dual_bound_j: float = math.nan
     backend: str = ''
     plant_check: PlantCheck | None = None
+    start_fuel_j: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -104,10 +106,13 @@ class StrategyResult:
 
     @property
     def fuel_j(self) -> float:
-        """Fuel energy sum P_f Ts [J]."""
+        """Fuel energy sum P_f Ts and the start fuel of every engine start [J]."""
         if not self.values:
             return math.nan
-        return float(np.sum(self.values['fuel_power_w']) * self.time_step_s)
+        running = float(np.sum(self.values['fuel_power_w']) * self.time_step_s)
+        if self.start_fuel_j:
+            running += self.start_fuel_j * self.engine_starts
+        return running
 
     @property
     def slack_j(self) -> float:
@@ -182,8 +187,9 @@ def realised(
         result,
         status=status,
         values=values,
-        objective_j=objective_j(values, maps.time_step_s, slack_penalty),
+        objective_j=objective_j(values, maps.time_step_s, slack_penalty, maps.start_fuel_j),
         plant_check=check,
+        start_fuel_j=maps.start_fuel_j,
     )
 
 

@@ -6,6 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from convex_cases import convex_params, convex_vehicle
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -147,11 +148,12 @@ def random_case(draw):  # noqa: ANN001, ANN201
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(case=random_case())
-def test_hypothesis_fast_equals_highs(case, vehicle: VehicleParams) -> None:  # noqa: ANN001
+@given(case=random_case(), convex=st.one_of(st.none(), convex_params()))
+def test_hypothesis_fast_equals_highs(case, convex, vehicle: VehicleParams) -> None:  # noqa: ANN001
+    """Also on random convex vehicles (extra fuel, motor and battery segments, start costs)."""
     speed, gear, grade, scale, eff, aux, target, seed = case
     veh = dataclasses.replace(
-        vehicle,
+        vehicle if convex is None else convex_vehicle(vehicle, convex),
         motor=dataclasses.replace(vehicle.motor, max_power_w=vehicle.motor.max_power_w * scale),
         gearbox=dataclasses.replace(vehicle.gearbox, efficiency=eff),
         battery=dataclasses.replace(vehicle.battery, auxiliary_power_w=aux, charge_efficiency=eff),

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from convex_cases import convex_params, convex_vehicle
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
@@ -162,13 +163,14 @@ def bounded_case(draw):  # noqa: ANN001, ANN201
 
 
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(case=bounded_case())
+@given(case=bounded_case(), convex=st.one_of(st.none(), convex_params()))
 def test_hypothesis_backends_agree_and_trajectories_are_physical(
-    case, vehicle: VehicleParams  # noqa: ANN001
+    case, convex, vehicle: VehicleParams  # noqa: ANN001
 ) -> None:
+    """Also on random convex vehicles (extra fuel, motor and battery segments, start costs)."""
     speed, gear, grade, scale, aux, capacity, low, width, start, target, exact, seed = case
     veh = dataclasses.replace(
-        vehicle,
+        vehicle if convex is None else convex_vehicle(vehicle, convex),
         motor=dataclasses.replace(vehicle.motor, max_power_w=vehicle.motor.max_power_w * scale),
         battery=dataclasses.replace(vehicle.battery, auxiliary_power_w=aux,
                                     energy_capacity_j=capacity),

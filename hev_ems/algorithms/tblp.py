@@ -157,6 +157,83 @@ class _Run:
         return self.tables, offset
 
 
+def step_costs_w(
+    tables: dict[EngineMode, Candidates], rows: slice, price: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per-step best priced costs with the engine on and off, and their P_i [W].
+
+    Cost = P_f + k_eps eps + lambda P_i (inf where the engine cannot run); returns cost on,
+    cost off, P_i on, P_i off.
+    """
+    out = []
+    for mode in (EngineMode.ON, EngineMode.OFF):
+        table = tables[mode]
+        total = table.cost_w[rows] + price * table.internal_power_w[rows]
+        best = np.argmin(total, axis=1)
+        pick = np.arange(best.size)
+        out += [total[pick, best], table.internal_power_w[rows][pick, best]]
+    return out[0], out[2], out[1], out[3]
+
+
+def lagrangian_plan(
+    tables: dict[EngineMode, Candidates],
+    rows: slice,
+    price: float,
+    available: np.ndarray,
+    start_cost_w: float = 0.0,
+    initially_on: bool = False,
+) -> tuple[np.ndarray, float]:
+    """The engine schedule that minimises the priced cost at ``price``, and its battery use.
+
+    Without a start cost each step runs the engine where that is cheaper at the price. With
+    one (``start_cost_w`` = start fuel / Ts, so that it adds to the per-step powers), the best
+    on/off sequence is a shortest path through two states per step (off, on), an off-to-on
+    move costing the start: O(N), exact for the priced (Lagrangian) problem.
+
+    Returns:
+        The schedule and the sum of its steps' P_i [W].
+    """
+    cost_on, cost_off, use_on, use_off = step_costs_w(tables, rows, price)
+    cost_on = np.where(available, cost_on, np.inf)
+    if start_cost_w <= 0.0:
+        schedule = cost_on < cost_off
+    else:
+        schedule = _two_state_path(cost_on.tolist(), cost_off.tolist(), start_cost_w,
+                                   initially_on)
+    use = float(np.sum(np.where(schedule, use_on, use_off)))
+    return schedule, use
+
+
+def _two_state_path(
+    cost_on: list[float], cost_off: list[float], start: float, initially_on: bool
+) -> np.ndarray:
+    """Cheapest on/off sequence with a cost per off-to-on move (Viterbi, two states)."""
+    n = len(cost_on)
+    inf = math.inf
+    v_off, v_on = (inf, 0.0) if initially_on else (0.0, inf)
+    from_on_to_off = bytearray(n)  # 1: the best way into 'off' at k came from 'on'
+    from_off_to_on = bytearray(n)  # 1: the best way into 'on' at k came from 'off' (a start)
+    for k in range(n):
+        stay, started = v_on, v_off + start
+        if started < stay:
+            from_off_to_on[k] = 1
+            on_k = started + cost_on[k]
+        else:
+            on_k = stay + cost_on[k]
+        if v_on < v_off:
+            from_on_to_off[k] = 1
+            off_k = v_on + cost_off[k]
+        else:
+            off_k = v_off + cost_off[k]
+        v_on, v_off = on_k, off_k
+    schedule = np.zeros(n, dtype=bool)
+    state = v_on < v_off
+    for k in range(n - 1, -1, -1):
+        schedule[k] = state
+        state = not from_off_to_on[k] if state else bool(from_on_to_off[k])
+    return schedule
+
+
 def engine_advantage_w(
     tables: dict[EngineMode, Candidates], rows: slice, price: float
 ) -> np.ndarray:
@@ -169,6 +246,21 @@ def engine_advantage_w(
     cost_on = np.min(on.cost_w[rows] + price * on.internal_power_w[rows], axis=1)
     cost_off = np.min(off.cost_w[rows] + price * off.internal_power_w[rows], axis=1)
     return cost_on - cost_off
+
+
+def convex_model(maps: StepMaps) -> bool:
+    """Whether the maps go beyond the paper's model (convex segments or a start cost).
+
+    Then TB-LP's price rule also searches around the Lagrangian price
+    (:func:`_lagrangian_rule`); the paper's model keeps its search, and its results, as they
+    were.
+    """
+    return (
+        maps.fuel_segment_slope is not None
+        or maps.motor_segment_slope is not None
+        or bool(maps.battery_segments)
+        or maps.start_fuel_j > 0.0
+    )
 
 
 @dataclass
@@ -321,6 +413,77 @@ def _refine_switching_steps(
             fewest = count
 
 
+LAGRANGIAN_ITERATIONS = 40
+"""Bisection steps on the price of the Lagrangian schedule (relative width 1e-5 of [1e-3, 10])."""
+
+
+def _lagrangian_rule(
+    search: _Search,
+    plan: Callable[[float], tuple[np.ndarray, float]],
+    advantage: Callable[[float], np.ndarray],
+    required_w: float,
+    max_price: float,
+) -> None:
+    """The schedules around the price whose Lagrangian plan just meets the final energy.
+
+    With convex maps or start costs the cheapest feasible price is not the best one: running
+    the engine at part load in more steps beats full-load pulses. The priced problem's plan
+    uses less battery energy as the price rises; bisection (no LPs) finds the lowest price
+    whose plan uses at most the battery energy the final condition allows, and the plans just
+    below and at it are evaluated, then a golden-section search over how many of the steps
+    that switch between them run (ranked as in :func:`_refine_switching_steps`). The schedule
+    with the lowest J among all evaluated wins, as in the price rule.
+    """
+    low, high = MIN_PRICE, max_price
+    if plan(high)[1] > required_w:
+        search.evaluate(plan(high)[0], high)
+        return
+    if plan(low)[1] <= required_w:
+        search.evaluate(plan(low)[0], low)
+        return
+    for _ in range(LAGRANGIAN_ITERATIONS):
+        mid = math.sqrt(low * high)
+        if not low < mid < high:
+            break
+        if plan(mid)[1] <= required_w:
+            high = mid
+        else:
+            low = mid
+    base = plan(low)[0] & search.avail
+    top = plan(high)[0] & search.avail
+    search.evaluate(base, low)
+    search.evaluate(top, high)
+    switching = np.flatnonzero(top & ~base)
+    if switching.size < 2:
+        return
+    gain = advantage(high)
+    spread = _van_der_corput(np.arange(switching.size))
+    scale = max(1.0, float(np.max(np.abs(gain[switching]))))
+    order = switching[np.lexsort((spread, np.round(gain[switching] / scale, 9)))]
+    shared = base & top
+
+    def cost(count: int) -> float:
+        schedule = shared.copy()
+        schedule[order[:count]] = True
+        search.evaluate(schedule, high)
+        sol, rec = search.seen[np.packbits(schedule & search.avail).tobytes()]
+        return sol.objective if rec.feasible else math.inf
+
+    lo, hi = 0, int(order.size)
+    ratio = (math.sqrt(5.0) - 1.0) / 2.0
+    while hi - lo > 2:
+        a = hi - int(round(ratio * (hi - lo)))
+        b = lo + int(round(ratio * (hi - lo)))
+        if a >= b:
+            a, b = (lo + hi) // 2, (lo + hi) // 2 + 1
+        if cost(a) <= cost(b):
+            hi = b
+        else:
+            lo = a
+    for count in range(lo, hi + 1):
+        cost(count)
+
+
 def _van_der_corput(index: np.ndarray) -> np.ndarray:
     """Radical inverse in base 2 of each index: a low-discrepancy order of 0..n-1."""
     out = np.zeros(index.size)
@@ -371,13 +534,30 @@ def _tpbvp(
         start = run.price_hint
         if start is None or not math.isfinite(start) or start <= 0.0:
             start = rlx.energy_price if math.isfinite(rlx.energy_price) else 1.0
-        schedule, threshold = _price_rule(
-            search,
-            lambda price: engine_advantage_w(tables, rows, price),
-            start,
-            opts.threshold_tol,
-            opts.slack_penalty * TERMINAL_SLACK_WEIGHT,  # no price exceeds the shortfall's
-        )
+        max_price = opts.slack_penalty * TERMINAL_SLACK_WEIGHT  # no price exceeds the shortfall's
+        start_cost_w = maps.start_fuel_j / maps.time_step_s
+        avail = maps.engine_available
+
+        def plan(price: float) -> tuple[np.ndarray, float]:
+            return lagrangian_plan(tables, rows, price, avail, start_cost_w)
+
+        def advantage(price: float) -> np.ndarray:
+            if start_cost_w <= 0.0:
+                return engine_advantage_w(tables, rows, price)
+            # a schedule from the two-state path: negative (on) where it runs the engine
+            return np.where(plan(price)[0], -1.0, 1.0) * np.maximum(
+                np.abs(engine_advantage_w(tables, rows, price)), 1e-9
+            )
+
+        if convex_model(maps):
+            _lagrangian_rule(
+                search,
+                plan,
+                lambda price: engine_advantage_w(tables, rows, price),
+                (initial_energy_j - final_energy_j) / maps.time_step_s,
+                max_price,
+            )
+        schedule, threshold = _price_rule(search, advantage, start, opts.threshold_tol, max_price)
         run.price_hint = threshold if threshold > 0.0 else run.price_hint
     sol, rec = search.seen[np.packbits(schedule).tobytes()]
     run.records.append(

@@ -315,7 +315,7 @@ class FastBackend:
             price = math.nan
         return LpSolution(
             status=SolveStatus.OPTIMAL,
-            objective=objective,
+            objective=objective + problem.start_cost_j(),
             values=values,
             solve_time_s=time.perf_counter() - started,
             iterations=events,

@@ -160,7 +160,7 @@ class HighsBackend:
             sol = h.getSolution()
             x = np.asarray(sol.col_value)
             values = {name: x[sl].copy() for name, sl in lp.columns.items()}
-            objective = float(info.objective_function_value)
+            objective = float(info.objective_function_value) + problem.start_cost_j()
             if problem.kind is not Kind.MILP and sol.dual_valid:
                 price = float(np.asarray(sol.row_dual)[lp.rows['terminal'].start])
         mip = problem.kind is Kind.MILP
