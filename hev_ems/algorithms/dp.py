@@ -215,17 +215,29 @@ class _Controls:
     cost_j: np.ndarray
     landing_first: np.ndarray
     landing_cost_j: np.ndarray
+    on: np.ndarray | None = None
+    landing_on: np.ndarray | None = None
 
 
 def _step_costs(
-    plant: PlantStep, internal_power_w: np.ndarray, options: DpOptions
-) -> tuple[np.ndarray, np.ndarray]:
-    """Energy changes and step costs [J] of internal powers (N, C) (nan: unused)."""
+    plant: PlantStep, internal_power_w: np.ndarray, options: DpOptions, keep_on: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Energy changes, step costs [J] and engine on/off of internal powers (N, C) (nan: unused).
+
+    With ``keep_on`` (start costs) every control also comes with the engine kept running.
+    """
     ts = plant.time_step_s
     used = np.isfinite(internal_power_w)
-    point = plant.evaluate(plant.motor_power_w(np.where(used, internal_power_w, 0.0)))
-    cost = np.where(used, point.cost_w(options.slack_penalty) * ts, np.inf)
-    return -point.internal_power_w * ts, cost
+    motor = plant.motor_power_w(np.where(used, internal_power_w, 0.0))
+    points = [plant.evaluate(motor)]
+    if keep_on:
+        points.append(plant.evaluate(motor, keep_on=True))
+    delta = np.concatenate([-p.internal_power_w * ts for p in points], axis=1)
+    cost = np.concatenate(
+        [np.where(used, p.cost_w(options.slack_penalty) * ts, np.inf) for p in points], axis=1
+    )
+    on = np.concatenate([p.engine_on for p in points], axis=1)
+    return delta, cost, on
 
 
 def _controls(plant: PlantStep, grid: _Grid, options: DpOptions) -> _Controls:
@@ -233,6 +245,7 @@ def _controls(plant: PlantStep, grid: _Grid, options: DpOptions) -> _Controls:
     ts = plant.time_step_s
     h = grid.step_j
     drop, rise = _reach(plant)
+    starts = plant.start_fuel_j > 0.0
     internal = plant.internal_power_w(plant.breakpoints_w())
     if options.control_levels:
         frac = np.linspace(0.0, 1.0, options.control_levels)
@@ -240,6 +253,7 @@ def _controls(plant: PlantStep, grid: _Grid, options: DpOptions) -> _Controls:
         internal = np.concatenate((internal, levels), axis=1)
         first = np.zeros(plant.steps, dtype=np.int64)
         landing = np.zeros((plant.steps, 0))
+        landing_on = None
     else:
         # Node i of step k to node i + d of step k+1 changes E_b by a_k+1 - a_k + h d.
         moved = np.diff(grid.first_j)
@@ -253,17 +267,25 @@ def _controls(plant: PlantStep, grid: _Grid, options: DpOptions) -> _Controls:
             )
         d = d_lo[:, None] + np.arange(width)[None, :]
         levels = np.where(d <= d_hi[:, None], -(moved[:, None] + h * d) / ts, np.nan)
-        _, landing = _step_costs(plant, levels, options)
+        _, landing, landing_on = _step_costs(plant, levels, options, starts)
         first = d_lo.astype(np.int64)
-    delta, cost = _step_costs(plant, internal, options)
-    return _Controls(delta_j=delta, cost_j=cost, landing_first=first, landing_cost_j=landing)
+    delta, cost, on = _step_costs(plant, internal, options, starts)
+    if not starts:
+        return _Controls(delta_j=delta, cost_j=cost, landing_first=first, landing_cost_j=landing)
+    return _Controls(delta_j=delta, cost_j=cost, landing_first=first, landing_cost_j=landing,
+                     on=on, landing_on=landing_on if options.control_levels == 0 else None)
 
 
 def _backward(plant: PlantStep, grid: _Grid, options: DpOptions) -> np.ndarray:
-    """Cost-to-go at the nodes, (N+1, n) [J]; inf where the target or the bounds are lost."""
+    """Cost-to-go at the nodes, (N+1, n) [J]; inf where the target or the bounds are lost.
+
+    With a start cost: (2, N+1, n), by the engine's state in the step before (off, on).
+    """
     n_steps = plant.steps
     n = grid.count
     ctl = _controls(plant, grid, options)
+    if ctl.on is not None:
+        return _backward_with_starts(plant, grid, ctl)
     values = np.empty((n_steps + 1, n))
     values[-1] = np.where(grid.nodes_j(n_steps) <= grid.upper_j[-1], 0.0, np.inf)
     index = np.arange(n, dtype=float)
@@ -285,6 +307,46 @@ def _backward(plant: PlantStep, grid: _Grid, options: DpOptions) -> np.ndarray:
     return values
 
 
+def _backward_with_starts(plant: PlantStep, grid: _Grid, ctl: _Controls) -> np.ndarray:
+    """:func:`_backward` with the engine state: V[z, k] with z the engine in step k-1."""
+    assert ctl.on is not None
+    n_steps = plant.steps
+    n = grid.count
+    start = plant.start_fuel_j
+    values = np.empty((2, n_steps + 1, n))
+    values[:, -1] = np.where(grid.nodes_j(n_steps) <= grid.upper_j[-1], 0.0, np.inf)
+    index = np.arange(n, dtype=float)
+    shift = (ctl.delta_j + (grid.first_j[:-1] - grid.first_j[1:])[:, None]) / grid.step_j
+    width = ctl.landing_cost_j.shape[1] // 2 if ctl.landing_on is not None else 0
+    pad = int(np.max(np.abs(ctl.landing_first), initial=0)) + width
+    padded = np.full((2, n + 2 * pad), np.inf)
+    for k in range(n_steps - 1, -1, -1):
+        keep = np.isfinite(ctl.cost_j[k])
+        on = ctl.on[k, keep][:, None]
+        pos = index[None, :] + shift[k, keep][:, None]
+        ahead = np.where(on, _blend(values[1, k + 1], pos, n), _blend(values[0, k + 1], pos, n))
+        total = ctl.cost_j[k, keep][:, None] + ahead
+        best = [np.min(total + start * on, axis=0), np.min(total, axis=0)]
+        if width and ctl.landing_on is not None:
+            begin = pad + int(ctl.landing_first[k])
+            windows = []
+            for z in (0, 1):
+                padded[z, pad : pad + n] = values[z, k + 1]
+                windows.append(np.lib.stride_tricks.sliding_window_view(padded[z], width)[
+                    begin : begin + n])
+            for half in (0, 1):  # the natural and the kept-on landings
+                cols = slice(half * width, (half + 1) * width)
+                l_on = ctl.landing_on[k, cols][None, :]
+                l_cost = ctl.landing_cost_j[k, cols][None, :]
+                ahead_l = np.where(l_on, windows[1], windows[0]) + l_cost
+                best[0] = np.minimum(best[0], np.min(ahead_l + start * l_on, axis=1))
+                best[1] = np.minimum(best[1], np.min(ahead_l, axis=1))
+        inside = grid.nodes_j(k) <= grid.upper_j[k]
+        values[0, k] = np.where(inside, best[0], np.inf)
+        values[1, k] = np.where(inside, best[1], np.inf)
+    return values
+
+
 def _forward(
     plant: PlantStep,
     grid: _Grid,
@@ -299,6 +361,8 @@ def _forward(
     motor = np.zeros(n_steps)
     on = np.zeros(n_steps, dtype=bool)
     energy = initial_energy_j
+    starts = values.ndim == 3
+    was_on = False
     for k in range(n_steps):
         row = plant.take(k)
         if options.control_levels:
@@ -309,6 +373,20 @@ def _forward(
             reach = (nodes >= energy + drop[k] - tol) & (nodes <= energy + rise[k] + tol)
             levels = (energy - nodes[reach]) / ts
         internal = np.concatenate((row.internal_power_w(row.breakpoints_w())[0], levels))
+        if starts:
+            candidates = row.motor_power_w(internal[None, :])
+            points = [row.evaluate(candidates), row.evaluate(candidates, keep_on=True)]
+            flag = np.concatenate([p.engine_on[0] for p in points])
+            nxt = energy - np.concatenate([p.internal_power_w[0] for p in points]) * ts
+            step = np.concatenate([p.cost_w(options.slack_penalty)[0] for p in points]) * ts
+            ahead = np.where(flag, grid.interpolate(k + 1, values[1, k + 1], nxt),
+                             grid.interpolate(k + 1, values[0, k + 1], nxt))
+            total = step + ahead + plant.start_fuel_j * (flag & (not was_on))
+            choice = _best(total, nxt, grid.first_j[k + 1], grid.upper_j[k + 1])
+            motor[k] = np.concatenate([p.motor_power_w[0] for p in points])[choice]
+            on[k] = was_on = bool(flag[choice])
+            energy = float(nxt[choice])
+            continue
         point = row.evaluate(row.motor_power_w(internal[None, :]))
         nxt = energy - point.internal_power_w[0] * ts
         total = point.cost_w(options.slack_penalty)[0] * ts + grid.interpolate(
@@ -376,7 +454,7 @@ def dp(
     result = StrategyResult(
         method='dp',
         status=SolveStatus.OPTIMAL if ok else SolveStatus.INFEASIBLE,
-        objective_j=objective_j(out, maps.time_step_s, opts.slack_penalty),
+        objective_j=objective_j(out, maps.time_step_s, opts.slack_penalty, maps.start_fuel_j),
         values=out,
         time_step_s=maps.time_step_s,
         solve_time_s=time.perf_counter() - started,

@@ -75,6 +75,10 @@ class EcmsOptions:
         min_factor: lower limit of s [-].
         max_factor: upper limit of s [-].
         slack_penalty: k_eps, price of unmet request, J per J (Eq. 36) [-].
+        start_spread_s: an engine start's fuel is charged as a power over this time, in the
+            step that starts the engine (start fuel / start_spread_s): a causal strategy cannot
+            know how long the engine will run, and charging it all in one step would keep the
+            engine off until a bound forces it [s].
     """
 
     factor: float = DEFAULT_FACTOR
@@ -84,8 +88,11 @@ class EcmsOptions:
     min_factor: float = 0.0
     max_factor: float = 10.0
     slack_penalty: float = DEFAULT_SLACK_PENALTY
+    start_spread_s: float = 10.0
 
     def __post_init__(self) -> None:
+        if not (is_real(self.start_spread_s) and 0.0 < self.start_spread_s < math.inf):
+            raise ConfigError(f'start_spread_s = {self.start_spread_s} is outside (0, inf)')
         if not isinstance(self.mode, EcmsMode):
             try:
                 object.__setattr__(self, 'mode', EcmsMode(self.mode))
@@ -201,10 +208,12 @@ class EcmsController:
         self.min_energy_j = float(min_energy_j)
         self.max_energy_j = float(max_energy_j)
         self.integral_s = 0.0
+        self.engine_on = False
 
     def reset(self) -> None:
-        """Forget the integral of the PI law."""
+        """Forget the integral of the PI law (and that the engine ran)."""
         self.integral_s = 0.0
+        self.engine_on = False
 
     def _factor(self, battery_energy_j: float, time_step_s: float) -> tuple[float, float]:
         """s_k and the integral after step k."""
@@ -235,6 +244,10 @@ class EcmsController:
         motor = _candidates(row, energy, self.min_energy_j, self.max_energy_j)
         point = row.evaluate(motor)
         cost = point.cost_w(self.options.slack_penalty) + factor * point.internal_power_w
+        if row.start_fuel_j > 0.0 and not self.engine_on:
+            # a start is paid in the step that makes it, spread over start_spread_s
+            spread = max(self.options.start_spread_s, row.time_step_s)
+            cost = cost + point.engine_on * (row.start_fuel_j / spread)
         nxt = energy - point.internal_power_w * row.time_step_s
         choice, restricted = _choose(
             cost,
@@ -244,6 +257,7 @@ class EcmsController:
         )
         self.integral_s = integral
         c = int(choice[0])
+        self.engine_on = bool(point.engine_on[0, c])
         bound = ''
         if restricted[0]:
             bound = 'min' if nxt[0, int(np.argmin(cost[0]))] < self.min_energy_j else 'max'
@@ -349,7 +363,7 @@ def ecms(
         method='ecms',
         status=SolveStatus.OPTIMAL if kept and unmet_j <= SLACK_TOLERANCE_J
         else SolveStatus.INFEASIBLE,
-        objective_j=objective_j(values, maps.time_step_s, opts.slack_penalty),
+        objective_j=objective_j(values, maps.time_step_s, opts.slack_penalty, maps.start_fuel_j),
         values=values,
         time_step_s=maps.time_step_s,
         solve_time_s=time.perf_counter() - started,
@@ -385,7 +399,7 @@ def _run(
     on = np.zeros(n, dtype=bool)
     factor = np.full(n, opts.factor)
     controller.reset()
-    fast = opts.mode is EcmsMode.CONSTANT
+    fast = opts.mode is EcmsMode.CONSTANT and plant.start_fuel_j == 0.0  # else: state-dependent
     if fast:
         free = step_minimum(plant, opts.factor, opts.slack_penalty)
     low = controller.min_energy_j - 1e-9 * max(1.0, abs(controller.min_energy_j))

@@ -484,6 +484,70 @@ def _lagrangian_rule(
         cost(count)
 
 
+INTERVAL_MOVES = (32, 8, 2, 1)
+"""Steps by which :func:`_improve_intervals` moves an end of an engine-on interval."""
+
+INTERVAL_BUDGET = 160
+"""Most scheduled LPs :func:`_improve_intervals` solves per part."""
+
+
+def _runs(schedule: np.ndarray) -> list[tuple[int, int]]:
+    """The on-intervals [start, stop) of a schedule."""
+    edges = np.diff(np.concatenate(([0], schedule.astype(np.int8), [0])))
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(),
+                    strict=True))
+
+
+def _improve_intervals(search: _Search) -> None:
+    """Local search on the engine-on intervals of the best schedule (start costs only).
+
+    With a start cost the Lagrangian plans change by whole intervals as the price moves, so
+    the best of them can be far from the optimum where the cycle has only a few starts.
+    Starting from the best schedule, each interval's ends are moved by
+    :data:`INTERVAL_MOVES` steps (outwards and inwards), intervals are dropped and the gap to
+    the next one filled; a move is kept when the scheduled LP's J falls (first improvement),
+    until no move helps or :data:`INTERVAL_BUDGET` LPs are spent.
+    """
+    if search.best.schedule is None:
+        return
+    n = search.avail.size
+    spent = 0
+    improved = True
+    while improved and spent < INTERVAL_BUDGET:
+        improved = False
+        current = search.best.schedule
+        runs = _runs(current)
+        trials: list[np.ndarray] = []
+        for i, (a, b) in enumerate(runs):
+            drop = current.copy()
+            drop[a:b] = False
+            trials.append(drop)
+            if i + 1 < len(runs):
+                fill = current.copy()
+                fill[b : runs[i + 1][0]] = True
+                trials.append(fill)
+            for d in INTERVAL_MOVES:
+                for lo, hi in ((a - d, b), (a + d, b), (a, b + d), (a, b - d)):
+                    lo, hi = max(lo, 0), min(hi, n)
+                    moved = current.copy()
+                    moved[a:b] = False
+                    if lo < hi:
+                        moved[lo:hi] = True
+                    trials.append(moved)
+        for schedule in trials:
+            if spent >= INTERVAL_BUDGET:
+                break
+            before = search.best.objective
+            key = np.packbits(schedule & search.avail).tobytes()
+            if key in search.seen:
+                continue
+            search.evaluate(schedule, search.best.threshold)
+            spent += 1
+            if search.best.objective < before - 1e-9 * abs(before):
+                improved = True
+                break
+
+
 def _van_der_corput(index: np.ndarray) -> np.ndarray:
     """Radical inverse in base 2 of each index: a low-discrepancy order of 0..n-1."""
     out = np.zeros(index.size)
@@ -558,6 +622,10 @@ def _tpbvp(
                 max_price,
             )
         schedule, threshold = _price_rule(search, advantage, start, opts.threshold_tol, max_price)
+        if start_cost_w > 0.0 and segment[0] == 0 and search.template.maps.origin is None:
+            _improve_intervals(search)  # the whole horizon; MPBVP parts: after the polish
+            if search.best.schedule is not None:
+                schedule, threshold = search.best.schedule, search.best.threshold
         run.price_hint = threshold if threshold > 0.0 else run.price_hint
     sol, rec = search.seen[np.packbits(schedule).tobytes()]
     run.records.append(
@@ -705,9 +773,20 @@ def tblp(
             formulation=opts.formulation,
         )
         try:
-            polished, _ = run.solve(problem, 'polish', (0, maps.steps), math.nan)
+            polished, rec = run.solve(problem, 'polish', (0, maps.steps), math.nan)
             if polished.has_solution:
                 values, objective = _copy(polished.values), polished.objective
+            if polished.has_solution and maps.start_fuel_j > 0.0 and len(spans) > 1:
+                # The parts were searched apart; move the intervals on the whole cycle.
+                search = _Search(run, problem, (0, maps.steps))
+                search.seen[np.packbits(schedule & search.avail).tobytes()] = (polished, rec)
+                search.best.offer(polished, rec, math.nan, schedule)
+                if whole:  # the whole horizon's schedule, searched without the bounds
+                    search.evaluate(whole[0][1], math.nan)
+                _improve_intervals(search)
+                best = search.best.solution
+                if best is not None and best.objective < objective:
+                    values, objective = _copy(best.values), best.objective
         except BudgetExhaustedError:
             status = SolveStatus.TIME_LIMIT
     slack = float(

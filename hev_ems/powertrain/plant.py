@@ -85,6 +85,7 @@ class PlantStep:
             in :class:`~hev_ems.powertrain.model.StepMaps` (the plant is their maximum).
         engine_kink_w: engine powers where the fuel map kinks, (N, P) [W].
         motor_kink_w: motor powers where P_m,dc or P_i kinks beyond P_m = 0 and P_m0, (N, Q).
+        start_fuel_j: fuel of one engine start [J].
     """
 
     time_step_s: float
@@ -112,6 +113,7 @@ class PlantStep:
     motor_segment_intercept_w: np.ndarray | None = None
     battery_segment_slope: np.ndarray | None = None
     battery_segment_intercept_w: np.ndarray | None = None
+    start_fuel_j: float = 0.0
 
     @classmethod
     def from_maps(cls, maps: StepMaps) -> PlantStep:
@@ -151,6 +153,7 @@ class PlantStep:
             motor_segment_intercept_w=maps.motor_segment_intercept_w,
             battery_segment_slope=battery_slope,
             battery_segment_intercept_w=battery_intercept,
+            start_fuel_j=maps.start_fuel_j,
         )
 
     @property
@@ -245,20 +248,26 @@ class PlantStep:
         return convex_inverse_w(motor, electric_w, self.motor_segment_slope,
                                 self.motor_segment_intercept_w, steps_first=True)
 
-    def evaluate(self, motor_power_w: np.ndarray) -> StepPoint:
+    def evaluate(self, motor_power_w: np.ndarray, *, keep_on: bool = False) -> StepPoint:
         """Engine, fuel and battery of motor powers (steps along axis 0), the exact model.
 
         The engine runs only where the motor leaves part of the request (Eq. 17 with the brakes
         absorbing surpluses), at P_e = what remains, up to P_e,max (Eqs. 2, 4, 9, 15), and burns
-        P_f = (P_e + P_e,0) / e (Eq. 1).
+        P_f = (P_e + P_e,0) / e (Eq. 1). With ``keep_on`` it runs wherever it is available
+        (so that a start is saved), down to P_e = -P_e,0 (dragged, no fuel on the Willans line).
         """
         p = np.asarray(motor_power_w, dtype=float)
         motor_gb = transmitted_w(p, self.motor_gear_efficiency)  # Eq. (9)
         needed = required_input_w(
             self._col(self.powertrain_demand_w, p) - motor_gb, self.gearbox_efficiency
         )  # Eq. (4)
-        on = self._col(self.engine_available, p) & (needed > ENGINE_ON_TOLERANCE_W)
+        available = self._col(self.engine_available, p)
+        on = available & (needed > ENGINE_ON_TOLERANCE_W)
         engine = np.where(on, np.minimum(needed, self._col(self.engine_max_power_w, p)), 0.0)
+        if keep_on:
+            on = available & np.ones_like(needed, dtype=bool)
+            engine = np.where(on, np.clip(needed, -self._col(self.engine_drag_power_w, p),
+                                          self._col(self.engine_max_power_w, p)), 0.0)
         fuel = np.where(
             on,
             convex_max_w(
