@@ -1,0 +1,195 @@
+"""Convex piecewise-linear maps and engine start costs (issue 11 items 1-2)."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+
+import numpy as np
+import pytest
+import yaml
+
+from hev_ems.algorithms.dp import dp
+from hev_ems.algorithms.reference import solve_milp, solve_relaxed
+from hev_ems.algorithms.tblp import _two_state_path, tblp
+from hev_ems.backends.fast import FastBackend
+from hev_ems.backends.highs import HighsBackend
+from hev_ems.errors import ConfigError
+from hev_ems.powertrain.config import (
+    SpeedSegment,
+    VehicleParams,
+    default_config_path,
+    load_vehicle,
+    vehicle_from_dict,
+)
+from hev_ems.powertrain.cycles import ece15
+from hev_ems.powertrain.model import simulate, step_maps
+from hev_ems.problems import engine_starts, milp, relaxed, scheduled
+from hev_ems.stepopt import EngineMode, candidates, fuel_power_w, internal_power_of_motor_w
+
+CONVEX_FILE = 'vehicle-convex.yaml'
+
+
+@pytest.fixture(scope='module')
+def convex() -> VehicleParams:
+    return load_vehicle(default_config_path(CONVEX_FILE))
+
+
+def test_convex_file_reads_and_round_trips(convex: VehicleParams, vehicle: VehicleParams,
+                                           tmp_path) -> None:  # noqa: ANN001
+    assert len(convex.engine.fuel_segments) == 1
+    assert len(convex.motor.electric_segments) == 2
+    assert len(convex.battery.internal_segments) == 2
+    assert convex.engine.start_fuel_j == pytest.approx(5e-3 * 42.7e6)
+    path = tmp_path / 'v.yaml'
+    path.write_text(yaml.safe_dump(convex.to_dict()), encoding='utf-8')
+    assert load_vehicle(path) == convex
+    # The paper's vehicle keeps its plain data: no new keys (bags and metadata unchanged).
+    data = vehicle.to_dict()
+    assert 'fuel_segments' not in data['engine'] and 'start_fuel_j' not in data['engine']
+    assert 'electric_segments' not in data['motor']
+    assert 'internal_segments' not in data['battery']
+
+
+@pytest.mark.parametrize(('section', 'value', 'message'), [
+    ('engine', [{'slope': [1.0] * 3, 'intercept_w': [0.0] * 8}],
+     r'engine.fuel_segments\[0\].slope has 3 entries'),
+    ('engine', [{'slope': [0.0] * 8, 'intercept_w': [0.0] * 8}],
+     r'engine.fuel_segments\[0\].slope\[0\] = 0.0 is outside'),
+    ('engine', [{'slope': [1.0] * 8}], r'engine.fuel_segments\[0\] = .* exactly the fields'),
+    ('engine', {'slope': 1.0}, r'engine.fuel_segments = .* must be a list of segments'),
+    ('battery', [{'slope': -1.0, 'intercept_w': 0.0}],
+     r'battery.internal_segments.slope = -1.0 is outside'),
+    ('battery', [{'slope': 1.1, 'intercept_w': 0.0}] * 9, 'at most 8'),
+])
+def test_bad_segments_name_the_field(vehicle: VehicleParams, section: str, value: object,
+                                     message: str) -> None:
+    data = vehicle.to_dict()
+    key = {'engine': 'fuel_segments', 'battery': 'internal_segments'}[section]
+    data[section][key] = value
+    with pytest.raises(ConfigError, match=message):
+        vehicle_from_dict(data)
+
+
+def test_a_segment_on_the_willans_line_changes_nothing(vehicle: VehicleParams,
+                                                        capacity: float) -> None:
+    """The one-segment case: a second copy of the Willans line gives the same optima.
+
+    (e and T_0 constant over speed and the engine kept within the speed table, so that the
+    copy, interpolated in W, is the same line.)
+    """
+    n = len(vehicle.engine.speed_table_rad_s)
+    eng = dataclasses.replace(vehicle.engine, willans_efficiency=(0.42,) * n,
+                              drag_torque_n_m=(26.0,) * n,
+                              min_speed_rad_s=vehicle.engine.speed_table_rad_s[0])
+    w = np.asarray(eng.speed_table_rad_s)
+    same = SpeedSegment(slope=(1.0 / 0.42,) * n, intercept_w=tuple(26.0 * w / 0.42))
+    base = dataclasses.replace(vehicle, engine=eng)
+    twin = dataclasses.replace(vehicle, engine=dataclasses.replace(eng, fuel_segments=(same,)))
+    plain_maps, maps = step_maps(base, ece15()), step_maps(twin, ece15())
+    b = dict(initial_energy_j=0.5 * capacity, target_energy_j=0.5 * capacity)
+    for build in (relaxed, lambda m, **k: scheduled(m, m.engine_available, **k)):
+        plain, doubled = build(plain_maps, **b), build(maps, **b)
+        ref = HighsBackend().solve(plain).objective
+        assert HighsBackend().solve(doubled).objective == pytest.approx(ref, rel=1e-9)
+        assert FastBackend().solve(doubled).objective == pytest.approx(ref, rel=1e-9)
+
+
+def test_plant_is_the_maximum_of_the_segments(convex: VehicleParams) -> None:
+    maps = step_maps(convex, ece15())
+    on = maps.engine_available
+    rng = np.random.default_rng(3)
+    p_e = rng.uniform(-maps.engine_drag_power_w, maps.engine_max_power_w)
+    p_m = rng.uniform(maps.motor_min_power_w, maps.motor_max_power_w)
+    traj = simulate(maps, on, p_m, 1e6, engine_power_w=p_e)
+    lines = [(traj.engine_power_w + maps.engine_drag_power_w) / maps.willans_efficiency]
+    lines += [maps.fuel_segment_slope[:, j] * traj.engine_power_w
+              + maps.fuel_segment_intercept_w[:, j] for j in range(1)]
+    np.testing.assert_allclose(traj.fuel_power_w, np.where(on, np.max(lines, axis=0), 0.0))
+    b = traj.battery_power_w
+    bat = convex.battery
+    expected = np.max([b / bat.discharge_efficiency, bat.charge_efficiency * b]
+                      + [s.slope * b + s.intercept_w for s in bat.internal_segments], axis=0)
+    np.testing.assert_allclose(traj.internal_battery_power_w, expected)
+    # The best efficiency lies at part load, not at full load.
+    full = maps.engine_max_power_w[on]
+    eff_full = full / maps.fuel_max_power_w[on]
+    knee = 2.0 / 3.0 * full
+    eff_knee = knee / fuel_power_w(maps, np.where(on, 2.0 / 3.0 * maps.engine_max_power_w, 0.0),
+                                   EngineMode.ON)[on]
+    assert np.all(eff_knee > eff_full)
+
+
+def test_vertices_hold_the_step_optimum(convex: VehicleParams) -> None:
+    """Brute force over a fine (P_e, P_m) grid never beats the candidate vertices."""
+    maps = step_maps(convex, ece15())
+    cands = candidates(maps, EngineMode.ON, 100.0)
+    steps = [k for k in range(maps.steps) if maps.engine_available[k]][::15]
+    grid = np.linspace(0.0, 1.0, 161)
+    for price in (0.5, 2.5, 4.0):
+        best = np.min(cands.cost_w + price * cands.internal_power_w, axis=1)
+        for k in steps:
+            window = maps.window(k, k + 1)
+            p_e = -maps.engine_drag_power_w[k] + grid * (maps.engine_max_power_w[k]
+                                                       + maps.engine_drag_power_w[k])
+            p_m = maps.motor_min_power_w[k] + grid * (maps.motor_max_power_w[k]
+                                                      - maps.motor_min_power_w[k])
+            traj_f = fuel_power_w(window, p_e[None, :], EngineMode.ON)[0]
+            p_i = internal_power_of_motor_w(window, p_m[None, :])[0]
+            e_gb = np.where(p_e >= 0, maps.gearbox_efficiency * p_e, p_e / maps.gearbox_efficiency)
+            m_gb = np.where(p_m >= 0, maps.motor_gear_efficiency * p_m,
+                            p_m / maps.motor_gear_efficiency)
+            pp = e_gb[:, None] + m_gb[None, :]
+            fd = np.where(pp >= 0, maps.final_drive_efficiency * pp,
+                          pp / maps.final_drive_efficiency)
+            eps = np.maximum(maps.power_request_w[k] - fd, 0.0)
+            total = traj_f[:, None] + 100.0 * eps + price * p_i[None, :]
+            assert np.min(total) >= best[k] - 1e-6 * max(1.0, abs(best[k]))
+
+
+def test_two_state_path_is_the_cheapest_sequence() -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(30):
+        n = 9
+        on = rng.normal(0.0, 1.0, n)
+        off = rng.normal(0.0, 1.0, n)
+        on[rng.random(n) < 0.2] = np.inf  # engine unavailable
+        start = float(rng.uniform(0.0, 3.0))
+        initially = bool(rng.random() < 0.5)
+        schedule = _two_state_path(on.tolist(), off.tolist(), start, initially)
+
+        def cost(s: tuple[bool, ...], on=on, off=off, start=start, initially=initially) -> float:  # noqa: ANN001
+            steps = np.where(np.asarray(s), on, off).sum()
+            return float(steps + start * engine_starts(np.asarray(s, dtype=float), initially))
+
+        best = min(cost(s) for s in itertools.product((False, True), repeat=n))
+        assert cost(tuple(schedule)) == pytest.approx(best, abs=1e-9)
+
+
+def test_start_costs_in_milp_dp_and_tblp(convex: VehicleParams) -> None:
+    maps = step_maps(convex, ece15())
+    cap = convex.battery.energy_capacity_j
+    b = dict(initial_energy_j=0.5 * cap, target_energy_j=0.5 * cap, min_energy_j=0.0,
+             max_energy_j=cap)
+    highs = HighsBackend(mip_rel_gap=1e-6)
+    ref = solve_milp(maps, highs, **b)
+    assert ref.ok
+    # The objective is the running fuel plus the start fuel of every start, and so is fuel_j.
+    running = float(np.sum(ref.values['fuel_power_w']) * maps.time_step_s)
+    assert ref.fuel_j == pytest.approx(running + ref.engine_starts * convex.engine.start_fuel_j)
+    assert ref.objective_j == pytest.approx(ref.fuel_j, abs=10.0)  # up to delta E_N
+    lp = milp(maps, **b).linear_program()
+    assert lp.columns['engine_start'].stop - lp.columns['engine_start'].start == maps.steps
+    bound = solve_relaxed(maps, highs, **b)
+    assert bound.objective_j <= ref.objective_j + 1e-6 * abs(ref.objective_j)
+    for result in (tblp(maps, FastBackend(), **b), tblp(maps, HighsBackend(), **b), dp(maps, **b)):
+        assert result.ok, result.method
+        assert result.objective_j >= ref.objective_j * (1 - 1e-4), result.method
+        assert result.objective_j <= ref.objective_j * 1.005, result.method
+    # The scheduled LP adds its schedule's starts as a constant, on both backends.
+    sched = scheduled(maps, ref.engine_on, **b)
+    starts = engine_starts(ref.engine_on)
+    assert sched.start_cost_j() == pytest.approx(starts * convex.engine.start_fuel_j)
+    fast, exact = FastBackend().solve(sched), HighsBackend().solve(sched)
+    assert fast.objective == pytest.approx(exact.objective, rel=1e-6)
+    assert fast.objective == pytest.approx(ref.objective_j, rel=1e-4)
