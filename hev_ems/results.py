@@ -151,6 +151,7 @@ def realised(
     max_energy_j: float = math.inf,
     final_energy: FinalEnergy = FinalEnergy.AT_LEAST,
     slack_penalty: float,
+    initial_engine_on: bool = False,
 ) -> StrategyResult:
     """The result with its trajectory realised on the exact plant and checked.
 
@@ -187,7 +188,8 @@ def realised(
         result,
         status=status,
         values=values,
-        objective_j=objective_j(values, maps.time_step_s, slack_penalty, maps.start_fuel_j),
+        objective_j=objective_j(values, maps.time_step_s, slack_penalty, maps.start_fuel_j,
+                                initial_engine_on),
         plant_check=check,
         start_fuel_j=maps.start_fuel_j,
     )

@@ -24,7 +24,14 @@ from hev_ems.powertrain.config import (
 )
 from hev_ems.powertrain.cycles import ece15
 from hev_ems.powertrain.model import simulate, step_maps
-from hev_ems.problems import engine_starts, milp, relaxed, scheduled
+from hev_ems.problems import (
+    DEFAULT_SLACK_PENALTY,
+    engine_starts,
+    milp,
+    objective_j,
+    relaxed,
+    scheduled,
+)
 from hev_ems.stepopt import EngineMode, candidates, fuel_power_w, internal_power_of_motor_w
 
 CONVEX_FILE = 'vehicle-convex.yaml'
@@ -193,3 +200,22 @@ def test_start_costs_in_milp_dp_and_tblp(convex: VehicleParams) -> None:
     fast, exact = FastBackend().solve(sched), HighsBackend().solve(sched)
     assert fast.objective == pytest.approx(exact.objective, rel=1e-6)
     assert fast.objective == pytest.approx(ref.objective_j, rel=1e-4)
+
+
+def test_a_running_engine_before_the_horizon_saves_its_start(convex: VehicleParams) -> None:
+    maps = step_maps(convex, ece15())
+    schedule = maps.engine_available.copy()
+    schedule[: int(np.argmax(schedule))] = False
+    first = int(np.argmax(schedule))
+    window = maps.window(first, maps.steps)
+    b = dict(initial_energy_j=2e6, target_energy_j=2e6)
+    off = scheduled(window, schedule[first:], **b)
+    on = scheduled(window, schedule[first:], initial_engine_on=True, **b)
+    assert off.start_cost_j() - on.start_cost_j() == pytest.approx(convex.engine.start_fuel_j)
+    assert (HighsBackend().solve(off).objective - FastBackend().solve(on).objective
+            == pytest.approx(convex.engine.start_fuel_j, rel=1e-6))
+    running = tblp(window, FastBackend(), initial_engine_on=True, **b)
+    assert running.ok
+    counted = objective_j(running.values, 1.0, DEFAULT_SLACK_PENALTY, convex.engine.start_fuel_j)
+    saved = convex.engine.start_fuel_j if running.engine_on[0] else 0.0
+    assert counted - running.objective_j == pytest.approx(saved, abs=1e-6)

@@ -119,6 +119,8 @@ class _Run:
     records: list[LpRecord] = field(default_factory=list)
     thresholds: list[float] = field(default_factory=list)
     price_hint: float | None = None
+    initial_engine_on: bool = False
+    steps: int = 0
     tables: dict[EngineMode, Candidates] | None = None
     root: StepMaps | None = None
     search: _Search | None = None
@@ -575,12 +577,14 @@ def _tpbvp(
             schedule of this part, if any.
     """
     opts = run.options
+    initially_on = run.initial_engine_on and segment[0] == 0
     common = dict(
         initial_energy_j=initial_energy_j,
         target_energy_j=final_energy_j,
         final_energy=final_energy,
         slack_penalty=opts.slack_penalty,
         formulation=opts.formulation,
+        initial_engine_on=initially_on,
     )
     search = _Search(run, scheduled(maps, maps.engine_available, **common), segment)
     run.search = search
@@ -603,7 +607,7 @@ def _tpbvp(
         avail = maps.engine_available
 
         def plan(price: float) -> tuple[np.ndarray, float]:
-            return lagrangian_plan(tables, rows, price, avail, start_cost_w)
+            return lagrangian_plan(tables, rows, price, avail, start_cost_w, initially_on)
 
         def advantage(price: float) -> np.ndarray:
             if start_cost_w <= 0.0:
@@ -622,7 +626,7 @@ def _tpbvp(
                 max_price,
             )
         schedule, threshold = _price_rule(search, advantage, start, opts.threshold_tol, max_price)
-        if start_cost_w > 0.0 and segment[0] == 0 and search.template.maps.origin is None:
+        if start_cost_w > 0.0 and segment == (0, run.steps):
             _improve_intervals(search)  # the whole horizon; MPBVP parts: after the polish
             if search.best.schedule is not None:
                 schedule, threshold = search.best.schedule, search.best.threshold
@@ -649,6 +653,7 @@ def tblp(
     deadline: float | None = None,
     price_hint: float | None = None,
     clock: Callable[[], float] = time.perf_counter,
+    initial_engine_on: bool = False,
 ) -> StrategyResult:
     """Run TB-LP (relaxed LP, TPBVP, MPBVP, polish) on a cycle.
 
@@ -669,6 +674,8 @@ def tblp(
             the whole-horizon search; with none of these the result has no values.
         price_hint: battery-energy price to start the price rule's search from (warm start).
         clock: the clock ``deadline`` refers to.
+        initial_engine_on: whether the engine runs before step 0 (an online horizon whose
+            engine is on): then keeping it on at step 0 costs no start.
 
     Returns:
         The result; ``status`` is OPTIMAL when every part found a feasible schedule,
@@ -677,7 +684,7 @@ def tblp(
     opts = options if options is not None else TblpOptions()
     started = time.perf_counter()
     run = _Run(backend=backend, options=opts, deadline=deadline, price_hint=price_hint,
-               clock=clock)
+               clock=clock, initial_engine_on=initial_engine_on, steps=maps.steps)
     scale = max(
         abs(min_energy_j) if math.isfinite(min_energy_j) else 0.0,
         abs(max_energy_j) if math.isfinite(max_energy_j) else 0.0,
@@ -728,6 +735,7 @@ def tblp(
             max_energy_j=max_energy_j,
             final_energy=final_energy,
             slack_penalty=opts.slack_penalty,
+            initial_engine_on=initial_engine_on,
         )
 
     try:
@@ -771,6 +779,7 @@ def tblp(
             final_energy=final_energy,
             slack_penalty=opts.slack_penalty,
             formulation=opts.formulation,
+            initial_engine_on=initial_engine_on,
         )
         try:
             polished, rec = run.solve(problem, 'polish', (0, maps.steps), math.nan)

@@ -263,6 +263,7 @@ class Supervisor:
     _previous: _Plan | None = field(default=None, repr=False)
     _price_hint: float | None = field(default=None, repr=False)
     _longest_lp_s: float = field(default=0.0, repr=False)
+    _engine_on: bool = field(default=False, repr=False)
 
     def set_params(self, params: SupervisorParams) -> None:
         """Apply new parameters from the next step on."""
@@ -349,6 +350,10 @@ class Supervisor:
         deadline = started + p.time_budget_s - self._longest_lp_s
         result: StrategyResult | None = None
         error = ''
+        # With a start cost the plan knows whether the engine runs now (a start after an off
+        # step costs, keeping it on does not).
+        starts = ({'initial_engine_on': self._engine_on}
+                  if self.vehicle.engine.start_fuel_j > 0.0 else {})
         try:
             result = self.solver(
                 maps,
@@ -361,6 +366,7 @@ class Supervisor:
                 deadline=deadline,
                 price_hint=self._price_hint,
                 clock=self.clock,
+                **starts,
             )
         except HevEmsError as err:
             error = str(err)
@@ -402,6 +408,7 @@ class Supervisor:
             plan, fallback = self._fallback(maps, e0)
         self._previous = plan
         engine_on, motor = _clip_first(maps, plan)
+        self._engine_on = bool(engine_on)
         elapsed = self.clock() - started
         return StepOutput(
             engine_on=engine_on,

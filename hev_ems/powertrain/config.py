@@ -419,7 +419,7 @@ def _segments(field: str, value: Any, cls: type) -> tuple[Any, ...]:
         if not isinstance(item, Mapping) or set(item) != {'slope', 'intercept_w'}:
             raise ConfigError(f'{field}[{j}] = {item!r} must be a mapping with exactly the '
                               'fields slope and intercept_w')
-        kwargs = {}
+        kwargs: dict[str, Any] = {}
         for key in ('slope', 'intercept_w'):
             sub = f'{field}[{j}].{key}'
             raw = item[key]

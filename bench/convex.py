@@ -1,0 +1,113 @@
+"""Convex maps and start costs (issue 11 items 1-3): TB-LP against the MILP and DP.
+
+Run as ``.venv/bin/python bench/convex.py [--vehicle FILE] [--quick] [--repeat N] [--json F]``.
+
+For every built-in cycle, with the lower bound inactive (E_b,min = 0) and active (0.4 of the
+capacity), E_b,0 = E_b,target = 0.5: TB-LP (fast backend; median time over the repeats, warm
+tables), the MILP (HiGHS, MIP gap 1e-4, at most 120 s) and DP (default grid). Gaps are of the
+objective J (fuel, start fuel included) to the MILP, and to the better of MILP and DP (the
+MILP may stop at its time limit). Also: engine starts, the share of engine-on steps at full
+load, and the fuel in l/100 km. Nothing here fails on a time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hev_ems.algorithms.dp import dp
+from hev_ems.algorithms.reference import solve_milp
+from hev_ems.algorithms.tblp import tblp
+from hev_ems.backends.fast import FastBackend
+from hev_ems.backends.highs import HighsBackend
+from hev_ems.powertrain.config import default_config_path, load_vehicle
+from hev_ems.powertrain.cycles import BUILTIN_CYCLES, load_cycle
+from hev_ems.powertrain.model import step_maps
+
+CASES = {'inactive': 0.0, 'active': 0.4}
+
+
+def full_load_share(res: Any, maps: Any) -> float:
+    on = res.engine_on
+    full = np.asarray(res.values['engine_power_w']) >= maps.engine_max_power_w - 1.0
+    return float(np.mean(full[on])) if on.any() else 0.0
+
+
+def litres_per_100km(res: Any, maps: Any, vehicle: Any) -> float:
+    km = float(np.sum(maps.speed_m_s) * maps.time_step_s) / 1e3
+    eng = vehicle.engine
+    litres = res.fuel_j / eng.fuel_lower_heating_value_j_kg / eng.fuel_density_kg_m3 * 1e3
+    return litres / km * 100.0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument('--vehicle', type=Path, default=default_config_path('vehicle-convex.yaml'))
+    ap.add_argument('--quick', action='store_true', help='NEDC only')
+    ap.add_argument('--repeat', type=int, default=5)
+    ap.add_argument('--milp-time-limit', type=float, default=120.0)
+    ap.add_argument('--json', type=Path, default=None)
+    args = ap.parse_args()
+    vehicle = load_vehicle(args.vehicle)
+    cap = vehicle.battery.energy_capacity_j
+    print(f'vehicle {vehicle.name} ({args.vehicle.name}), start fuel '
+          f'{vehicle.engine.start_fuel_j / vehicle.engine.fuel_lower_heating_value_j_kg * 1e3:.2f}'
+          ' g per start')
+    head = (f'{"cycle":<12}{"bound":<9}{"MILP MJ":>9}{"MILP s":>8}{"status":>11}{"DP gap":>9}'
+            f'{"TB-LP gap":>10}{"vs best":>9}{"TB-LP ms":>9}{"starts":>7}{"full":>6}'
+            f'{"l/100km":>8}')
+    print(head)
+    print('-' * len(head))
+    rows = []
+    for name in (('nedc',) if args.quick else tuple(BUILTIN_CYCLES)):
+        maps = step_maps(vehicle, load_cycle(name))
+        for case, low in CASES.items():
+            b = dict(initial_energy_j=0.5 * cap, target_energy_j=0.5 * cap,
+                     min_energy_j=low * cap, max_energy_j=cap)
+            backend = FastBackend()
+            res = tblp(maps, backend, **b)
+            times = []
+            for _ in range(args.repeat):
+                started = time.perf_counter()
+                tblp(maps, backend, **b)
+                times.append(time.perf_counter() - started)
+            started = time.perf_counter()
+            ref = solve_milp(maps, HighsBackend(mip_rel_gap=1e-4,
+                                                time_limit_s=args.milp_time_limit), **b)
+            milp_s = time.perf_counter() - started
+            res_dp = dp(maps, **b)
+            best = min(ref.objective_j, res_dp.objective_j)
+            row = {
+                'cycle': name, 'case': case, 'milp_objective_j': ref.objective_j,
+                'milp_s': milp_s, 'milp_status': ref.status.value, 'milp_gap': ref.mip_gap,
+                'dp_objective_j': res_dp.objective_j, 'tblp_objective_j': res.objective_j,
+                'tblp_gap_pct': 100.0 * (res.objective_j / ref.objective_j - 1.0),
+                'tblp_gap_best_pct': 100.0 * (res.objective_j / best - 1.0),
+                'dp_gap_pct': 100.0 * (res_dp.objective_j / ref.objective_j - 1.0),
+                'tblp_ms': 1e3 * statistics.median(times), 'tblp_starts': res.engine_starts,
+                'milp_starts': ref.engine_starts,
+                'tblp_full_load_share': full_load_share(res, maps),
+                'tblp_l_100km': litres_per_100km(res, maps, vehicle),
+            }
+            rows.append(row)
+            print(f'{name:<12}{case:<9}{ref.objective_j / 1e6:>9.4f}{milp_s:>8.1f}'
+                  f'{ref.status.value:>11}{row["dp_gap_pct"]:>+8.3f}%{row["tblp_gap_pct"]:>+9.3f}%'
+                  f'{row["tblp_gap_best_pct"]:>+8.3f}%{row["tblp_ms"]:>9.1f}{res.engine_starts:>7}'
+                  f'{row["tblp_full_load_share"]:>6.2f}{row["tblp_l_100km"]:>8.2f}', flush=True)
+    print('Goals (issue 11): TB-LP within +0.5 % of the MILP on every cycle, bound inactive and '
+          'active; TB-LP on NEDC <= 100 ms; MILP to 0.01 % <= 120 s.')
+    if args.json:
+        args.json.write_text(json.dumps({'vehicle': str(args.vehicle), 'rows': rows},
+                                        indent=2) + '\n')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
