@@ -490,7 +490,11 @@ INTERVAL_MOVES = (32, 8, 2, 1)
 """Steps by which :func:`_improve_intervals` moves an end of an engine-on interval."""
 
 INTERVAL_BUDGET = 160
-"""Most scheduled LPs :func:`_improve_intervals` solves per part."""
+"""Most scheduled LPs :func:`_improve_intervals` solves on the whole horizon without bounds."""
+
+BOUNDED_BUDGET = 40
+"""Most scheduled LPs it solves on the whole horizon with the path bounds (after MPBVP): each
+of them is split at the bounds, so they cost several times as much."""
 
 
 def _runs(schedule: np.ndarray) -> list[tuple[int, int]]:
@@ -500,7 +504,7 @@ def _runs(schedule: np.ndarray) -> list[tuple[int, int]]:
                     strict=True))
 
 
-def _improve_intervals(search: _Search) -> None:
+def _improve_intervals(search: _Search, budget: int = INTERVAL_BUDGET) -> None:
     """Local search on the engine-on intervals of the best schedule (start costs only).
 
     With a start cost the Lagrangian plans change by whole intervals as the price moves, so
@@ -508,14 +512,14 @@ def _improve_intervals(search: _Search) -> None:
     Starting from the best schedule, each interval's ends are moved by
     :data:`INTERVAL_MOVES` steps (outwards and inwards), intervals are dropped and the gap to
     the next one filled; a move is kept when the scheduled LP's J falls (first improvement),
-    until no move helps or :data:`INTERVAL_BUDGET` LPs are spent.
+    until no move helps or ``budget`` LPs are spent.
     """
     if search.best.schedule is None:
         return
     n = search.avail.size
     spent = 0
     improved = True
-    while improved and spent < INTERVAL_BUDGET:
+    while improved and spent < budget:
         improved = False
         current = search.best.schedule
         runs = _runs(current)
@@ -537,7 +541,7 @@ def _improve_intervals(search: _Search) -> None:
                         moved[lo:hi] = True
                     trials.append(moved)
         for schedule in trials:
-            if spent >= INTERVAL_BUDGET:
+            if spent >= budget:
                 break
             before = search.best.objective
             key = np.packbits(schedule & search.avail).tobytes()
@@ -792,7 +796,7 @@ def tblp(
                 search.best.offer(polished, rec, math.nan, schedule)
                 if whole:  # the whole horizon's schedule, searched without the bounds
                     search.evaluate(whole[0][1], math.nan)
-                _improve_intervals(search)
+                _improve_intervals(search, BOUNDED_BUDGET)
                 best = search.best.solution
                 if best is not None and best.objective < objective:
                     values, objective = _copy(best.values), best.objective
