@@ -15,14 +15,13 @@
 #      c_d ~ 0.27-0.30 at 2.2 m2 frontal area (c_d A ~ 0.60-0.66 m2), tyres 205/55 R16
 #      (dynamic radius ~0.316 m), rolling coefficient ~0.009 for low-rolling-resistance tyres.
 #  [6] G. P. Merker, R. Teichmann (eds.), "Grundlagen Verbrennungsmotoren", 7th ed., Springer
-#      2014, ch. 9 (engine maps): the BSFC minimum of SI engines lies at 2/3-3/4 of full-load
-#      torque and mid speed; full-load enrichment raises BSFC by 10-20 %.
-#  [7] EPA/NVFEL "Benchmarking a 2013 Chevrolet Malibu 2.5 l" and "2014 Mazda 2.0 l SKYACTIV"
-#      engine maps (SAE 2014-01-1379, 2016-01-1007): best BTE 36-37 % around 2/3 load, 2000-3000
-#      rpm, falling to 30-33 % at full load; a 1.6 l unit scaled down is 1-2 points lower.
-#  [8] Restart fuel of warm SI engines in stop-start systems: 0.2-1.5 g per start measured
-#      (Argonne National Laboratory, "Engine start fuel", 2013); 5 g per start here is a
-#      deliberately high fuel equivalent that also prices wear and emissions (issue 11).
+#      2014 (engine maps): the BSFC minimum of SI engines lies at about 2/3-3/4 of full-load
+#      torque and mid speed; full-load enrichment raises BSFC markedly.
+#  [7] U.S. EPA (NVFEL) engine benchmarking maps of naturally aspirated 2.0-2.5 l SI engines,
+#      published for the ALPHA model: best brake thermal efficiency of about 36-37 % near 2/3
+#      load and 2000-3000 rpm, lower at full load; a 1.6 l unit is taken 1-2 points lower.
+#  [8] The start cost is issue 11's figure, about 5 g of fuel per start: deliberately high
+#      (a warm restart burns far less fuel), it also stands for wear and emissions.
 #  [9] T. A. Burress et al., "Evaluation of the 2010 Toyota Prius hybrid synergy drive
 #      system", ORNL/TM-2010/253: PMSM efficiency 90-96 % over most of the map, falling at high
 #      torque and low speed.
@@ -53,7 +52,7 @@ engine:
   speed_table_rad_s: [104.72, 157.08, 209.44, 314.16, 418.88, 523.60, 628.32, 680.68]
   max_torque_n_m: [112.0, 128.0, 140.0, 150.0, 155.0, 150.0, 140.0, 128.0]  # 88 kW at 6000 rpm
   # Part load: the Willans line (slope 1/e, drag T_0); above 2/3 of full load a steeper segment
-  # (mixture enrichment, knock-limited spark timing [6][7]): best brake efficiency 0.33-0.36 at
+  # (mixture enrichment, knock-limited spark timing [6][7]): best brake efficiency 0.31-0.36 at
   # 2/3 load, 0.29-0.33 at full load, the BSFC-map shape of a 1.6 l port/GDI engine [6][7].
   willans_efficiency: [0.44, 0.45, 0.46, 0.46, 0.45, 0.44, 0.43, 0.42]     # e(w), Eq. (1) [1][6]
   drag_torque_n_m: [25.0, 25.5, 26.0, 27.0, 28.0, 29.0, 30.0, 31.0]        # T_0(w), Eq. (1) [1]
@@ -72,7 +71,7 @@ motor:
   speed_table_rad_s: [0.0, 104.72, 209.44, 418.88, 628.32, 837.76, 1047.2, 1256.6]
   max_torque_n_m: [200.0, 200.0, 167.0, 83.6, 55.7, 41.8, 33.4, 27.9]  # 35 kW above 1670 rpm [2]
   max_power_w: 35000.0
-  # PMSM map shape [9]: 0.90-0.95 up to half of the speed's peak power, falling to 0.84-0.91 at
+  # PMSM map shape [9]: 0.85-0.95 up to half of the speed's peak power, falling to 0.79-0.91 at
   # peak power (copper losses grow with the square of the torque), both as motor and generator.
   motor_efficiency: [0.85, 0.90, 0.94, 0.95, 0.95, 0.94, 0.93, 0.91]      # eta_m^m(w), Eq. (6)
   generator_efficiency: [0.85, 0.90, 0.94, 0.95, 0.95, 0.94, 0.93, 0.91]  # eta_m^g(w), Eq. (6)
