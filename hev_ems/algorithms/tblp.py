@@ -610,8 +610,13 @@ def _tpbvp(
         start_cost_w = maps.start_fuel_j / maps.time_step_s
         avail = maps.engine_available
 
+        plans: dict[float, tuple[np.ndarray, float]] = {}
+
         def plan(price: float) -> tuple[np.ndarray, float]:
-            return lagrangian_plan(tables, rows, price, avail, start_cost_w, initially_on)
+            if price not in plans:  # the searches ask for some prices more than once
+                plans[price] = lagrangian_plan(tables, rows, price, avail, start_cost_w,
+                                               initially_on)
+            return plans[price]
 
         def advantage(price: float) -> np.ndarray:
             if start_cost_w <= 0.0:
