@@ -10,8 +10,9 @@ import pytest
 import yaml
 
 from hev_ems.algorithms.dp import dp
+from hev_ems.algorithms.priced import two_state_path
 from hev_ems.algorithms.reference import solve_milp, solve_relaxed
-from hev_ems.algorithms.tblp import _two_state_path, tblp
+from hev_ems.algorithms.tblp import tblp
 from hev_ems.backends.fast import FastBackend
 from hev_ems.backends.highs import HighsBackend
 from hev_ems.errors import ConfigError
@@ -163,7 +164,7 @@ def test_two_state_path_is_the_cheapest_sequence() -> None:
         on[rng.random(n) < 0.2] = np.inf  # engine unavailable
         start = float(rng.uniform(0.0, 3.0))
         initially = bool(rng.random() < 0.5)
-        schedule = _two_state_path(on.tolist(), off.tolist(), start, initially)
+        schedule = two_state_path(on.tolist(), off.tolist(), start, initially)
 
         def cost(s: tuple[bool, ...], on=on, off=off, start=start, initially=initially) -> float:  # noqa: ANN001
             steps = np.where(np.asarray(s), on, off).sum()
