@@ -184,6 +184,10 @@ class EnergyProblem:
             receding-horizon supervisor): the objective gains -lambda E_b[N], the terminal row
             is inactive and eps_T = 0; ``target_energy_j`` is then unused. Path bounds, E_b[N]
             included, stay hard.
+        initial_engine_on: whether the engine runs before step 0 (then a start at step 0 is
+            free); starts cost ``maps.start_fuel_j`` each: start variables in the MILP, a
+            constant in the scheduled LP (:meth:`start_cost_j`), nothing in the relaxed LP
+            (a lower bound).
     """
 
     maps: StepMaps
@@ -198,6 +202,7 @@ class EnergyProblem:
     slack_penalty: float = DEFAULT_SLACK_PENALTY
     big_m_w: float | None = None
     terminal_price: float | None = None
+    initial_engine_on: bool = False
     _lp: list[LinearProgram] = field(default_factory=list, repr=False)
 
     def __post_init__(self) -> None:
@@ -241,6 +246,12 @@ class EnergyProblem:
             self._lp.append(_build(self))
         return self._lp[0]
 
+    def start_cost_j(self) -> float:
+        """The start fuel of a scheduled LP's fixed schedule [J] (0 for the other kinds)."""
+        if self.kind is not Kind.SCHEDULED or self.maps.start_fuel_j == 0.0:
+            return 0.0
+        return self.maps.start_fuel_j * engine_starts(self.schedule, self.initial_engine_on)
+
     def engine_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the b_e columns: the only ones a new schedule changes."""
         avail = self.maps.engine_available.astype(float)
@@ -250,19 +261,32 @@ class EnergyProblem:
         return np.zeros_like(avail), avail
 
 
+def engine_starts(engine_on: np.ndarray | None, initially_on: bool = False) -> int:
+    """Number of off-to-on transitions of b_e (>= 0.5: on), the state before step 0 given."""
+    if engine_on is None:
+        return 0
+    on = np.asarray(engine_on, dtype=float) >= 0.5
+    before = np.concatenate(([initially_on], on[:-1]))
+    return int(np.sum(on & ~before))
+
+
 def objective_j(values: Mapping[str, np.ndarray], time_step_s: float,
-                slack_penalty: float, terminal_price: float | None = None) -> float:
+                slack_penalty: float, terminal_price: float | None = None,
+                start_fuel_j: float = 0.0, initially_on: bool = False) -> float:
     """The objective of Eqs. (23) and (36) for given trajectories [J].
 
     sum (P_f + k_eps eps) Ts + k_T eps_T - (delta + lambda) E_b[N], k_T = k_eps x
-    TERMINAL_SLACK_WEIGHT, delta = TIE_BREAK_PRICE, lambda the terminal price (0 without):
-    what the LPs minimise, so strategies that are not LPs (DP, ECMS) report comparable
-    objectives.
+    TERMINAL_SLACK_WEIGHT, delta = TIE_BREAK_PRICE, lambda the terminal price (0 without),
+    plus the start fuel of every engine start: what the LPs minimise, so strategies that are
+    not LPs (DP, ECMS) report comparable objectives.
     """
     per_step = np.sum(values['fuel_power_w']) + slack_penalty * np.sum(values['slack_power_w'])
     terminal = slack_penalty * TERMINAL_SLACK_WEIGHT * float(values['terminal_slack_j'][0])
     kept = (TIE_BREAK_PRICE + (terminal_price or 0.0)) * float(values['battery_energy_j'][-1])
-    return float(per_step * time_step_s + terminal - kept)
+    total = float(per_step * time_step_s + terminal - kept)
+    if start_fuel_j:
+        total += start_fuel_j * engine_starts(values['engine_on'], initially_on)
+    return total
 
 
 def milp(maps: StepMaps, **kwargs: object) -> EnergyProblem:
@@ -301,7 +325,8 @@ STEP_VARIABLES = (
 )
 """The variables with one value per step (the table above, without the energies)."""
 
-_BLOCKS = (*STEP_VARIABLES, 'battery_energy_j', 'terminal_slack_j')
+_BLOCKS = (*STEP_VARIABLES, 'battery_energy_j', 'terminal_slack_j', 'engine_start')
+"""Column blocks; ``engine_start`` (s_k >= b_k - b_k-1) only in a MILP with a start cost."""
 
 
 class _Assembler:
@@ -362,18 +387,26 @@ def _build(problem: EnergyProblem) -> LinearProgram:
     sizes = {name: n for name in _BLOCKS}
     sizes['battery_energy_j'] = n + 1
     sizes['terminal_slack_j'] = 1
+    starts = problem.kind is Kind.MILP and m.start_fuel_j > 0.0
+    sizes['engine_start'] = n if starts else 0
     asm = _Assembler(sizes)
     e = m.willans_efficiency
     eta_gb = m.gearbox_efficiency
     eta_gm = m.motor_gear_efficiency
     eta_fd = m.final_drive_efficiency
 
+    convex = m.fuel_segment_slope is not None and m.fuel_segment_intercept_w is not None
+    if convex and problem.formulation is Formulation.BIG_M and problem.kind is not Kind.RELAXED:
+        raise ValueError('the big-M form (Eq. 3) takes the Willans line only; use the hull '
+                         'form with a convex fuel map')
     # Engine, Eq. (1): hull, big-M (Eq. 3) or, for the big-M relaxed LP, Eqs. (30)-(31).
     if problem.formulation is Formulation.HULL:
+        # A convex map: P_f >= (P_e + P_e,0 b_e) / e and P_f >= a_j P_e + c_j b_e, the
+        # perspective of the map (exact for on/off), and P_e >= -P_e,0 b_e.
         asm.add(
             'willans',
             n,
-            0.0,
+            -INF if convex else 0.0,
             0.0,
             [
                 ('engine_power_w', 1.0, 0),
@@ -381,6 +414,26 @@ def _build(problem: EnergyProblem) -> LinearProgram:
                 ('engine_on', m.engine_drag_power_w, 0),
             ],
         )
+        if m.fuel_segment_slope is not None and m.fuel_segment_intercept_w is not None:
+            for j in range(m.fuel_segment_slope.shape[1]):
+                asm.add(
+                    f'fuel_segment_{j}',
+                    n,
+                    0.0,
+                    INF,
+                    [
+                        ('fuel_power_w', 1.0, 0),
+                        ('engine_power_w', -m.fuel_segment_slope[:, j], 0),
+                        ('engine_on', -m.fuel_segment_intercept_w[:, j], 0),
+                    ],
+                )
+            asm.add(
+                'engine_min',
+                n,
+                0.0,
+                INF,
+                [('engine_power_w', 1.0, 0), ('engine_on', m.engine_drag_power_w, 0)],
+            )
         asm.add(
             'fuel_max',
             n,
@@ -469,6 +522,16 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         INF,
         [('motor_electric_w', 1.0, 0), ('motor_power_w', -1.0 / m.motor_efficiency, 0)],
     )
+    # Convex motor map: P_m,dc >= a_k P_m + c_k
+    if m.motor_segment_slope is not None and m.motor_segment_intercept_w is not None:
+        for k in range(m.motor_segment_slope.shape[1]):
+            asm.add(
+                f'motor_segment_{k}',
+                n,
+                m.motor_segment_intercept_w[:, k],
+                INF,
+                [('motor_electric_w', 1.0, 0), ('motor_power_w', -m.motor_segment_slope[:, k], 0)],
+            )
     # Eq. (10): P_m,gb <= P_m / eta_gb,m, P_m,gb <= eta_gb,m P_m
     asm.add(
         'motor_gear_neg',
@@ -503,6 +566,15 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         INF,
         [('internal_power_w', 1.0, 0), ('battery_power_w', -1.0 / m.discharge_efficiency, 0)],
     )
+    # Convex battery map: P_i >= a_l P_b + c_l
+    for k, (slope, intercept) in enumerate(m.battery_segments):
+        asm.add(
+            f'battery_segment_{k}',
+            n,
+            intercept,
+            INF,
+            [('internal_power_w', 1.0, 0), ('battery_power_w', -slope, 0)],
+        )
     # Eq. (14)/(27): P_p = P_m,gb + P_e,gb
     asm.add(
         'power_sum',
@@ -556,6 +628,20 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         asm.lower[-1] = np.array([-INF])
         asm.upper[-1] = np.array([INF])
 
+    if starts:
+        # s_k >= b_k - b_k-1 (b_-1: the engine before the horizon), s_k >= 0, cost per start
+        previous = np.ones(n)
+        previous[0] = 0.0
+        first = np.zeros(n)
+        first[0] = -1.0 if problem.initial_engine_on else 0.0
+        asm.add(
+            'engine_start',
+            n,
+            first,
+            INF,
+            [('engine_start', 1.0, 0), ('engine_on', -1.0, 0), ('engine_on', previous, -1)],
+        )
+
     lower = {name: np.full(size, -INF) for name, size in sizes.items()}
     upper = {name: np.full(size, INF) for name, size in sizes.items()}
     lower['fuel_power_w'][:] = 0.0
@@ -580,6 +666,8 @@ def _build(problem: EnergyProblem) -> LinearProgram:
     cost['battery_energy_j'][n] = -TIE_BREAK_PRICE - (problem.terminal_price or 0.0)
     if problem.terminal_price is not None:
         upper['terminal_slack_j'][:] = 0.0
+    lower['engine_start'][:] = 0.0
+    cost['engine_start'][:] = m.start_fuel_j
 
     integrality = None
     if problem.kind is Kind.MILP:
@@ -587,7 +675,11 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         on = asm.start['engine_on']
         integrality[on : on + n] = 1
     start, index, value = asm.csc()
-    columns = {name: slice(asm.start[name], asm.start[name] + sizes[name]) for name in _BLOCKS}
+    columns = {
+        name: slice(asm.start[name], asm.start[name] + sizes[name])
+        for name in _BLOCKS
+        if sizes[name] or name != 'engine_start'
+    }
     return LinearProgram(
         cost=np.concatenate([cost[name] for name in _BLOCKS]),
         col_lower=np.concatenate([lower[name] for name in _BLOCKS]),

@@ -75,6 +75,7 @@ class StrategyResult:
         backend: solver backend name.
         plant_check: the trajectory re-simulated through the exact plant (None for a
             relaxation, which is a bound, not a trajectory).
+        start_fuel_j: fuel of one engine start [J] (the vehicle's; counted in ``fuel_j``).
     """
 
     method: str
@@ -91,6 +92,7 @@ class StrategyResult:
     dual_bound_j: float = math.nan
     backend: str = ''
     plant_check: PlantCheck | None = None
+    start_fuel_j: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -104,10 +106,13 @@ class StrategyResult:
 
     @property
     def fuel_j(self) -> float:
-        """Fuel energy sum P_f Ts [J]."""
+        """Fuel energy sum P_f Ts and the start fuel of every engine start [J]."""
         if not self.values:
             return math.nan
-        return float(np.sum(self.values['fuel_power_w']) * self.time_step_s)
+        running = float(np.sum(self.values['fuel_power_w']) * self.time_step_s)
+        if self.start_fuel_j:
+            running += self.start_fuel_j * self.engine_starts
+        return running
 
     @property
     def slack_j(self) -> float:
@@ -147,6 +152,7 @@ def realised(
     final_energy: FinalEnergy = FinalEnergy.AT_LEAST,
     slack_penalty: float,
     terminal_price: float | None = None,
+    initial_engine_on: bool = False,
 ) -> StrategyResult:
     """The result with its trajectory realised on the exact plant and checked.
 
@@ -185,8 +191,11 @@ def realised(
         result,
         status=status,
         values=values,
-        objective_j=objective_j(values, maps.time_step_s, slack_penalty, terminal_price),
+        objective_j=objective_j(values, maps.time_step_s, slack_penalty,
+                                terminal_price=terminal_price, start_fuel_j=maps.start_fuel_j,
+                                initially_on=initial_engine_on),
         plant_check=check,
+        start_fuel_j=maps.start_fuel_j,
     )
 
 

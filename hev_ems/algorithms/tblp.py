@@ -34,6 +34,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from hev_ems.algorithms.priced import lagrangian_plan
 from hev_ems.backends import Backend
 from hev_ems.errors import ConfigError, SolverError
 from hev_ems.powertrain.model import StepMaps
@@ -119,6 +120,8 @@ class _Run:
     records: list[LpRecord] = field(default_factory=list)
     thresholds: list[float] = field(default_factory=list)
     price_hint: float | None = None
+    initial_engine_on: bool = False
+    steps: int = 0
     tables: dict[EngineMode, Candidates] | None = None
     root: StepMaps | None = None
     search: _Search | None = None
@@ -169,6 +172,21 @@ def engine_advantage_w(
     cost_on = np.min(on.cost_w[rows] + price * on.internal_power_w[rows], axis=1)
     cost_off = np.min(off.cost_w[rows] + price * off.internal_power_w[rows], axis=1)
     return cost_on - cost_off
+
+
+def convex_model(maps: StepMaps) -> bool:
+    """Whether the maps go beyond the paper's model (convex segments or a start cost).
+
+    Then TB-LP's price rule also searches around the Lagrangian price
+    (:func:`_lagrangian_rule`); the paper's model keeps its search, and its results, as they
+    were.
+    """
+    return (
+        maps.fuel_segment_slope is not None
+        or maps.motor_segment_slope is not None
+        or bool(maps.battery_segments)
+        or maps.start_fuel_j > 0.0
+    )
 
 
 @dataclass
@@ -321,6 +339,145 @@ def _refine_switching_steps(
             fewest = count
 
 
+LAGRANGIAN_ITERATIONS = 40
+"""Bisection steps on the price of the Lagrangian schedule (relative width 1e-5 of [1e-3, 10])."""
+
+
+def _lagrangian_rule(
+    search: _Search,
+    plan: Callable[[float], tuple[np.ndarray, float]],
+    advantage: Callable[[float], np.ndarray],
+    required_w: float,
+    max_price: float,
+) -> None:
+    """The schedules around the price whose Lagrangian plan just meets the final energy.
+
+    With convex maps or start costs the cheapest feasible price is not the best one: running
+    the engine at part load in more steps beats full-load pulses. The priced problem's plan
+    uses less battery energy as the price rises; bisection (no LPs) finds the lowest price
+    whose plan uses at most the battery energy the final condition allows, and the plans just
+    below and at it are evaluated, then a golden-section search over how many of the steps
+    that switch between them run (ranked as in :func:`_refine_switching_steps`). The schedule
+    with the lowest J among all evaluated wins, as in the price rule.
+    """
+    low, high = MIN_PRICE, max_price
+    if plan(high)[1] > required_w:
+        search.evaluate(plan(high)[0], high)
+        return
+    if plan(low)[1] <= required_w:
+        search.evaluate(plan(low)[0], low)
+        return
+    for _ in range(LAGRANGIAN_ITERATIONS):
+        mid = math.sqrt(low * high)
+        if not low < mid < high:
+            break
+        if plan(mid)[1] <= required_w:
+            high = mid
+        else:
+            low = mid
+    base = plan(low)[0] & search.avail
+    top = plan(high)[0] & search.avail
+    search.evaluate(base, low)
+    search.evaluate(top, high)
+    switching = np.flatnonzero(top & ~base)
+    if switching.size < 2:
+        return
+    gain = advantage(high)
+    spread = _van_der_corput(np.arange(switching.size))
+    scale = max(1.0, float(np.max(np.abs(gain[switching]))))
+    order = switching[np.lexsort((spread, np.round(gain[switching] / scale, 9)))]
+    shared = base & top
+
+    def cost(count: int) -> float:
+        schedule = shared.copy()
+        schedule[order[:count]] = True
+        search.evaluate(schedule, high)
+        sol, rec = search.seen[np.packbits(schedule & search.avail).tobytes()]
+        return sol.objective if rec.feasible else math.inf
+
+    lo, hi = 0, int(order.size)
+    ratio = (math.sqrt(5.0) - 1.0) / 2.0
+    while hi - lo > 2:
+        a = hi - int(round(ratio * (hi - lo)))
+        b = lo + int(round(ratio * (hi - lo)))
+        if a >= b:
+            a, b = (lo + hi) // 2, (lo + hi) // 2 + 1
+        if cost(a) <= cost(b):
+            hi = b
+        else:
+            lo = a
+    for count in range(lo, hi + 1):
+        cost(count)
+
+
+INTERVAL_MOVES = (32, 8, 2, 1)
+"""Steps by which :func:`_improve_intervals` moves an end of an engine-on interval."""
+
+INTERVAL_BUDGET = 160
+"""Most scheduled LPs :func:`_improve_intervals` solves on the whole horizon without bounds."""
+
+BOUNDED_BUDGET = 40
+"""Most scheduled LPs it solves on the whole horizon with the path bounds (after MPBVP): each
+of them is split at the bounds, so they cost several times as much."""
+
+
+def _runs(schedule: np.ndarray) -> list[tuple[int, int]]:
+    """The on-intervals [start, stop) of a schedule."""
+    edges = np.diff(np.concatenate(([0], schedule.astype(np.int8), [0])))
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(),
+                    strict=True))
+
+
+def _improve_intervals(search: _Search, budget: int = INTERVAL_BUDGET) -> None:
+    """Local search on the engine-on intervals of the best schedule (start costs only).
+
+    With a start cost the Lagrangian plans change by whole intervals as the price moves, so
+    the best of them can be far from the optimum where the cycle has only a few starts.
+    Starting from the best schedule, each interval's ends are moved by
+    :data:`INTERVAL_MOVES` steps (outwards and inwards), intervals are dropped and the gap to
+    the next one filled; a move is kept when the scheduled LP's J falls (first improvement),
+    until no move helps or ``budget`` LPs are spent.
+    """
+    if search.best.schedule is None:
+        return
+    n = search.avail.size
+    spent = 0
+    improved = True
+    while improved and spent < budget:
+        improved = False
+        current = search.best.schedule
+        runs = _runs(current)
+        trials: list[np.ndarray] = []
+        for i, (a, b) in enumerate(runs):
+            drop = current.copy()
+            drop[a:b] = False
+            trials.append(drop)
+            if i + 1 < len(runs):
+                fill = current.copy()
+                fill[b : runs[i + 1][0]] = True
+                trials.append(fill)
+            for d in INTERVAL_MOVES:
+                for lo, hi in ((a - d, b), (a + d, b), (a, b + d), (a, b - d)):
+                    lo, hi = max(lo, 0), min(hi, n)
+                    moved = current.copy()
+                    moved[a:b] = False
+                    if lo < hi:
+                        moved[lo:hi] = True
+                    trials.append(moved)
+        for schedule in trials:
+            if spent >= budget:
+                break
+            before = search.best.objective
+            key = np.packbits(schedule & search.avail).tobytes()
+            if key in search.seen:
+                continue
+            search.evaluate(schedule, search.best.threshold)
+            spent += 1
+            if search.best.objective < before - 1e-9 * abs(before):
+                improved = True
+                break
+
+
 def _van_der_corput(index: np.ndarray) -> np.ndarray:
     """Radical inverse in base 2 of each index: a low-discrepancy order of 0..n-1."""
     out = np.zeros(index.size)
@@ -353,12 +510,14 @@ def _tpbvp(
             schedule of this part, if any.
     """
     opts = run.options
+    initially_on = run.initial_engine_on and segment[0] == 0
     common = dict(
         initial_energy_j=initial_energy_j,
         target_energy_j=final_energy_j,
         final_energy=final_energy,
         slack_penalty=opts.slack_penalty,
         formulation=opts.formulation,
+        initial_engine_on=initially_on,
     )
     if terminal_price is not None:
         common['terminal_price'] = terminal_price
@@ -389,13 +548,39 @@ def _tpbvp(
         start = run.price_hint
         if start is None or not math.isfinite(start) or start <= 0.0:
             start = rlx.energy_price if math.isfinite(rlx.energy_price) else 1.0
-        schedule, threshold = _price_rule(
-            search,
-            lambda price: engine_advantage_w(tables, rows, price),
-            start,
-            opts.threshold_tol,
-            opts.slack_penalty * TERMINAL_SLACK_WEIGHT,  # no price exceeds the shortfall's
-        )
+        max_price = opts.slack_penalty * TERMINAL_SLACK_WEIGHT  # no price exceeds the shortfall's
+        start_cost_w = maps.start_fuel_j / maps.time_step_s
+        avail = maps.engine_available
+
+        plans: dict[float, tuple[np.ndarray, float]] = {}
+
+        def plan(price: float) -> tuple[np.ndarray, float]:
+            if price not in plans:  # the searches ask for some prices more than once
+                plans[price] = lagrangian_plan(tables, rows, price, avail, start_cost_w,
+                                               initially_on)
+            return plans[price]
+
+        def advantage(price: float) -> np.ndarray:
+            if start_cost_w <= 0.0:
+                return engine_advantage_w(tables, rows, price)
+            # a schedule from the two-state path: negative (on) where it runs the engine
+            return np.where(plan(price)[0], -1.0, 1.0) * np.maximum(
+                np.abs(engine_advantage_w(tables, rows, price)), 1e-9
+            )
+
+        if convex_model(maps):
+            _lagrangian_rule(
+                search,
+                plan,
+                lambda price: engine_advantage_w(tables, rows, price),
+                (initial_energy_j - final_energy_j) / maps.time_step_s,
+                max_price,
+            )
+        schedule, threshold = _price_rule(search, advantage, start, opts.threshold_tol, max_price)
+        if start_cost_w > 0.0 and segment == (0, run.steps):
+            _improve_intervals(search)  # the whole horizon; MPBVP parts: after the polish
+            if search.best.schedule is not None:
+                schedule, threshold = search.best.schedule, search.best.threshold
         run.price_hint = threshold if threshold > 0.0 else run.price_hint
     sol, rec = search.seen[np.packbits(schedule).tobytes()]
     run.records.append(
@@ -420,6 +605,7 @@ def tblp(
     price_hint: float | None = None,
     clock: Callable[[], float] = time.perf_counter,
     terminal_price: float | None = None,
+    initial_engine_on: bool = False,
 ) -> StrategyResult:
     """Run TB-LP (relaxed LP, TPBVP, MPBVP, polish) on a cycle.
 
@@ -445,6 +631,8 @@ def tblp(
             last MPBVP part is then priced, the others end at their split bounds. A priced end
             outside [min_energy_j, max_energy_j] is solved again with that bound as the target
             (the optimum lies there, the objective being convex in the final energy).
+        initial_engine_on: whether the engine runs before step 0 (an online horizon whose
+            engine is on): then keeping it on at step 0 costs no start.
 
     Returns:
         The result; ``status`` is OPTIMAL when every part found a feasible schedule,
@@ -453,7 +641,7 @@ def tblp(
     opts = options if options is not None else TblpOptions()
     started = time.perf_counter()
     run = _Run(backend=backend, options=opts, deadline=deadline, price_hint=price_hint,
-               clock=clock)
+               clock=clock, initial_engine_on=initial_engine_on, steps=maps.steps)
     scale = max(
         abs(min_energy_j) if math.isfinite(min_energy_j) else 0.0,
         abs(max_energy_j) if math.isfinite(max_energy_j) else 0.0,
@@ -506,6 +694,7 @@ def tblp(
             final_energy=final_energy,
             slack_penalty=opts.slack_penalty,
             terminal_price=terminal_price,
+            initial_engine_on=initial_engine_on,
         )
 
     try:
@@ -550,11 +739,23 @@ def tblp(
             slack_penalty=opts.slack_penalty,
             formulation=opts.formulation,
             terminal_price=terminal_price,
+            initial_engine_on=initial_engine_on,
         )
         try:
-            polished, _ = run.solve(problem, 'polish', (0, maps.steps), math.nan)
+            polished, rec = run.solve(problem, 'polish', (0, maps.steps), math.nan)
             if polished.has_solution:
                 values, objective = _copy(polished.values), polished.objective
+            if polished.has_solution and maps.start_fuel_j > 0.0 and len(spans) > 1:
+                # The parts were searched apart; move the intervals on the whole cycle.
+                search = _Search(run, problem, (0, maps.steps))
+                search.seen[np.packbits(schedule & search.avail).tobytes()] = (polished, rec)
+                search.best.offer(polished, rec, math.nan, schedule)
+                if whole:  # the whole horizon's schedule, searched without the bounds
+                    search.evaluate(whole[0][1], math.nan)
+                _improve_intervals(search, BOUNDED_BUDGET)
+                best = search.best.solution
+                if best is not None and best.objective < objective:
+                    values, objective = _copy(best.values), best.objective
         except BudgetExhaustedError:
             status = SolveStatus.TIME_LIMIT
     if terminal_price is not None:
@@ -563,7 +764,8 @@ def tblp(
             bound = min_energy_j if end < min_energy_j else max_energy_j
             again = tblp(maps, backend, initial_energy_j=initial_energy_j, target_energy_j=bound,
                          min_energy_j=min_energy_j, max_energy_j=max_energy_j, options=opts,
-                         deadline=deadline, price_hint=price_hint, clock=clock)
+                         deadline=deadline, price_hint=price_hint, clock=clock,
+                         initial_engine_on=initial_engine_on)
             if again.has_solution:
                 end = float(again.values['battery_energy_j'][-1])
                 return replace(again, objective_j=again.objective_j - terminal_price * end,
