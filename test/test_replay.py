@@ -55,8 +55,11 @@ def test_every_committed_bag_replays_exactly(path: Path) -> None:
     assert m.max_motor_power_difference_w == 0.0
 
 
-@pytest.mark.parametrize(('change', 'value'), [('threshold_tol', 0.3), ('horizon_steps', 20)])
-def test_replay_detects_another_parameter(change: str, value: float) -> None:
+# In the default price mode the horizon and the tolerance do not change a step while no bound
+# binds (each step depends on itself and lambda); the price's parameters and the mode do.
+@pytest.mark.parametrize(('change', 'value'), [('price_default', 2.0), ('price_gain_p', 30.0),
+                                               ('target_mode', 'fixed')])
+def test_replay_detects_another_parameter(change: str, value: float | str) -> None:
     path = REPO / 'bags' / 'nedc-charge-sustaining.mcap'
     same = replay(setup_of(path), first_steps(path, 100))
     assert same.ok and same.steps_recorded == 100

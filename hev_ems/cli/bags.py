@@ -75,14 +75,16 @@ BAG_SPECS = (
     BagSpec(name='nedc-charge-sustaining.mcap',
             description='NEDC from half charge, the lower bound 0.2 never active.'),
     BagSpec(name='nedc-near-lower-bound.mcap', initial_energy_frac=0.25,
-            changes=(('target_frac', 0.25),),
-            description='Charge-sustaining 0.05 above E_min: the plans reach the lower bound '
-                        'and TB-LP splits them (MPBVP). The target follows the start; with the '
-                        'default target 0.5 the plans climb away from the bound at once.'),
+            changes=(('target_frac', 0.25), ('target_mode', 'fixed')),
+            description='Charge-sustaining 0.05 above E_min, every horizon ending at the '
+                        'target (fixed mode): the plans reach the lower bound and TB-LP splits '
+                        'them (MPBVP). The target follows the start; with the default target '
+                        '0.5 the plans climb away from the bound at once.'),
     BagSpec(name='nedc-near-upper-bound.mcap', initial_energy_frac=0.78,
-            changes=(('target_frac', 0.78),),
-            description='Charge-sustaining 0.02 below E_max: braking would overfill the '
-                        'battery, so plans reach the upper bound and TB-LP splits them.'),
+            changes=(('target_frac', 0.78), ('target_mode', 'fixed')),
+            description='Charge-sustaining 0.02 below E_max (fixed mode): braking would '
+                        'overfill the battery, so plans reach the upper bound and TB-LP splits '
+                        'them.'),
     BagSpec(name='nedc-noisy-preview.mcap', preview_noise=0.1, seed=1,
             description='NEDC from half charge with a noisy preview (sigma 0.1 at the far '
                         'end of the horizon, seed 1).'),
