@@ -271,7 +271,7 @@ def engine_starts(engine_on: np.ndarray | None, initially_on: bool = False) -> i
 
 
 def objective_j(values: Mapping[str, np.ndarray], time_step_s: float,
-                slack_penalty: float, terminal_price: float | None = None,
+                slack_penalty: float, *, terminal_price: float | None = None,
                 start_fuel_j: float = 0.0, initially_on: bool = False) -> float:
     """The objective of Eqs. (23) and (36) for given trajectories [J].
 

@@ -217,6 +217,7 @@ def test_a_running_engine_before_the_horizon_saves_its_start(convex: VehiclePara
             == pytest.approx(convex.engine.start_fuel_j, rel=1e-6))
     running = tblp(window, FastBackend(), initial_engine_on=True, **b)
     assert running.ok
-    counted = objective_j(running.values, 1.0, DEFAULT_SLACK_PENALTY, convex.engine.start_fuel_j)
+    counted = objective_j(running.values, 1.0, DEFAULT_SLACK_PENALTY,
+                          start_fuel_j=convex.engine.start_fuel_j)
     saved = convex.engine.start_fuel_j if running.engine_on[0] else 0.0
     assert counted - running.objective_j == pytest.approx(saved, abs=1e-6)

@@ -165,3 +165,17 @@ def test_cubic_gain_pulls_hard_only_on_large_errors() -> None:
     kw = dict(ESTIMATOR, gain_p=0.0, gain_i=0.0, gain_cubic=1000.0)
     assert small.update(error_frac=0.01, **kw).proportional == pytest.approx(1e-3)
     assert large.update(error_frac=0.1, **kw).proportional == pytest.approx(1.0)
+
+
+def test_reset_forgets_the_price_state(vehicle, ece_maps, capacity) -> None:  # noqa: ANN001
+    """A bus restart or a clock jump (issue 12): the price starts over like a new supervisor."""
+    used = Supervisor(vehicle)
+    for k in range(60):  # far below the target: the integral grows
+        used.step(horizon_at(ece_maps, k, 30, 0.3 * capacity))
+    used.reset()
+    fresh = Supervisor(vehicle)
+    a = used.step(horizon_at(ece_maps, 0, 30, 0.5 * capacity))
+    b = fresh.step(horizon_at(ece_maps, 0, 30, 0.5 * capacity))
+    assert a.diagnostics.price == b.diagnostics.price
+    assert a.diagnostics.price_integral == b.diagnostics.price_integral == 0.0
+    assert a.motor_power_w == b.motor_power_w and a.engine_on == b.engine_on

@@ -59,6 +59,19 @@ def threshold_tol(text: str) -> float:
     return value
 
 
+def slack_penalty(text: str) -> float:
+    """Argparse type: k_eps in the range every method accepts (the node's ``k_eps`` range).
+
+    Below it the final-energy shortfall (k_eps / 10) would be cheaper than fuel; above it only
+    the LPs' numerics suffer.
+    """
+    value = positive(text)
+    low, high = RANGES['k_eps']
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f'{text} is outside [{low:g}, {high:g}]')
+    return value
+
+
 def time_step(text: str) -> float:
     """Argparse type: a sampling time in the range a cycle allows [s], checked before sampling."""
     value = fraction(text)
@@ -150,9 +163,10 @@ def add_solver_args(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         '--k-eps',
-        type=positive,
+        type=slack_penalty,
         default=DEFAULT_SLACK_PENALTY,
-        help=f'slack penalty k_eps of Eq. (36) (default {DEFAULT_SLACK_PENALTY:g})',
+        help=f'slack penalty k_eps of Eq. (36), in [{RANGES["k_eps"][0]:g}, '
+        f'{RANGES["k_eps"][1]:g}] (default {DEFAULT_SLACK_PENALTY:g})',
     )
     g.add_argument(
         '--milp-time-limit',

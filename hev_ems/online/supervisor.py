@@ -333,9 +333,14 @@ class Supervisor:
         self.params = params
 
     def reset(self) -> None:
-        """Forget the previous plan and the price hint (the vehicle or the clock started over)."""
+        """Forget the plan, the price hint, the online price's state and the engine state.
+
+        Called when the vehicle or the clock started over (bus restart, clock jump).
+        """
         self._previous = None
         self._price_hint = None
+        self._estimator.reset()
+        self._engine_on = False
 
     @property
     def backend(self) -> Backend:
@@ -449,7 +454,11 @@ class Supervisor:
         lp_solves = 0 if result is None else result.lp_solves
         threshold = math.nan
         future_unmet = 0.0
-        if result is not None and result.has_solution:
+        if result is not None and result.status is SolveStatus.NOT_REALIZABLE:
+            check = result.plant_check
+            error = ('the plan fails the plant check: '
+                     f'{check.reason() if check is not None else "no check"}')
+        elif result is not None and result.has_solution:
             v = result.values
             shortfall = float(v['terminal_slack_j'][0])
             slack_j = np.asarray(v['slack_power_w'], dtype=float) * maps.time_step_s

@@ -26,7 +26,7 @@ from hev_ems.powertrain.config import VehicleParams, vehicle_from_dict
 from hev_ems.powertrain.cycles import Cycle
 from hev_ems.powertrain.model import StepMaps, check_drivable, step_maps
 from hev_ems.report import fuel_mass_g, summary
-from hev_ems.results import StrategyResult
+from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult
 from hev_ems.study.spec import Case, Study
 
 COLUMNS: dict[str, str] = {
@@ -249,7 +249,14 @@ def _run_offline(case: Case, batch: Batch) -> dict[str, Any]:
     if data['plant_check'] is not None:  # the residuals as JSON text (one column)
         data['plant_check'] = json.dumps(data['plant_check'], sort_keys=True)
     data['setup_time_s'] = setup
-    data['error'] = None if result.has_solution else f'no solution ({result.status.value})'
+    # Only an optimal, plant-checked result is a success; the rest keep their numbers for a
+    # look, but the summary and the plots leave them out.
+    if not result.has_solution:
+        data['error'] = f'no solution ({result.status.value})'
+    elif not result.ok:
+        data['error'] = f'{result.status.value}: slack {result.slack_j:.6g} J'
+    else:
+        data['error'] = None
     return data
 
 
@@ -313,8 +320,10 @@ def _run_online(case: Case, batch: Batch) -> dict[str, Any]:
     result = drive(setup, clock=VirtualClock(), progress=timer)
     cap = setup.vehicle.battery.energy_capacity_j
     lps = np.asarray(result.lp_solves, dtype=float)
+    degraded = result.fallbacks > 0 or result.unmet_energy_j > SLACK_TOLERANCE_J
     return {
-        'status': 'ok', 'backend': setup.params.backend, 'cycle_name': setup.cycle.name,
+        'status': 'degraded' if degraded else 'ok', 'backend': setup.params.backend,
+        'cycle_name': setup.cycle.name,
         'cycle_steps': setup.cycle.steps, 'battery_capacity_j': cap,
         'eb_start_frac': setup.initial_energy_frac, 'fuel_j': result.fuel_j,
         'fuel_g': fuel_mass_g(result.fuel_j, setup.vehicle),
