@@ -194,6 +194,20 @@ def _loaded_error(segments: list[AffineSegment], x: np.ndarray, y: np.ndarray) -
     return fit_error(segments, x[keep], y[keep])
 
 
+def _component_fit(name: str, segments: list[AffineSegment], x: np.ndarray, y: np.ndarray,
+                   efficiency: np.ndarray, note: str) -> ComponentFit:
+    """A fitted map with its errors over the whole range and above LOADED_FRACTION."""
+    return ComponentFit(
+        name=name,
+        segments=tuple(segments),
+        error=fit_error(segments, x, y),
+        loaded_error=_loaded_error(segments, x, y),
+        source_power_w=x,
+        source_efficiency=efficiency,
+        note=note,
+    )
+
+
 def architecture_note(name: str) -> str:
     """Whether the real car is power-split, and how it is modelled."""
     if any(marker in name.lower() for marker in POWER_SPLIT_MARKERS):
@@ -281,17 +295,11 @@ def import_vehicle(
         fuel_density_kg_m3=default.engine.fuel_density_kg_m3,
     )
     fits = [
-        ComponentFit(
-            name='engine',
-            segments=tuple(eng_seg),
-            error=fit_error(eng_seg, x, fuel),
-            loaded_error=_loaded_error(eng_seg, x, fuel),
-            source_power_w=x,
-            source_efficiency=eta,
-            note=f'Willans e = {e:.4f}, P_e,0 = {p0:.0f} W at every speed; '
+        _component_fit(
+            'engine', eng_seg, x, fuel, eta,
+            f'Willans e = {e:.4f}, P_e,0 = {p0:.0f} W at every speed; '
             f'FASTSim peak efficiency {eta.max():.4f} at {x[np.argmax(eta)] / 1e3:.1f} kW, '
-            f'{eta[-1]:.4f} at full load {p_fc / 1e3:.0f} kW',
-        )
+            f'{eta[-1]:.4f} at full load {p_fc / 1e3:.0f} kW')
     ]
 
     em = hev['em']
@@ -316,16 +324,10 @@ def import_vehicle(
         gear_efficiency=1.0,
     )
     fits.append(
-        ComponentFit(
-            name='motor',
-            segments=tuple(mot_seg),
-            error=fit_error(mot_seg, x, elec),
-            loaded_error=_loaded_error(mot_seg, x, elec),
-            source_power_w=x,
-            source_efficiency=eta,
-            note=f'motor efficiency {eta_m:.4f}; generator {eta_g:.4f} (FASTSim 3.1 applies its '
-            'zero-power efficiency when regenerating)',
-        )
+        _component_fit(
+            'motor', mot_seg, x, elec, eta,
+            f'motor efficiency {eta_m:.4f}; generator {eta_g:.4f} (FASTSim 3.1 applies its '
+            'zero-power efficiency when regenerating)')
     )
 
     res = hev['res']
@@ -342,16 +344,10 @@ def import_vehicle(
         auxiliary_power_w=_number(data, 'pwr_aux_base_watts'),
     )
     fits.append(
-        ComponentFit(
-            name='battery',
-            segments=tuple(bat_seg),
-            error=fit_error(bat_seg, x, chem),
-            loaded_error=_loaded_error(bat_seg, x, chem),
-            source_power_w=x,
-            source_efficiency=eta,
-            note=f'efficiency {eta_b:.4f} both ways ({how}); usable {cap * (high - low) / 1e6:.3f}'
-            f' MJ = SOC {low:g} to {high:g} of {cap / 1e6:.3f} MJ',
-        )
+        _component_fit(
+            'battery', bat_seg, x, chem, eta,
+            f'efficiency {eta_b:.4f} both ways ({how}); usable {cap * (high - low) / 1e6:.3f}'
+            f' MJ = SOC {low:g} to {high:g} of {cap / 1e6:.3f} MJ')
     )
     notes.append(
         'not modelled: engine power ramp, battery power limit '
