@@ -262,7 +262,14 @@ def test_play_feeds_a_live_supervisor_every_step(ece_bag: Path) -> None:
     assert len(stamps) == 195
     rclpy.init()
     try:
-        sup = SupervisorNode(parameter_overrides=[Parameter('use_sim_time', value=True)])
+        # At 40x real time a step lasts 25 ms: the step window must be shorter than that, and
+        # 2 s of sim time (the default input age limit) are 50 ms of wall time, which a loaded
+        # machine can exceed; staleness has tests of its own.
+        sup = SupervisorNode(parameter_overrides=[
+            Parameter('use_sim_time', value=True),
+            Parameter('input_sync_window_s', value=0.01),
+            Parameter('max_input_age_s', value=60.0),
+        ])
         player = BagPlayer()
         executor, _ = spin_in_background(sup, player)
         try:

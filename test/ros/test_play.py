@@ -42,14 +42,16 @@ def test_play_clock_variants_and_loop(tmp_path: Path, short_bag: Path,
         # can pair pieces of neighbouring steps, which their lengths then refuse every time.
         sup = faults.supervisor(tmp_path, 'sup-play', input_sync_window_s=0.01)
         faults.wait_until(h.subscribed, faults.WAIT_S, 'the supervisor')
+        # Each play is a new DDS participant, which the supervisor discovers 0.2-3 s late on
+        # this machine: wait as long as the other fault tests do (returns as soon as matched).
         # Only the four inputs, no clock: sim time stays 0, ages are not checked.
-        run(short_bag, rate=40.0, clock='none', wait_timeout_s=3.0)
+        run(short_bag, rate=40.0, clock='none', wait_timeout_s=faults.WAIT_S)
         # The bag's own /clock (ros2 bag play --topics /clock + the inputs).
-        run(short_bag, rate=40.0, wait_timeout_s=3.0)
+        run(short_bag, rate=40.0, wait_timeout_s=faults.WAIT_S)
         # A clock made from the log times (ros2 bag play --clock): starts again at 0.
-        run(short_bag, rate=40.0, clock='generated', wait_timeout_s=3.0)
+        run(short_bag, rate=40.0, clock='generated', wait_timeout_s=faults.WAIT_S)
         # --loop 2: the clock jumps back once more between the passes.
-        run(short_bag, rate=40.0, loops=2, wait_timeout_s=3.0)
+        run(short_bag, rate=40.0, loops=2, wait_timeout_s=faults.WAIT_S)
         out = capsys.readouterr().out
         time.sleep(0.3)
         last = h.step_values()[-1]
