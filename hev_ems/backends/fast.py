@@ -38,6 +38,7 @@ import numpy as np
 from hev_ems.errors import SolverError
 from hev_ems.powertrain.model import (
     StepMaps,
+    battery_energy_j,
     internal_battery_power_w,
     motor_electric_power_w,
     transmitted_w,
@@ -427,7 +428,7 @@ def _priced_part(
     choice = np.sum(stack.event_price[modes, rows] <= price, axis=1)
     table = stack.values[:, modes, rows, choice]
     values = dict(zip(LP_FIELDS, table, strict=True))
-    energy = initial_energy_j - np.concatenate(([0.0], np.cumsum(values['internal_power_w'] * dt)))
+    energy = battery_energy_j(initial_energy_j, values['internal_power_w'], dt)
     values['battery_energy_j'] = energy
     values['terminal_slack_j'] = np.zeros(1)
     objective = float(
@@ -452,9 +453,7 @@ def _joined(segments: list[Segment[Any]], problem: EnergyProblem) -> dict[str, n
         return None
     values = join_parts(parts)
     dt = problem.maps.time_step_s
-    energy = problem.initial_energy_j - np.concatenate(
-        ([0.0], np.cumsum(values['internal_power_w'] * dt))
-    )
+    energy = battery_energy_j(problem.initial_energy_j, values['internal_power_w'], dt)
     path = energy[1:]
     if (np.any(path < problem.min_energy_j - tolerance)
             or np.any(path > problem.max_energy_j + tolerance)):
@@ -533,7 +532,7 @@ def _two_point(
     if waste > 0.0:
         table[_INTERNAL] += waste / n
     values = dict(zip(LP_FIELDS, table, strict=True))
-    energy = initial_energy_j - np.concatenate(([0.0], np.cumsum(values['internal_power_w'] * dt)))
+    energy = battery_energy_j(initial_energy_j, values['internal_power_w'], dt)
     values['battery_energy_j'] = energy
     values['terminal_slack_j'] = np.array([max(target_energy_j - energy[-1], 0.0)])
     objective = float(

@@ -554,6 +554,12 @@ class PlantTrajectory:
         return float(np.sum(self.fuel_power_w) * time_step_s)
 
 
+def battery_energy_j(initial_energy_j: float, internal_power_w: np.ndarray,
+                     time_step_s: float) -> np.ndarray:
+    """E_b at N+1 points from E_b[0] and P_i per step: Eq. (24), E_b[k+1] = E_b[k] - P_i[k] Ts."""
+    return initial_energy_j - np.concatenate(([0.0], np.cumsum(internal_power_w * time_step_s)))
+
+
 def simulate(
     maps: StepMaps,
     engine_on: np.ndarray,
@@ -600,7 +606,7 @@ def simulate(
     p_dc = motor_electric_power_w(maps, p_m)
     p_b = p_dc + maps.auxiliary_power_w
     p_i = internal_battery_power_w(maps, p_b)
-    energy = initial_energy_j - np.concatenate(([0.0], np.cumsum(p_i * maps.time_step_s)))
+    energy = battery_energy_j(initial_energy_j, p_i, maps.time_step_s)
     return PlantTrajectory(
         engine_on=on,
         engine_power_w=p_e,
