@@ -19,7 +19,7 @@ from hev_ems.backends.fast import FastBackend
 from hev_ems.backends.highs import HighsBackend
 from hev_ems.errors import ConfigError, PlantCheckError
 from hev_ems.powertrain.config import VehicleParams
-from hev_ems.powertrain.cycles import Cycle
+from hev_ems.powertrain.cycles import Cycle, eudc
 from hev_ems.powertrain.model import choose_gears, step_maps
 from hev_ems.powertrain.plant_check import realise
 from hev_ems.problems import FinalEnergy, relaxed, scheduled
@@ -86,6 +86,25 @@ def test_exact_final_energy_where_it_is_reachable(nedc_maps, capacity: float) ->
     assert res.final_energy_j == pytest.approx(0.45 * capacity, abs=1.0)
     at_least = tblp(nedc_maps, FastBackend(), **b)
     assert at_least.fuel_j == pytest.approx(res.fuel_j, rel=1e-9)  # the energy has a price
+
+
+def test_tight_window_surplus_is_braked_away_not_drawn_at_standstill(
+    vehicle: VehicleParams, capacity: float
+) -> None:
+    """A part that must end at its bound with surplus regenerates less (found 2026-12-15).
+
+    EUDC in [0.45, 0.55] with E_N = target: the fast backend spread the surplus evenly over
+    every step, standstill included, so TB-LP's plan failed the plant check. The surplus must
+    go where the brakes can take it: both backends pass (strict mode raises otherwise) and
+    agree.
+    """
+    maps = step_maps(vehicle, eudc())
+    b = _bounds(capacity, 0.5, 0.5, 0.45, 0.55)
+    fast = tblp(maps, FastBackend(), final_energy=FinalEnergy.EXACT, **b)
+    highs = tblp(maps, HighsBackend(), final_energy=FinalEnergy.EXACT, **b)
+    assert fast.status is SolveStatus.OPTIMAL and highs.status is SolveStatus.OPTIMAL
+    assert fast.plant_check.ok and fast.plant_check.realised_waste_j > 1.0
+    assert fast.fuel_j == pytest.approx(highs.fuel_j, rel=1e-6)
 
 
 def test_plant_check_catches_waste_fuel_and_bound_errors(ece_maps, capacity: float) -> None:  # noqa: ANN001

@@ -43,6 +43,7 @@ from hev_ems.powertrain.model import (
     motor_electric_power_w,
     transmitted_w,
 )
+from hev_ems.powertrain.plant import PlantStep
 from hev_ems.problems import (
     STEP_VARIABLES,
     TERMINAL_SLACK_WEIGHT,
@@ -77,6 +78,7 @@ LP_FIELDS = STEP_VARIABLES
 """The per-step LP variables, in the order of the tables' first axis."""
 
 _INTERNAL = LP_FIELDS.index('internal_power_w')
+_MOTOR = LP_FIELDS.index('motor_power_w')
 
 
 @dataclass(frozen=True, kw_only=True, slots=True, eq=False)
@@ -463,6 +465,26 @@ def _joined(segments: list[Segment[Any]], problem: EnergyProblem) -> dict[str, n
     return values
 
 
+def _dissipation_w(maps: StepMaps, table: np.ndarray, waste_w: float) -> np.ndarray:
+    """Where a part must throw away ``waste_w`` x Ts of battery energy: extra P_i per step [W].
+
+    The plant throws energy away by braking: a regenerating motor recovers less and the brakes
+    take the rest. So the waste goes to the regenerating steps, in proportion to what each can
+    give up (down to no regeneration). What they cannot absorb is spread evenly; the plant
+    check then rejects the plan (the final condition E_N = target needs dissipation).
+    """
+    plant = PlantStep.from_maps(maps)
+    motor = table[_MOTOR]
+    internal = table[_INTERNAL]
+    room = np.where(motor < 0.0,
+                    np.maximum(plant.internal_power_w(np.zeros_like(motor)) - internal, 0.0),
+                    0.0)
+    total = float(np.sum(room))
+    if total >= waste_w:
+        return room * (waste_w / total)
+    return room + (waste_w - total) / internal.size
+
+
 def _two_point(
     stack: _ModeTable,
     penalty: float,
@@ -530,7 +552,7 @@ def _two_point(
         alt = stack.values[:, modes[mix_step], rows[mix_step], mix_column]
         table[:, mix_step] = (1.0 - theta) * table[:, mix_step] + theta * alt
     if waste > 0.0:
-        table[_INTERNAL] += waste / n
+        table[_INTERNAL] += _dissipation_w(maps, table, waste)
     values = dict(zip(LP_FIELDS, table, strict=True))
     energy = battery_energy_j(initial_energy_j, values['internal_power_w'], dt)
     values['battery_energy_j'] = energy
