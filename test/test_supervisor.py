@@ -134,14 +134,18 @@ def test_unreachable_target_is_reported(vehicle, nedc_maps, capacity) -> None:  
 
 
 def test_warm_start_gives_the_cold_plan(vehicle, nedc_maps, capacity) -> None:  # noqa: ANN001
-    warm = Supervisor(vehicle, SupervisorParams(horizon_steps=120))
+    # The warm start is the price rule's search bracket (fixed mode); in the price mode the
+    # online lambda itself carries history, so a cold supervisor has another price. A clock
+    # that stands still: the budget never cuts a search short, so the plans are comparable.
+    params = SupervisorParams(horizon_steps=120, target_mode='fixed')
+    warm = Supervisor(vehicle, params, clock=lambda: 0.0)
     energy = 0.5 * capacity
     for k in range(200, 260):
         out = warm.step(horizon_at(nedc_maps, k, 120, energy))
         traj = simulate(nedc_maps.window(k, k + 1), np.array([out.engine_on]),
                         np.array([out.motor_power_w]), energy)
         energy = float(traj.battery_energy_j[-1])
-        cold = Supervisor(vehicle, SupervisorParams(horizon_steps=120)).step(
+        cold = Supervisor(vehicle, params, clock=lambda: 0.0).step(
             horizon_at(nedc_maps, k, 120, energy))
         nxt = warm.step(horizon_at(nedc_maps, k, 120, energy))
         np.testing.assert_array_equal(nxt.planned_engine_on, cold.planned_engine_on)

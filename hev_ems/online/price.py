@@ -19,8 +19,11 @@ regenerative braking is expected to return, so a fast drive keeps room for its s
 speed of the horizon's first step, m_eq the mass with the rotating parts), lambda_0 the
 default price (``price_default``: the price of an offline solve of a representative cycle,
 see config/supervisor.yaml), pi_k the preview
-price (the multiplier of the relaxed LP, Eq. 32, that keeps this horizon charge-neutral;
-computed only when the weight w = ``price_preview_weight`` > 0), tau
+price (the multiplier of the relaxed LP, Eq. 32, that keeps this horizon charge-neutral), w its
+weight: w = w_max T / (T + T_w) for a preview of T = n Ts seconds (w_max
+``price_preview_weight``, T_w ``price_preview_time_s``), because a short horizon's
+charge-neutral price says little about the drive's (a 10 s preview weighs 0.08, 120 s 0.5,
+300 s 0.71 with the defaults; pi_k is computed only when w > 0), tau
 ``price_time_constant_s``, K_p ``price_gain_p``, K_i ``price_gain_i`` [1/s] and K_3
 ``price_gain_cubic``: the cubic term leaves small deviations (the swings an optimal drive
 makes) nearly unpriced and pulls hard on large ones, as the cubic correction of the

@@ -118,6 +118,7 @@ RANGES: dict[str, tuple[float, float]] = {
     'price_gain_cubic': (0.0, 1e5),
     'price_time_constant_s': (1.0, 1e9),
     'price_preview_weight': (0.0, 1.0),
+    'price_preview_time_s': (0.0, 1e6),
     'price_kinetic_weight': (0.0, 1.0),
 }
 """Allowed range of each numeric parameter (integer bounds: an integer parameter); the ROS node
@@ -152,7 +153,10 @@ class SupervisorParams:
         price_gain_i: K_i of the price estimate [1/s].
         price_gain_cubic: K_3 of the price estimate, on the cube of the error [-].
         price_time_constant_s: tau of the filter of the preview price [s].
-        price_preview_weight: w, weight of the preview price in the base price [-].
+        price_preview_weight: w, weight of the preview price in the base price for a preview
+            of unbounded length [-].
+        price_preview_time_s: T_w: a preview of T = n Ts seconds weighs w T / (T + T_w), so a
+            short preview's price counts little (0: always w) [s].
         price_kinetic_weight: share of the kinetic energy the price mode expects back by
             regenerative braking; its reference is lowered by that much [-].
         k_eps: slack penalty of Eq. (36) [-].
@@ -176,7 +180,8 @@ class SupervisorParams:
     price_gain_i: float = 0.003
     price_gain_cubic: float = 0.0
     price_time_constant_s: float = 600.0
-    price_preview_weight: float = 0.0
+    price_preview_weight: float = 1.0
+    price_preview_time_s: float = 120.0
     price_kinetic_weight: float = 0.5
     k_eps: float = DEFAULT_SLACK_PENALTY
     backend: str = 'fast'
@@ -520,7 +525,9 @@ class Supervisor:
         p = self.params
         cap = self.vehicle.battery.energy_capacity_j
         preview = math.nan
-        if p.price_preview_weight > 0.0:
+        seconds = maps.steps * p.time_step_s
+        weight = p.price_preview_weight * seconds / (seconds + p.price_preview_time_s)
+        if weight > 0.0:
             try:
                 sol = self.backend.solve(relaxed(maps, initial_energy_j=e0, target_energy_j=e0,
                                                  slack_penalty=p.k_eps))
@@ -540,7 +547,7 @@ class Supervisor:
             gain_i=p.price_gain_i,
             gain_cubic=p.price_gain_cubic,
             filter_time_constant_s=p.price_time_constant_s,
-            preview_weight=p.price_preview_weight,
+            preview_weight=weight,
             preview_price=preview,
             max_price=p.k_eps * TERMINAL_SLACK_WEIGHT,
         )

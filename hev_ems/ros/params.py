@@ -38,6 +38,7 @@ DESCRIPTIONS = {
     'price_gain_cubic': 'price mode: gain on the cube of the energy-fraction error [-]',
     'price_time_constant_s': 'price mode: time constant of the preview-price filter [s]',
     'price_preview_weight': 'price mode: weight of the preview price in the base price [-]',
+    'price_preview_time_s': 'price mode: preview length at which the weight is halved [s]',
     'price_kinetic_weight': 'price mode: share of kinetic energy expected back by braking [-]',
     'k_eps': 'slack penalty k_eps of Eq. (36) [J/J]',
     'backend': 'LP solver',
