@@ -23,7 +23,7 @@ from hev_ems.powertrain.config import (
     load_vehicle,
     vehicle_from_dict,
 )
-from hev_ems.powertrain.cycles import ece15
+from hev_ems.powertrain.cycles import ece15, load_cycle
 from hev_ems.powertrain.model import simulate, step_maps
 from hev_ems.problems import (
     DEFAULT_SLACK_PENALTY,
@@ -201,6 +201,25 @@ def test_start_costs_in_milp_dp_and_tblp(convex: VehicleParams) -> None:
     fast, exact = FastBackend().solve(sched), HighsBackend().solve(sched)
     assert fast.objective == pytest.approx(exact.objective, rel=1e-6)
     assert fast.objective == pytest.approx(ref.objective_j, rel=1e-4)
+
+
+@pytest.mark.parametrize(('cycle', 'low'), [('synthetic-1', 0.0), ('nedc', 0.4)])
+def test_start_costs_tblp_finds_the_few_long_intervals(convex: VehicleParams, cycle: str,
+                                                       low: float) -> None:
+    """With 5 g per start the optimum runs the engine in a few long intervals (issue 11).
+
+    TB-LP was +0.83 % above DP on synthetic-1 and +3.2 % on NEDC with the lower bound at 0.4:
+    its plans add whole intervals at once (NEDC's four ECE-15 alike), and single moves of an
+    interval end cannot move engine-on time from one interval to another.
+    """
+    maps = step_maps(convex, load_cycle(cycle))
+    cap = convex.battery.energy_capacity_j
+    b = dict(initial_energy_j=0.5 * cap, target_energy_j=0.5 * cap, min_energy_j=low * cap,
+             max_energy_j=cap)
+    res = tblp(maps, FastBackend(), **b)
+    ref = dp(maps, **b)
+    assert res.ok and ref.ok
+    assert res.objective_j <= ref.objective_j * 1.005
 
 
 def test_a_running_engine_before_the_horizon_saves_its_start(convex: VehicleParams) -> None:

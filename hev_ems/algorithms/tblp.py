@@ -349,6 +349,7 @@ def _lagrangian_rule(
     advantage: Callable[[float], np.ndarray],
     required_w: float,
     max_price: float,
+    whole_intervals: bool = False,
 ) -> None:
     """The schedules around the price whose Lagrangian plan just meets the final energy.
 
@@ -358,7 +359,9 @@ def _lagrangian_rule(
     whose plan uses at most the battery energy the final condition allows, and the plans just
     below and at it are evaluated, then a golden-section search over how many of the steps
     that switch between them run (ranked as in :func:`_refine_switching_steps`). The schedule
-    with the lowest J among all evaluated wins, as in the price rule.
+    with the lowest J among all evaluated wins, as in the price rule. With
+    ``whole_intervals`` (a start cost) also the plans that add the new engine-on intervals of
+    the plans at :data:`INTERVAL_PRICE_FACTORS` x the bracket's upper price one by one.
     """
     low, high = MIN_PRICE, max_price
     if plan(high)[1] > required_w:
@@ -379,6 +382,21 @@ def _lagrangian_rule(
     top = plan(high)[0] & search.avail
     search.evaluate(base, low)
     search.evaluate(top, high)
+    if whole_intervals:
+        # With a start cost the plans gain whole intervals as the price rises, and on a cycle
+        # that repeats itself (NEDC's four ECE-15) they gain them all at once: add the new
+        # intervals of the plans at and above the bracket one at a time, the most
+        # advantageous first (the scheduled LP spends what they charge beyond the need).
+        for factor in INTERVAL_PRICE_FACTORS:
+            price = min(high * factor, max_price)
+            gain_w = advantage(price)
+            extra = [(a, b) for a, b in _runs(plan(price)[0] & search.avail)
+                     if not base[a:b].all()]
+            extra.sort(key=lambda r: (float(np.sum(gain_w[r[0]:r[1]])), r[0]))
+            schedule = base.copy()
+            for a, b in extra:
+                schedule[a:b] = True
+                search.evaluate(schedule.copy(), price)
     switching = np.flatnonzero(top & ~base)
     if switching.size < 2:
         return
@@ -410,13 +428,16 @@ def _lagrangian_rule(
         cost(count)
 
 
+INTERVAL_PRICE_FACTORS = (1.0, 1.1, 1.4)
+"""Multiples of the bracket price whose plans' new intervals :func:`_lagrangian_rule` adds."""
+
 INTERVAL_MOVES = (32, 8, 2, 1)
 """Steps by which :func:`_improve_intervals` moves an end of an engine-on interval."""
 
 INTERVAL_BUDGET = 160
 """Most scheduled LPs :func:`_improve_intervals` solves on the whole horizon without bounds."""
 
-BOUNDED_BUDGET = 40
+BOUNDED_BUDGET = 120
 """Most scheduled LPs it solves on the whole horizon with the path bounds (after MPBVP): each
 of them is split at the bounds, so they cost several times as much."""
 
@@ -428,42 +449,101 @@ def _runs(schedule: np.ndarray) -> list[tuple[int, int]]:
                     strict=True))
 
 
-def _improve_intervals(search: _Search, budget: int = INTERVAL_BUDGET) -> None:
+def _interval_moves(current: np.ndarray) -> list[np.ndarray]:
+    """The neighbours of a schedule that :func:`_improve_intervals` tries.
+
+    Single moves: an interval dropped, the gap to the next one filled, an end moved by
+    :data:`INTERVAL_MOVES` steps outwards or inwards. Transfers: one interval grown by d steps
+    at one end while another shrinks by d at one end, so that about as much engine-on time
+    moves from one place to the other (with a start cost, the energy one interval charges
+    more is what another then need not; a single move leaves that half undone).
+    """
+    n = current.size
+    runs = _runs(current)
+    trials: list[np.ndarray] = []
+    for i, (a, b) in enumerate(runs):
+        drop = current.copy()
+        drop[a:b] = False
+        trials.append(drop)
+        if i + 1 < len(runs):
+            fill = current.copy()
+            fill[b : runs[i + 1][0]] = True
+            trials.append(fill)
+        for d in INTERVAL_MOVES:
+            for lo, hi in ((a - d, b), (a + d, b), (a, b + d), (a, b - d)):
+                lo, hi = max(lo, 0), min(hi, n)
+                moved = current.copy()
+                moved[a:b] = False
+                if lo < hi:
+                    moved[lo:hi] = True
+                trials.append(moved)
+    for i, (a, b) in enumerate(runs):
+        for j, (c, e) in enumerate(runs):
+            if i == j:
+                continue
+            for d in INTERVAL_MOVES:
+                if e - c <= d:
+                    continue
+                for grown in ((max(a - d, 0), b), (a, min(b + d, n))):
+                    for shrunk in ((c + d, e), (c, e - d)):
+                        moved = current.copy()
+                        moved[a:b] = False
+                        moved[c:e] = False
+                        moved[grown[0] : grown[1]] = True
+                        moved[shrunk[0] : shrunk[1]] = True
+                        trials.append(moved)
+    return trials
+
+
+def _priced_change_w(current: np.ndarray, moved: np.ndarray, gain_w: np.ndarray,
+                     start_cost_w: float) -> float:
+    """The priced (Lagrangian) cost of a move [W x step].
+
+    The engine advantage (at the price) of the steps it switches on, minus that of those it
+    switches off, plus the start cost of the starts it adds.
+    """
+    on = moved & ~current
+    off = current & ~moved
+    starts = len(_runs(moved)) - len(_runs(current))
+    return float(np.sum(gain_w[on]) - np.sum(gain_w[off])) + starts * start_cost_w
+
+
+def _improve_intervals(
+    search: _Search,
+    budget: int = INTERVAL_BUDGET,
+    gain: Callable[[float], np.ndarray] | None = None,
+    start_cost_w: float = 0.0,
+    fallback_price: float = math.nan,
+) -> None:
     """Local search on the engine-on intervals of the best schedule (start costs only).
 
     With a start cost the Lagrangian plans change by whole intervals as the price moves, so
     the best of them can be far from the optimum where the cycle has only a few starts.
-    Starting from the best schedule, each interval's ends are moved by
-    :data:`INTERVAL_MOVES` steps (outwards and inwards), intervals are dropped and the gap to
-    the next one filled; a move is kept when the scheduled LP's J falls (first improvement),
-    until no move helps or ``budget`` LPs are spent.
+    Starting from the best schedule, the moves of :func:`_interval_moves` are tried; a move is
+    kept when the scheduled LP's J falls (first improvement), until no move helps or
+    ``budget`` LPs are spent. With ``gain`` (the engine advantage at a price, W per step)
+    the moves are tried in the order of their priced change at the best schedule's price
+    (:func:`_priced_change_w`), the most promising first.
     """
     if search.best.schedule is None:
         return
-    n = search.avail.size
     spent = 0
     improved = True
     while improved and spent < budget:
         improved = False
         current = search.best.schedule
-        runs = _runs(current)
-        trials: list[np.ndarray] = []
-        for i, (a, b) in enumerate(runs):
-            drop = current.copy()
-            drop[a:b] = False
-            trials.append(drop)
-            if i + 1 < len(runs):
-                fill = current.copy()
-                fill[b : runs[i + 1][0]] = True
-                trials.append(fill)
-            for d in INTERVAL_MOVES:
-                for lo, hi in ((a - d, b), (a + d, b), (a, b + d), (a, b - d)):
-                    lo, hi = max(lo, 0), min(hi, n)
-                    moved = current.copy()
-                    moved[a:b] = False
-                    if lo < hi:
-                        moved[lo:hi] = True
-                    trials.append(moved)
+        trials = _interval_moves(current)
+        best = search.best.solution
+        price = best.energy_price if best is not None else math.nan
+        if not math.isfinite(price):
+            price = search.best.threshold
+        if not math.isfinite(price):
+            price = fallback_price
+        if gain is not None and math.isfinite(price) and price > 0.0:
+            gain_w = gain(price)
+            change = [_priced_change_w(current, t, gain_w, start_cost_w) for t in trials]
+            order = np.argsort(np.asarray(change), kind='stable')
+            trials = [trials[i] for i in order]
         for schedule in trials:
             if spent >= budget:
                 break
@@ -575,10 +655,13 @@ def _tpbvp(
                 lambda price: engine_advantage_w(tables, rows, price),
                 (initial_energy_j - final_energy_j) / maps.time_step_s,
                 max_price,
+                whole_intervals=start_cost_w > 0.0,
             )
         schedule, threshold = _price_rule(search, advantage, start, opts.threshold_tol, max_price)
         if start_cost_w > 0.0 and segment == (0, run.steps):
-            _improve_intervals(search)  # the whole horizon; MPBVP parts: after the polish
+            # the whole horizon; MPBVP parts: after the polish
+            _improve_intervals(search, gain=lambda price: engine_advantage_w(tables, rows, price),
+                               start_cost_w=start_cost_w)
             if search.best.schedule is not None:
                 schedule, threshold = search.best.schedule, search.best.threshold
         run.price_hint = threshold if threshold > 0.0 else run.price_hint
@@ -752,7 +835,12 @@ def tblp(
                 search.best.offer(polished, rec, math.nan, schedule)
                 if whole:  # the whole horizon's schedule, searched without the bounds
                     search.evaluate(whole[0][1], math.nan)
-                _improve_intervals(search, BOUNDED_BUDGET)
+                tables, _ = run.advantage_tables(maps)
+                _improve_intervals(
+                    search, BOUNDED_BUDGET,
+                    gain=lambda price: engine_advantage_w(tables, slice(0, maps.steps), price),
+                    start_cost_w=maps.start_fuel_j / maps.time_step_s,
+                    fallback_price=run.price_hint if run.price_hint is not None else math.nan)
                 best = search.best.solution
                 if best is not None and best.objective < objective:
                     values, objective = _copy(best.values), best.objective
