@@ -24,7 +24,7 @@ hev_ems_supervisor:
     price_gain_cubic: 0.0       # K_3 on e^3 [-] (300: closer to target_frac, more fuel; README)
     price_time_constant_s: 600.0  # tau of the preview-price filter [s]
     price_preview_weight: 1.0   # w: weight of the horizon's relaxed-LP price in the base [-]
-    price_preview_time_s: 120.0 # T_w: a preview of T s weighs w T^2 / (T^2 + T_w^2) [s]
+    price_preview_time_s: 120.0 # T_w: a preview of T s weighs w T^4 / (T^4 + T_w^4) [s]
     price_kinetic_weight: 0.5   # share of the kinetic energy expected back by braking [-]
     k_eps: 100.0                # slack penalty k_eps, Eq. (36) [J/J]
     backend: fast               # fast | highs

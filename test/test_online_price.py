@@ -95,10 +95,10 @@ def test_a_short_preview_is_used_as_it_comes(vehicle, nedc_maps, capacity) -> No
 
 
 def test_a_longer_preview_weighs_more_in_the_base(vehicle, nedc_maps, capacity) -> None:  # noqa: ANN001
-    """w_eff = w T^2 / (T^2 + T_w^2): the base moves to the preview price by Ts / tau x w_eff."""
+    """w_eff = w T^4 / (T^4 + T_w^4): the base moves to the preview price by Ts / tau x w_eff."""
     params = SupervisorParams(horizon_steps=600)
     tau, t_w = params.price_time_constant_s, params.price_preview_time_s
-    for steps in (12, 120, 480):
+    for steps in (30, 120, 480):
         d = Supervisor(vehicle, params).step(
             horizon_at(nedc_maps, 100, steps, 0.5 * capacity)).diagnostics
         assert math.isfinite(d.price_preview) and d.price_preview != params.price_default
@@ -106,7 +106,7 @@ def test_a_longer_preview_weighs_more_in_the_base(vehicle, nedc_maps, capacity) 
             d.price_preview - params.price_default) * tau
         seconds = steps * params.time_step_s
         assert weight == pytest.approx(
-            params.price_preview_weight * seconds**2 / (seconds**2 + t_w**2), rel=1e-9), steps
+            params.price_preview_weight * seconds**4 / (seconds**4 + t_w**4), rel=1e-9), steps
 
 
 def test_price_parameters_are_validated() -> None:

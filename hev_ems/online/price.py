@@ -20,12 +20,12 @@ speed of the horizon's first step, m_eq the mass with the rotating parts), lambd
 default price (``price_default``: the price of an offline solve of a representative cycle,
 see config/supervisor.yaml), pi_k the preview
 price (the multiplier of the relaxed LP, Eq. 32, that keeps this horizon charge-neutral), w its
-weight: w = w_max T^2 / (T^2 + T_w^2) for a preview of T = n Ts seconds (w_max
+weight: w = w_max T^4 / (T^4 + T_w^4) for a preview of T = n Ts seconds (w_max
 ``price_preview_weight``, T_w ``price_preview_time_s``), because a short horizon's
-charge-neutral price says little about the drive's (a 10 s preview weighs 0.007, 30 s 0.06,
-120 s 0.5, 300 s 0.86 with the defaults; with T instead of T^2, 10 s weighed 0.08 and left
-nedc-hilly +0.53 % above the MILP at 10 steps, worse than adaptive ECMS; pi_k is computed
-only when w > 0), tau
+charge-neutral price says little about the drive's and, filtered over many steps, still
+moves the base (30 s weighs 0.004, 120 s 0.5, 300 s 0.975 with the defaults; with T instead
+of T^4, 10 s weighed 0.08 and left nedc-hilly +0.53 % above the MILP at 10 steps, worse than
+adaptive ECMS, and T^2 still +0.48 %; pi_k is computed only when w > 0), tau
 ``price_time_constant_s``, K_p ``price_gain_p``, K_i ``price_gain_i`` [1/s] and K_3
 ``price_gain_cubic``: the cubic term leaves small deviations (the swings an optimal drive
 makes) nearly unpriced and pulls hard on large ones, as the cubic correction of the

@@ -156,7 +156,7 @@ class SupervisorParams:
         price_preview_weight: w, weight of the preview price in the base price for a preview
             of unbounded length [-].
         price_preview_time_s: T_w: a preview of T = n Ts seconds weighs
-            w T^2 / (T^2 + T_w^2), so a short preview's price counts little (0: always w) [s].
+            w T^4 / (T^4 + T_w^4), so a short preview's price hardly counts (0: always w) [s].
         price_kinetic_weight: share of the kinetic energy the price mode expects back by
             regenerative braking; its reference is lowered by that much [-].
         k_eps: slack penalty of Eq. (36) [-].
@@ -526,7 +526,7 @@ class Supervisor:
         cap = self.vehicle.battery.energy_capacity_j
         preview = math.nan
         seconds = maps.steps * p.time_step_s
-        weight = p.price_preview_weight * seconds**2 / (seconds**2 + p.price_preview_time_s**2)
+        weight = p.price_preview_weight * seconds**4 / (seconds**4 + p.price_preview_time_s**4)
         if weight > 0.0:
             try:
                 sol = self.backend.solve(relaxed(maps, initial_energy_j=e0, target_energy_j=e0,
