@@ -8,7 +8,8 @@ table of issue 10. Prints medians and p99; never fails on a wall-clock number.
   real clock at the 100 ms budget: the price mode (the default) and the fixed mode (seed 0 only),
   adaptive ECMS and the best constant-factor ECMS (tuned offline on the whole cycle), each
   against the MILP over the same cycle and window solved with E_target = the energy that drive
-  ended with.
+  ended with (``--milp-time-limit``, 120 s; where it stops there, offline TB-LP at that energy
+  is the reference if its plan is better).
 
 - Closed-loop NEDC in one process (the node's exact message exchange, real clock) for horizons
   of 30, 60, 120 and 300 steps at dt = 1 s: solve time p50/p99/max per step, deadline misses at
@@ -35,6 +36,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from hev_ems.algorithms.reference import solve_milp  # noqa: E402
+from hev_ems.algorithms.tblp import tblp  # noqa: E402
+from hev_ems.backends.fast import FastBackend  # noqa: E402
 from hev_ems.backends.highs import HighsBackend  # noqa: E402
 from hev_ems.online.closed_loop import DriveSetup, drive  # noqa: E402
 from hev_ems.online.supervisor import SupervisorParams  # noqa: E402
@@ -42,6 +45,7 @@ from hev_ems.platform_info import cpu_model  # noqa: E402
 from hev_ems.powertrain.config import load_vehicle  # noqa: E402
 from hev_ems.powertrain.cycles import nedc  # noqa: E402
 from hev_ems.powertrain.model import step_maps  # noqa: E402
+from hev_ems.problems import FinalEnergy  # noqa: E402
 
 HORIZONS = (30, 60, 120, 300)
 TERMINAL_HORIZONS = (10, 30, 120)
@@ -49,19 +53,31 @@ SEEDS = (0, 1, 2)
 NOISE = 0.1
 
 
+MILP_TIME_LIMIT_S = 120.0
+
+
 def _milp_at(maps: Any, cap: float, base: SupervisorParams, final_energy_j: float,
-             cache: dict[float, Any]) -> Any:
-    """The MILP over the window with E_target = the final energy of a drive."""
+             cache: dict[float, Any], time_limit_s: float) -> tuple[Any, float]:
+    """The MILP over the window with E_target = the final energy of a drive, and the reference.
+
+    The reference fuel is the better of the MILP's incumbent and offline TB-LP (fast backend)
+    at the same final energy: where the MILP stops at its time limit, TB-LP's plan may be the
+    better known trajectory, and both pass the plant check.
+    """
     key = round(final_energy_j, 3)
     if key not in cache:
-        cache[key] = solve_milp(maps, HighsBackend(time_limit_s=120), initial_energy_j=0.5 * cap,
-                                target_energy_j=final_energy_j,
-                                min_energy_j=base.min_energy_frac * cap,
-                                max_energy_j=base.max_energy_frac * cap)
+        bounds = dict(initial_energy_j=0.5 * cap, target_energy_j=final_energy_j,
+                      min_energy_j=base.min_energy_frac * cap,
+                      max_energy_j=base.max_energy_frac * cap)
+        milp = solve_milp(maps, HighsBackend(time_limit_s=time_limit_s), **bounds)
+        offline = tblp(maps, FastBackend(), final_energy=FinalEnergy.EXACT, **bounds)
+        fuels = [r.fuel_j for r in (milp, offline) if r.ok]
+        cache[key] = (milp, min(fuels))
     return cache[key]
 
 
-def terminal_table(cycles: tuple[str, ...]) -> list[dict[str, Any]]:
+def terminal_table(cycles: tuple[str, ...],
+                   milp_time_limit_s: float = MILP_TIME_LIMIT_S) -> list[dict[str, Any]]:
     """Issue 10's table: price vs fixed vs ECMS against the MILP at each drive's final energy."""
     from hev_ems.algorithms.ecms import EcmsOptions, best_constant_factor, ecms
     from hev_ems.online.simulation import PreviewParams
@@ -82,14 +98,15 @@ def terminal_table(cycles: tuple[str, ...]) -> list[dict[str, Any]]:
         def row(method: str, h: int, seed: int, fuel_j: float, end_j: float, *,
                 _name: str = name, _maps: Any = maps, _cache: dict[float, Any] = cache,
                 **extra: Any) -> dict[str, Any]:
-            milp = _milp_at(_maps, cap, base, end_j, _cache)
-            ref = milp.fuel_j
+            milp, ref = _milp_at(_maps, cap, base, end_j, _cache, milp_time_limit_s)
             out = {'cycle': _name, 'method': method, 'horizon_steps': h, 'seed': seed,
-                   'fuel_mj': fuel_j / 1e6, 'milp_fuel_mj': ref / 1e6,
+                   'fuel_mj': fuel_j / 1e6, 'milp_fuel_mj': milp.fuel_j / 1e6,
+                   'reference_fuel_mj': ref / 1e6,
                    'milp_status': milp.status.value, 'milp_gap': milp.mip_gap,
                    'gap_pct': (fuel_j / ref - 1.0) * 100.0, 'final_frac': end_j / cap, **extra}
             print(f'  {_name:<12}{method:<14}{h:>5}{seed:>5}{out["gap_pct"]:>+9.3f}%'
-                  f'{out["final_frac"]:>8.4f}  MILP {milp.status.value}', flush=True)
+                  f'{out["final_frac"]:>8.4f}  MILP {milp.status.value} (gap {milp.mip_gap:.2%}, '
+                  f'{"MILP" if ref == milp.fuel_j else "TB-LP"} is the reference)', flush=True)
             return out
 
         for h in TERMINAL_HORIZONS:
@@ -196,6 +213,8 @@ def main() -> int:
     ap.add_argument('--json', type=Path, default=None)
     ap.add_argument('--strategies', default='tblp', help='comma-separated: tblp,ecms')
     ap.add_argument('--terminal', action='store_true', help="issue 10's table only")
+    ap.add_argument('--milp-time-limit', type=float, default=MILP_TIME_LIMIT_S,
+                    help='--terminal: time limit of each reference MILP [s]')
     ap.add_argument('--cycles', default='nedc,ece15,eudc,nedc-hilly,synthetic-1,synthetic-2',
                     help='--terminal: comma-separated built-in cycles')
     args = ap.parse_args()
@@ -241,9 +260,10 @@ def main_terminal(args: argparse.Namespace) -> int:
     """Print (and optionally store) issue 10's table."""
     print(f'Machine: {cpu_model()}, {os.cpu_count()} cores; Python {platform.python_version()}')
     print(f'Closed loops in one process (real clock, 100 ms budget, fast backend), preview noise '
-          f'{NOISE}, bus preview = horizon, seeds {SEEDS} (fixed mode: seed 0); gap to the MILP '
+          f'{NOISE}, bus preview = horizon, seeds {SEEDS} (fixed mode: seed 0); gap to the '
+          f'better of the MILP ({args.milp_time_limit:g} s limit) and offline TB-LP, both '
           "solved with E_target = the drive's final energy, window [0.2, 0.8]")
-    rows = terminal_table(tuple(args.cycles.split(',')))
+    rows = terminal_table(tuple(args.cycles.split(',')), args.milp_time_limit)
     summary = summarize_terminal(rows)
     head = (f'{"cycle":<13}{"method":<15}{"H":>5}{"runs":>5}{"vs MILP":>10}{"E_end":>8}'
             f'{"|dE| max":>9}{"fallb.":>7}{"misses":>7}{"p99 ms":>8}')
