@@ -46,6 +46,7 @@ from hev_ems.powertrain.config import load_vehicle  # noqa: E402
 from hev_ems.powertrain.cycles import nedc  # noqa: E402
 from hev_ems.powertrain.model import step_maps  # noqa: E402
 from hev_ems.problems import FinalEnergy  # noqa: E402
+from hev_ems.solution import SolveStatus  # noqa: E402
 
 HORIZONS = (30, 60, 120, 300)
 TERMINAL_HORIZONS = (10, 30, 120)
@@ -71,8 +72,11 @@ def _milp_at(maps: Any, cap: float, base: SupervisorParams, final_energy_j: floa
                       max_energy_j=base.max_energy_frac * cap)
         milp = solve_milp(maps, HighsBackend(time_limit_s=time_limit_s), **bounds)
         offline = tblp(maps, FastBackend(), final_energy=FinalEnergy.EXACT, **bounds)
-        fuels = [r.fuel_j for r in (milp, offline) if r.ok]
-        cache[key] = (milp, min(fuels))
+        # A MILP stopped at its time limit still offers its incumbent (plant-checked as well).
+        fuels = [r.fuel_j for r in (milp, offline)
+                 if r.has_solution and r.status in (SolveStatus.OPTIMAL, SolveStatus.TIME_LIMIT)
+                 and r.plant_check is not None and r.plant_check.ok and r.slack_j <= 1.0]
+        cache[key] = (milp, min(fuels, default=math.nan))
     return cache[key]
 
 
@@ -107,6 +111,9 @@ def terminal_table(cycles: tuple[str, ...],
             print(f'  {_name:<12}{method:<14}{h:>5}{seed:>5}{out["gap_pct"]:>+9.3f}%'
                   f'{out["final_frac"]:>8.4f}  MILP {milp.status.value} (gap {milp.mip_gap:.2%}, '
                   f'{"MILP" if ref == milp.fuel_j else "TB-LP"} is the reference)', flush=True)
+            if not math.isfinite(ref):
+                print(f'  {_name}: neither the MILP nor TB-LP gave a reference at E_end = '
+                      f'{end_j / cap:.4f}; the row has no gap', flush=True)
             return out
 
         for h in TERMINAL_HORIZONS:

@@ -103,7 +103,7 @@ def test_a_longer_preview_weighs_more_in_the_base(vehicle, nedc_maps, capacity) 
             horizon_at(nedc_maps, 100, steps, 0.5 * capacity)).diagnostics
         assert math.isfinite(d.price_preview) and d.price_preview != params.price_default
         weight = (d.price_base - params.price_default) / (
-            d.price_preview - params.price_default) * tau
+            d.price_preview - params.price_default) * tau / params.time_step_s
         seconds = steps * params.time_step_s
         assert weight == pytest.approx(
             params.price_preview_weight * seconds**4 / (seconds**4 + t_w**4), rel=1e-9), steps

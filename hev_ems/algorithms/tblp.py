@@ -394,7 +394,7 @@ def _lagrangian_rule(
                      if not base[a:b].all()]
             extra.sort(key=lambda r: (float(np.sum(gain_w[r[0]:r[1]])), r[0]))
             schedule = base.copy()
-            for a, b in extra:
+            for a, b in extra[:INTERVAL_ADDITIONS]:
                 schedule[a:b] = True
                 search.evaluate(schedule.copy(), price)
     switching = np.flatnonzero(top & ~base)
@@ -431,6 +431,12 @@ def _lagrangian_rule(
 INTERVAL_PRICE_FACTORS = (1.0, 1.1, 1.4)
 """Multiples of the bracket price whose plans' new intervals :func:`_lagrangian_rule` adds."""
 
+INTERVAL_ADDITIONS = 12
+"""Most new intervals :func:`_lagrangian_rule` adds one by one at each price factor."""
+
+TRANSFER_REACH = 2
+"""How many intervals away :func:`_interval_moves` moves engine-on time."""
+
 INTERVAL_MOVES = (32, 8, 2, 1)
 """Steps by which :func:`_improve_intervals` moves an end of an engine-on interval."""
 
@@ -454,9 +460,10 @@ def _interval_moves(current: np.ndarray) -> list[np.ndarray]:
 
     Single moves: an interval dropped, the gap to the next one filled, an end moved by
     :data:`INTERVAL_MOVES` steps outwards or inwards. Transfers: one interval grown by d steps
-    at one end while another shrinks by d at one end, so that about as much engine-on time
-    moves from one place to the other (with a start cost, the energy one interval charges
-    more is what another then need not; a single move leaves that half undone).
+    at one end while another at most :data:`TRANSFER_REACH` intervals away shrinks by d at one
+    end, so that about as much engine-on time moves from one place to the other (with a start
+    cost, the energy one interval charges more is what another then need not; a single move
+    leaves that half undone). About 16 x 2 x TRANSFER_REACH transfers per interval.
     """
     n = current.size
     runs = _runs(current)
@@ -478,7 +485,8 @@ def _interval_moves(current: np.ndarray) -> list[np.ndarray]:
                     moved[lo:hi] = True
                 trials.append(moved)
     for i, (a, b) in enumerate(runs):
-        for j, (c, e) in enumerate(runs):
+        for j in range(max(i - TRANSFER_REACH, 0), min(i + TRANSFER_REACH + 1, len(runs))):
+            c, e = runs[j]
             if i == j:
                 continue
             for d in INTERVAL_MOVES:
@@ -495,8 +503,14 @@ def _interval_moves(current: np.ndarray) -> list[np.ndarray]:
     return trials
 
 
+def _starts(schedule: np.ndarray, initially_on: bool) -> int:
+    """Engine starts of a schedule (off-to-on moves; none at step 0 if it ran before)."""
+    edges = np.diff(np.concatenate(([initially_on], schedule)).astype(np.int8))
+    return int(np.count_nonzero(edges == 1))
+
+
 def _priced_change_w(current: np.ndarray, moved: np.ndarray, gain_w: np.ndarray,
-                     start_cost_w: float) -> float:
+                     start_cost_w: float, initially_on: bool = False) -> float:
     """The priced (Lagrangian) cost of a move [W x step].
 
     The engine advantage (at the price) of the steps it switches on, minus that of those it
@@ -504,7 +518,7 @@ def _priced_change_w(current: np.ndarray, moved: np.ndarray, gain_w: np.ndarray,
     """
     on = moved & ~current
     off = current & ~moved
-    starts = len(_runs(moved)) - len(_runs(current))
+    starts = _starts(moved, initially_on) - _starts(current, initially_on)
     return float(np.sum(gain_w[on]) - np.sum(gain_w[off])) + starts * start_cost_w
 
 
@@ -532,7 +546,7 @@ def _improve_intervals(
     while improved and spent < budget:
         improved = False
         current = search.best.schedule
-        trials = _interval_moves(current)
+        trials = [t & search.avail for t in _interval_moves(current)]
         best = search.best.solution
         price = best.energy_price if best is not None else math.nan
         if not math.isfinite(price):
@@ -541,7 +555,9 @@ def _improve_intervals(
             price = fallback_price
         if gain is not None and math.isfinite(price) and price > 0.0:
             gain_w = gain(price)
-            change = [_priced_change_w(current, t, gain_w, start_cost_w) for t in trials]
+            initially_on = search.template.initial_engine_on
+            change = [_priced_change_w(current, t, gain_w, start_cost_w, initially_on)
+                      for t in trials]
             order = np.argsort(np.asarray(change), kind='stable')
             trials = [trials[i] for i in order]
         for schedule in trials:
@@ -835,10 +851,11 @@ def tblp(
                 search.best.offer(polished, rec, math.nan, schedule)
                 if whole:  # the whole horizon's schedule, searched without the bounds
                     search.evaluate(whole[0][1], math.nan)
-                tables, _ = run.advantage_tables(maps)
+                tables, offset = run.advantage_tables(maps)
+                rows = slice(offset, offset + maps.steps)
                 _improve_intervals(
                     search, BOUNDED_BUDGET,
-                    gain=lambda price: engine_advantage_w(tables, slice(0, maps.steps), price),
+                    gain=lambda price: engine_advantage_w(tables, rows, price),
                     start_cost_w=maps.start_fuel_j / maps.time_step_s,
                     fallback_price=run.price_hint if run.price_hint is not None else math.nan)
                 best = search.best.solution

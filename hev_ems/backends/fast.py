@@ -471,7 +471,8 @@ def _dissipation_w(maps: StepMaps, table: np.ndarray, waste_w: float) -> np.ndar
     The plant throws energy away by braking: a regenerating motor recovers less and the brakes
     take the rest. So the waste goes to the regenerating steps, in proportion to what each can
     give up (down to no regeneration). What they cannot absorb is spread evenly; the plant
-    check then rejects the plan (the final condition E_N = target needs dissipation).
+    check realises that only where a motor can draw it against the brakes and rejects the plan
+    where none can (standstill): then E_N = target needs dissipation the plant cannot do.
     """
     plant = PlantStep.from_maps(maps)
     motor = table[_MOTOR]
