@@ -445,7 +445,8 @@ INTERVAL_BUDGET = 160
 
 BOUNDED_BUDGET = 120
 """Most scheduled LPs it solves on the whole horizon with the path bounds (after MPBVP): each
-of them is split at the bounds, so they cost several times as much."""
+of them is split at the bounds, so they cost several times as much (convex vehicle, NEDC with
+the lower bound at 0.4: 40 LPs left TB-LP +0.52 % above DP, 120 leave +0.23 %)."""
 
 
 def _runs(schedule: np.ndarray) -> list[tuple[int, int]]:
