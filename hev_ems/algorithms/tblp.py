@@ -510,16 +510,17 @@ def _starts(schedule: np.ndarray, initially_on: bool) -> int:
     return int(np.count_nonzero(edges == 1))
 
 
-def _priced_change_w(current: np.ndarray, moved: np.ndarray, gain_w: np.ndarray,
-                     start_cost_w: float, initially_on: bool = False) -> float:
+def _priced_change_w(current: np.ndarray, current_starts: int, moved: np.ndarray,
+                     gain_w: np.ndarray, start_cost_w: float, initially_on: bool = False) -> float:
     """The priced (Lagrangian) cost of a move [W x step].
 
     The engine advantage (at the price) of the steps it switches on, minus that of those it
-    switches off, plus the start cost of the starts it adds.
+    switches off, plus the start cost of the starts it adds (``current_starts``: those of
+    ``current``).
     """
     on = moved & ~current
     off = current & ~moved
-    starts = _starts(moved, initially_on) - _starts(current, initially_on)
+    starts = _starts(moved, initially_on) - current_starts
     return float(np.sum(gain_w[on]) - np.sum(gain_w[off])) + starts * start_cost_w
 
 
@@ -557,7 +558,8 @@ def _improve_intervals(
         if gain is not None and math.isfinite(price) and price > 0.0:
             gain_w = gain(price)
             initially_on = search.template.initial_engine_on
-            change = [_priced_change_w(current, t, gain_w, start_cost_w, initially_on)
+            starts = _starts(current, initially_on)
+            change = [_priced_change_w(current, starts, t, gain_w, start_cost_w, initially_on)
                       for t in trials]
             order = np.argsort(np.asarray(change), kind='stable')
             trials = [trials[i] for i in order]

@@ -43,7 +43,6 @@ from hev_ems.powertrain.model import (
     motor_electric_power_w,
     transmitted_w,
 )
-from hev_ems.powertrain.plant import PlantStep
 from hev_ems.problems import (
     STEP_VARIABLES,
     TERMINAL_SLACK_WEIGHT,
@@ -474,12 +473,12 @@ def _dissipation_w(maps: StepMaps, table: np.ndarray, waste_w: float) -> np.ndar
     check realises that only where a motor can draw it against the brakes and rejects the plan
     where none can (standstill): then E_N = target needs dissipation the plant cannot do.
     """
-    plant = PlantStep.from_maps(maps)
     motor = table[_MOTOR]
     internal = table[_INTERNAL]
-    room = np.where(motor < 0.0,
-                    np.maximum(plant.internal_power_w(np.zeros_like(motor)) - internal, 0.0),
-                    0.0)
+    idle = np.zeros_like(motor)  # P_i with the motor at P_m = 0 (Eqs. 6, 11, 12)
+    idle_internal = internal_battery_power_w(
+        maps, motor_electric_power_w(maps, idle) + maps.auxiliary_power_w)
+    room = np.where(motor < 0.0, np.maximum(idle_internal - internal, 0.0), 0.0)
     total = float(np.sum(room))
     if total >= waste_w:
         return room * (waste_w / total)
