@@ -203,14 +203,16 @@ def test_start_costs_in_milp_dp_and_tblp(convex: VehicleParams) -> None:
     assert fast.objective == pytest.approx(ref.objective_j, rel=1e-4)
 
 
-@pytest.mark.parametrize(('cycle', 'low'), [('synthetic-1', 0.0), ('nedc', 0.4)])
+@pytest.mark.parametrize(('cycle', 'low'), [('synthetic-1', 0.0), ('nedc', 0.4), ('eudc', 0.4)])
 def test_start_costs_tblp_finds_the_few_long_intervals(convex: VehicleParams, cycle: str,
                                                        low: float) -> None:
     """With 5 g per start the optimum runs the engine in a few long intervals (issue 11).
 
     TB-LP was +0.83 % above DP on synthetic-1 and +3.2 % on NEDC with the lower bound at 0.4:
     its plans add whole intervals at once (NEDC's four ECE-15 alike), and single moves of an
-    interval end cannot move engine-on time from one interval to another.
+    interval end cannot move engine-on time from one interval to another. EUDC with the bound
+    at 0.4 was +1.06 %: the optimum trades 35 steps of charging early for 63 later, which only
+    the unequal transfers reach.
     """
     maps = step_maps(convex, load_cycle(cycle))
     cap = convex.battery.energy_capacity_j

@@ -440,6 +440,14 @@ TRANSFER_REACH = 2
 INTERVAL_MOVES = (32, 8, 2, 1)
 """Steps by which :func:`_improve_intervals` moves an end of an engine-on interval."""
 
+TRANSFER_SIZES = tuple((d, d) for d in INTERVAL_MOVES) + ((32, 64), (64, 32))
+"""(grown, shrunk) step counts of the transfers of :func:`_interval_moves`: as much engine-on
+time, and at the largest size also twice or half as much. The scheduled LP runs the engine
+harder where it runs for less time, so the optimum can trade unequal times: on EUDC with the
+lower bound at 0.4 (convex vehicle) it charges over steps [48, 106) instead of [48, 71) and
+drives electrically until 251 instead of 188; the equal transfers on the way there are all
+worse (+0.1 % and more, a ridge between the two) and TB-LP stopped 1.06 % above DP."""
+
 INTERVAL_BUDGET = 160
 """Most scheduled LPs :func:`_improve_intervals` solves on the whole horizon without bounds."""
 
@@ -461,10 +469,11 @@ def _interval_moves(current: np.ndarray) -> list[np.ndarray]:
 
     Single moves: an interval dropped, the gap to the next one filled, an end moved by
     :data:`INTERVAL_MOVES` steps outwards or inwards. Transfers: one interval grown by d steps
-    at one end while another at most :data:`TRANSFER_REACH` intervals away shrinks by d at one
-    end, so that about as much engine-on time moves from one place to the other (with a start
-    cost, the energy one interval charges more is what another then need not; a single move
-    leaves that half undone). About 16 x 2 x TRANSFER_REACH transfers per interval.
+    at one end while another at most :data:`TRANSFER_REACH` intervals away shrinks by d' at one
+    end (:data:`TRANSFER_SIZES`), so that engine-on time moves from one place to the other
+    (with a start cost, the energy one interval charges more is what another then need not; a
+    single move leaves that half undone). About 24 x 2 x TRANSFER_REACH transfers per
+    interval.
     """
     n = current.size
     runs = _runs(current)
@@ -490,11 +499,11 @@ def _interval_moves(current: np.ndarray) -> list[np.ndarray]:
             c, e = runs[j]
             if i == j:
                 continue
-            for d in INTERVAL_MOVES:
-                if e - c <= d:
+            for d, d_shrunk in TRANSFER_SIZES:
+                if e - c <= d_shrunk:
                     continue
                 for grown in ((max(a - d, 0), b), (a, min(b + d, n))):
-                    for shrunk in ((c + d, e), (c, e - d)):
+                    for shrunk in ((c + d_shrunk, e), (c, e - d_shrunk)):
                         moved = current.copy()
                         moved[a:b] = False
                         moved[c:e] = False
