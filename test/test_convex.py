@@ -242,3 +242,33 @@ def test_a_running_engine_before_the_horizon_saves_its_start(convex: VehiclePara
                           start_fuel_j=convex.engine.start_fuel_j)
     saved = convex.engine.start_fuel_j if running.engine_on[0] else 0.0
     assert counted - running.objective_j == pytest.approx(saved, abs=1e-6)
+
+
+def test_online_supervisor_counts_and_prices_engine_starts(convex: VehicleParams) -> None:
+    """The closed loop on the convex car (issue 11 item 2: the supervisor respects starts).
+
+    The price mode's plan came from each step's engine advantage alone, so the drive started
+    the engine 32 times on EUDC (52 on NEDC), and the bus counted no start fuel. Now the plan is
+    the priced two-state path (1 start here) and the bus charges each off-to-on step its start
+    fuel.
+    """
+    from hev_ems.online.closed_loop import DriveSetup, VirtualClock, drive
+    from hev_ems.online.simulation import PreviewParams
+    from hev_ems.online.supervisor import SupervisorParams
+
+    cycle = load_cycle('eudc')
+    setup = DriveSetup(vehicle=convex, cycle=cycle,
+                       params=SupervisorParams().with_changes(horizon_steps=30),
+                       preview=PreviewParams(steps=30, noise=0.1, seed=0))
+    result = drive(setup, clock=VirtualClock())
+    on = np.asarray(result.engine_on, dtype=bool)
+    starts = engine_starts(on)
+    assert result.fallbacks == 0
+    assert 1 <= starts <= 3  # the offline optimum starts once or twice
+    # The bus's fuel: the plant's fuel power of every step plus the starts.
+    maps = step_maps(convex, cycle)
+    plant = simulate(maps, on, np.asarray(result.motor_power_w),
+                     0.5 * convex.battery.energy_capacity_j)
+    running_j = float(np.sum(plant.fuel_power_w) * maps.time_step_s)
+    assert result.fuel_j == pytest.approx(running_j + starts * convex.engine.start_fuel_j,
+                                          rel=1e-9)

@@ -610,8 +610,9 @@ def _tpbvp(
     """Algorithm 1 on one part: the chosen scheduled LP and its schedule.
 
     With a ``terminal_price`` (the part's final energy valued at lambda, not targeted) no search
-    is needed: each step's engine runs where it pays at lambda (the price rule at the known
-    price, for either rule), which is the MILP's own choice of that part without path bounds.
+    is needed: the engine runs where it pays at lambda (the price rule at the known price, for
+    either rule; with a start cost the priced two-state path), which is the MILP's own choice
+    of that part without path bounds.
 
     Raises:
         BudgetExhaustedError: the deadline passed; ``run.search.best`` holds the best feasible
@@ -634,7 +635,11 @@ def _tpbvp(
     if terminal_price is not None:
         tables, offset = run.advantage_tables(maps)
         rows = slice(offset, offset + maps.steps)
-        schedule = (engine_advantage_w(tables, rows, terminal_price) < 0.0) & search.avail
+        # with a start cost the two-state path at lambda (an online horizon whose engine runs
+        # keeps it on at no cost); without one, where each step's engine pays
+        schedule = lagrangian_plan(tables, rows, terminal_price, maps.engine_available,
+                                   maps.start_fuel_j / maps.time_step_s, initially_on)[0]
+        schedule &= search.avail
         search.evaluate(schedule, terminal_price)
         threshold = terminal_price
         sol, rec = search.seen[np.packbits(schedule).tobytes()]

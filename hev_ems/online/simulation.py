@@ -53,7 +53,8 @@ class PreviewParams:
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class StepRecord:
-    """What the plant did in one step."""
+    """What the plant did in one step (``start_fuel_j``: the start's fuel if the engine started
+    in this step, off before it or at the start of the drive [J])."""
 
     engine_on: bool
     motor_power_w: float
@@ -62,6 +63,7 @@ class StepRecord:
     battery_energy_j: float
     unmet_power_w: float
     brake_power_w: float
+    start_fuel_j: float = 0.0
 
 
 @dataclass
@@ -147,6 +149,7 @@ class BusSimulator:
         traj = simulate(self.maps.window(k, k + 1), np.array([engine_on]),
                         np.array([motor_power_w]), self.energy_j)
         self.energy_j = float(traj.battery_energy_j[-1])
+        started = bool(traj.engine_on[0]) and not (self.records and self.records[-1].engine_on)
         rec = StepRecord(
             engine_on=bool(traj.engine_on[0]),
             motor_power_w=float(traj.motor_power_w[0]),
@@ -155,6 +158,7 @@ class BusSimulator:
             battery_energy_j=self.energy_j,
             unmet_power_w=float(traj.unmet_power_w[0]),
             brake_power_w=float(traj.brake_power_w[0]),
+            start_fuel_j=self.maps.start_fuel_j if started else 0.0,
         )
         self.records.append(rec)
         self.step += 1
@@ -184,8 +188,9 @@ class BusSimulator:
 
     @property
     def fuel_j(self) -> float:
-        """Fuel energy so far [J]."""
-        return float(sum(r.fuel_power_w for r in self.records) * self.maps.time_step_s)
+        """Fuel energy so far, engine starts included [J]."""
+        return float(sum(r.fuel_power_w for r in self.records) * self.maps.time_step_s
+                     + sum(r.start_fuel_j for r in self.records))
 
     @property
     def unmet_energy_j(self) -> float:
