@@ -366,7 +366,6 @@ def price_envelope(
     else:
         columns = None
     n = a.shape[0]
-    rows = np.arange(n)
     live = finite.any(axis=1)
     if a.shape[1] == 0:
         current = np.zeros(n, dtype=np.int64)
@@ -376,23 +375,35 @@ def price_envelope(
     vertices = [current]
     prices = [np.full(n, np.inf)]
     price = np.zeros(n)
+    # Each pass works on the steps whose walk goes on, and on the candidates still below one of
+    # their current vertices (P_i only falls along a walk): most hulls are short.
+    walking = np.flatnonzero(live)
+    cols = np.arange(a.shape[1])
     with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
-        while live.any():
-            a_c = a[rows, current][:, None]
-            b_c = b[rows, current][:, None]
-            below = finite & (b < b_c)
-            ratio = np.where(below, (a - a_c) / (b_c - b), np.inf)  # price at which they tie
+        while walking.size and cols.size:
+            a_w, b_w = a[walking][:, cols], b[walking][:, cols]
+            at = current[walking]
+            a_c = a[walking, at][:, None]
+            b_c = b[walking, at][:, None]
+            below = finite[walking][:, cols] & (b_w < b_c)
+            ratio = np.where(below, (a_w - a_c) / (b_c - b_w), np.inf)  # price at which they tie
             step_price = np.min(ratio, axis=1)
-            live &= step_price < max_price
-            if not live.any():
+            going = step_price < max_price
+            if not going.any():
                 break
             tied = below & (ratio == step_price[:, None])
-            following = np.argmin(np.where(tied, b, np.inf), axis=1)
+            following = cols[np.argmin(np.where(tied, b_w, np.inf), axis=1)]
+            cols = cols[below[going].any(axis=0)]
+            walking, step_price, following = walking[going], step_price[going], following[going]
             # Rounding may order two nearly collinear moves the wrong way; keep prices monotone.
-            price = np.where(live, np.maximum(step_price, price), price)
-            current = np.where(live, following, current)
+            price = price.copy()
+            price[walking] = np.maximum(step_price, price[walking])
+            current = current.copy()
+            current[walking] = following
             vertices.append(current)
-            prices.append(np.where(live, price, np.inf))
+            event = np.full(n, np.inf)
+            event[walking] = price[walking]
+            prices.append(event)
     vertex = np.stack(vertices, axis=1)
     if columns is not None:
         vertex = columns[vertex] if columns.size else np.zeros_like(vertex)

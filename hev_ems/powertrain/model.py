@@ -12,6 +12,9 @@ vehicle or discharge the battery; P_i > 0 discharges, dE_b/dt = -P_i (Eq. 19); P
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -382,12 +385,43 @@ def _pairwise_kinks(
     return np.stack(points, axis=1)
 
 
+_KINK_CACHE_SIZE = 8
+_KINKS: OrderedDict[tuple[int, str], tuple[StepMaps, np.ndarray]] = OrderedDict()
+_KINKS_LOCK = threading.Lock()
+
+
+def _per_root(maps: StepMaps, name: str, compute: Callable[[StepMaps], np.ndarray]
+              ) -> np.ndarray:
+    """``compute(root)[rows of maps]``, computed once per root maps (row-wise functions only:
+    a window's rows are then its root's, bit for bit). Read-only."""
+    root, offset = maps.origin if maps.origin is not None else (maps, 0)
+    key = (id(root), name)
+    with _KINKS_LOCK:
+        entry = _KINKS.get(key)
+        table = entry[1] if entry is not None and entry[0] is root else None
+        if table is not None:
+            _KINKS.move_to_end(key)
+    if table is None:
+        table = compute(root)
+        table.flags.writeable = False
+        with _KINKS_LOCK:
+            _KINKS[key] = (root, table)
+            while len(_KINKS) > _KINK_CACHE_SIZE:
+                _KINKS.popitem(last=False)
+    return table if root is maps else table[offset : offset + maps.steps]
+
+
 def engine_kinks_w(maps: StepMaps) -> np.ndarray:
     """Engine powers where the on-engine fuel map max(0, Willans, segments) kinks, (N, P) [W].
 
     Only the crossings that involve an extra segment (the Willans line meets P_f = 0 at
     -P_e,0, a breakpoint already); none without extra segments. 0 where unavailable.
+    Computed once per cycle's maps (the tables, the plant and the price rule all ask).
     """
+    return _per_root(maps, 'engine', _engine_kinks_w)
+
+
+def _engine_kinks_w(maps: StepMaps) -> np.ndarray:
     n = maps.steps
     low = np.where(maps.engine_available, -maps.engine_drag_power_w, 0.0)
     high = np.where(maps.engine_available, maps.engine_max_power_w, 0.0)
@@ -437,8 +471,13 @@ def motor_kinks_w(maps: StepMaps) -> np.ndarray:
     """Motor powers where P_m,dc(P_m) or P_i(P_b(P_m)) kinks beyond the base ones, (N, P) [W].
 
     The base kinks (P_m = 0 and P_m0, where P_b changes sign) are not repeated; the
-    battery's kinks in P_b are mapped to P_m through the inverse motor map.
+    battery's kinks in P_b are mapped to P_m through the inverse motor map. Computed once per
+    cycle's maps.
     """
+    return _per_root(maps, 'motor', _motor_kinks_w)
+
+
+def _motor_kinks_w(maps: StepMaps) -> np.ndarray:
     n = maps.steps
     low, high = maps.motor_min_power_w, maps.motor_max_power_w
     parts = []
