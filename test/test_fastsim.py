@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import json
 import math
 import subprocess
@@ -15,8 +16,18 @@ from hev_ems.cli import main
 from hev_ems.errors import ConfigError, CycleError
 from hev_ems.fastsim import adapter
 from hev_ems.fastsim.compare import compare
-from hev_ems.fastsim.fits import FitRule, fit_error, fit_segments, fuel_curve, sample_curve
-from hev_ems.fastsim.vehicle import import_vehicle
+from hev_ems.fastsim.fits import (
+    AffineSegment,
+    FitRule,
+    envelope_lines,
+    evaluate,
+    fit_error,
+    fit_segments,
+    fuel_curve,
+    loss_curve,
+    sample_curve,
+)
+from hev_ems.fastsim.vehicle import DEFAULT_SEGMENTS, MAX_FIT_SEGMENTS, import_vehicle
 from hev_ems.powertrain.config import default_config_path, load_vehicle
 from hev_ems.powertrain.cycles import read_csv
 
@@ -25,10 +36,22 @@ needs_fastsim = pytest.mark.skipif(
 )
 
 
-def _imported(name: str, rule: FitRule = FitRule.HULL):
+def _imported(name: str, rule: FitRule = FitRule.HULL, segments: int | None = None):
     return import_vehicle(
-        adapter.vehicle_data(name), air_density_kg_m3=adapter.air_density_kg_m3(), rule=rule
+        adapter.vehicle_data(name), air_density_kg_m3=adapter.air_density_kg_m3(), rule=rule,
+        segments=segments,
     )
+
+
+def _above(segments, x, y) -> float:
+    """Largest (fit - curve) / |curve| over the points with a nonzero curve (> 0: above)."""
+    keep = y != 0.0
+    return float(np.max((evaluate(segments, x[keep]) - y[keep]) / np.abs(y[keep])))
+
+
+# A FASTSim-like engine: efficiency peaks at part load and falls towards full load.
+ENGINE_GRID = [0.0, 0.05, 0.2, 0.4, 0.7, 1.0]
+ENGINE_ETA = [0.08, 0.3, 0.38, 0.36, 0.33, 0.30]
 
 
 @needs_fastsim
@@ -68,7 +91,7 @@ def test_lsq_fit_is_a_mean_efficiency():
     assert lsq < hull == pytest.approx(0.38)
 
 
-def test_fits_one_segment_for_now():
+def test_one_segment_fit_is_the_line_to_the_best_point():
     x, eta = sample_curve([0.0, 0.5, 1.0], [0.2, 0.4, 0.3], 1000.0)
     y = fuel_curve(x, eta, 0.0)
     hull = fit_segments(x, y, FitRule.HULL)
@@ -77,8 +100,147 @@ def test_fits_one_segment_for_now():
     assert fit_error(hull, x, y).signed_at_worst < 0.0
     lsq = fit_segments(x, y, FitRule.LSQ)
     assert lsq[0].intercept >= 0.0
-    with pytest.raises(ConfigError, match='one affine segment'):
-        fit_segments(x, y, FitRule.HULL, segments=2)
+
+
+def test_hull_segments_stay_below_the_curve_and_shrink_the_error():
+    x, eta = sample_curve(ENGINE_GRID, ENGINE_ETA, 80e3)
+    y = fuel_curve(x, eta, 0.0)
+    loaded = x >= 0.2 * x[-1]  # from the best-efficiency point on
+    one = fit_segments(x, y, FitRule.HULL, 1)
+    rms, loaded_max = [], []
+    for k in range(1, 7):
+        fit = fit_segments(x, y, FitRule.HULL, k)
+        assert len(fit) == k
+        assert fit[0] == one[0]  # the base (the Willans line) does not move
+        assert [s.slope for s in fit] == sorted(s.slope for s in fit)
+        assert _above(fit, x, y) <= 1e-12
+        rms.append(fit_error(fit, x, y).rms_rel)
+        loaded_max.append(fit_error(fit, x[loaded], y[loaded]).max_rel)
+    assert all(b <= a for a, b in itertools.pairwise(rms))
+    assert all(b <= a for a, b in itertools.pairwise(loaded_max))
+    assert loaded_max[0] > 0.2 and loaded_max[2] < 0.03  # 3 segments follow the fall-off
+
+
+def test_hull_subset_is_the_best_one():
+    # Few sample points, so that every subset of the envelope's lines can be tried.
+    x, eta = sample_curve(ENGINE_GRID, ENGINE_ETA, 80e3)
+    x, eta = x[::25], eta[::25]
+    y = fuel_curve(x, eta, 0.0)
+    lines = envelope_lines(x, y)
+    assert 5 <= len(lines) <= 16
+
+    def sse(segs):
+        keep = y != 0.0
+        return float(np.sum(((evaluate(segs, x[keep]) - y[keep]) / y[keep]) ** 2))
+
+    for k in (2, 3, 4):
+        fit = fit_segments(x, y, FitRule.HULL, k)
+        best = min(
+            sse([fit[0], *extra])
+            for r in range(k)
+            for extra in itertools.combinations(lines[1:], r)
+        )
+        assert sse(fit) == pytest.approx(best, rel=1e-12)
+
+
+def test_hull_takes_fewer_segments_on_a_straight_curve():
+    x, eta = sample_curve([0.0, 1.0], [0.95, 0.95], 30e3)
+    y = loss_curve(x, eta)
+    fit = fit_segments(x, y, FitRule.HULL, 4)
+    assert len(fit) == 1 and fit[0].slope == pytest.approx(1 / 0.95)
+
+
+def test_segment_counts_that_are_refused():
+    x, eta = sample_curve(ENGINE_GRID, ENGINE_ETA, 80e3)
+    y = fuel_curve(x, eta, 0.0)
+    with pytest.raises(ConfigError, match=r'segments = 3 with the lsq fit'):
+        fit_segments(x, y, FitRule.LSQ, segments=3)
+    with pytest.raises(ConfigError, match=r'segments = 0 must be'):
+        fit_segments(x, y, FitRule.HULL, segments=0)
+    assert AffineSegment(slope=2.0, intercept=1.0)(np.array([1.0])) == pytest.approx(3.0)
+
+
+@needs_fastsim
+@pytest.mark.parametrize('name', ['prius', 'sonata'])
+def test_multi_segment_import_is_a_lower_bound(name):
+    one = _imported(name, segments=1)
+    many = _imported(name)
+    assert many.segments == DEFAULT_SEGMENTS
+    p1, pk = one.params, many.params
+    # the base lines are today's one-segment fit
+    assert pk.engine.willans_efficiency == p1.engine.willans_efficiency
+    assert pk.engine.drag_torque_n_m == p1.engine.drag_torque_n_m
+    assert pk.motor.motor_efficiency == p1.motor.motor_efficiency
+    assert pk.motor.generator_efficiency == p1.motor.generator_efficiency
+    assert not (p1.engine.fuel_segments or p1.motor.electric_segments
+                or p1.battery.internal_segments)
+    assert len(pk.engine.fuel_segments) == DEFAULT_SEGMENTS - 1
+    assert len(pk.motor.electric_segments) == DEFAULT_SEGMENTS - 1
+    # a constant battery efficiency (Prius) is exact with the base alone; a C-rate table
+    # (Sonata) takes segments on both sides
+    assert len(pk.battery.internal_segments) == (0 if name == 'prius' else
+                                                 2 * (DEFAULT_SEGMENTS - 1))
+    for fit_1, fit_k in zip(one.fits, many.fits, strict=True):
+        assert _above(fit_k.segments, fit_k.source_power_w, _curve_of(fit_k)) <= 1e-9
+        assert fit_k.loaded_error.rms_rel <= fit_1.loaded_error.rms_rel + 1e-12
+    engine_1, engine_k = one.fit('engine'), many.fit('engine')
+    assert engine_1.loaded_error.max_rel > 0.1 > 0.03 > engine_k.loaded_error.max_rel
+
+
+def _curve_of(fit):
+    """FASTSim's curve of a component fit (fuel, electric or chemical power) [W]."""
+    x, eta = fit.source_power_w, fit.source_efficiency
+    if fit.name == 'engine':
+        return fuel_curve(x, eta, 0.0)
+    return np.where(x > 0.0, x / eta, x * eta)
+
+
+@needs_fastsim
+def test_segments_out_of_range_and_lsq(tmp_path, capsys):
+    with pytest.raises(ConfigError, match=rf'segments = {MAX_FIT_SEGMENTS + 1} is outside'):
+        _imported('prius', segments=MAX_FIT_SEGMENTS + 1)
+    assert _imported('prius', FitRule.LSQ).segments == 1
+    out = tmp_path / 'v.yaml'
+    argv = ['vehicle', 'import-fastsim', 'prius', '--out', str(out), '--fit', 'lsq']
+    assert main([*argv, '--segments', '2']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'segments = 2 with the lsq fit' in err[0]
+    assert not out.exists()
+
+
+@needs_fastsim
+def test_multi_segment_vehicle_solves_and_passes_the_plant_check(tmp_path, capsys):
+    out = tmp_path / 'sonata.yaml'
+    assert main(['vehicle', 'import-fastsim', 'sonata', '--out', str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert 'internal segments' in printed and 'fuel segments' in printed
+    assert f'--segments {DEFAULT_SEGMENTS}' in out.read_text().splitlines()[0]
+    loaded = load_vehicle(out)
+    assert loaded.to_dict() == _imported('sonata').params.to_dict()
+    assert len(loaded.battery.internal_segments) == 2 * (DEFAULT_SEGMENTS - 1)
+    udds = adapter.load_cycle('udds')
+    path = tmp_path / 'udds-300.csv'
+    lines = ['time_seconds,speed_meters_per_second,grade']
+    lines += [f'{t},{v},0' for t, v in enumerate(udds.speed_m_s[:301])]
+    path.write_text('\n'.join(lines) + '\n')
+    # conftest sets HEV_EMS_STRICT_PLANT_CHECK: a trajectory the plant cannot follow fails
+    fuel = {}
+    for method in ('milp', 'tblp', 'dp'):
+        argv = ['solve', '--vehicle', str(out), '--cycle', str(path), '--method', method,
+                '--json', '--no-files']
+        assert main(argv) == 0
+        data = json.loads(capsys.readouterr().out)
+        assert data['status'] == 'optimal'
+        fuel[method] = data['fuel_g']
+    assert fuel['tblp'] == pytest.approx(fuel['milp'], rel=2e-3)
+    assert fuel['dp'] == pytest.approx(fuel['milp'], rel=5e-3)
+    one = tmp_path / 'sonata-1.yaml'
+    assert main(['vehicle', 'import-fastsim', 'sonata', '--out', str(one), '--segments', '1']) == 0
+    capsys.readouterr()
+    assert main(['solve', '--vehicle', str(one), '--cycle', str(path), '--method', 'milp',
+                 '--json', '--no-files']) == 0
+    # the one-segment maps lie below the convex ones: a lower optimum
+    assert json.loads(capsys.readouterr().out)['fuel_g'] < fuel['milp']
 
 
 @needs_fastsim
@@ -157,6 +319,8 @@ def test_fastsim_compare_cli_short_cycle(tmp_path, capsys):
     assert main(argv) == 0
     data = json.loads(capsys.readouterr().out)
     assert abs(data['tractive_rel_diff']) < 0.02
+    assert data['segments'] == DEFAULT_SEGMENTS
+    assert data['fit_errors']['engine']['lines'] == DEFAULT_SEGMENTS
     rows = {r['label']: r for r in data['rows']}
     assert set(rows) == {'fastsim', 'milp', 'tblp'}
     for label in ('milp', 'tblp'):

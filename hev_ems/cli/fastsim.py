@@ -20,6 +20,7 @@ from hev_ems.cli.common import (
 from hev_ems.cli.offline import add_baseline_args, run_method, slug
 from hev_ems.errors import ConfigError
 from hev_ems.fastsim.fits import FitRule
+from hev_ems.fastsim.vehicle import DEFAULT_SEGMENTS, MAX_FIT_SEGMENTS, default_segments
 from hev_ems.powertrain.config import load_vehicle
 from hev_ems.units import J_PER_KWH
 
@@ -63,14 +64,29 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def add_fit_arg(p: argparse.ArgumentParser) -> None:
-    """--fit."""
+    """--fit and --segments."""
     p.add_argument(
         '--fit',
         choices=[r.value for r in FitRule],
         default=FitRule.HULL.value,
-        help='one-segment fit of each map: hull (lower convex envelope: never above '
-        "FASTSim's curve; default) or lsq (least squares, intercept >= 0)",
+        help='fit of each map: hull (lines of the lower convex envelope: never above '
+        "FASTSim's curve; default) or lsq (one least-squares segment, intercept >= 0)",
     )
+    p.add_argument(
+        '--segments',
+        type=int,
+        default=None,
+        metavar='K',
+        help=f'most affine segments per map, base line included, 1 to {MAX_FIT_SEGMENTS} '
+        f'(default {DEFAULT_SEGMENTS} with hull, 1 with lsq; 1: a Willans line and constant '
+        'efficiencies, as before convex maps)',
+    )
+
+
+def fit_segments_arg(args: argparse.Namespace) -> int:
+    """The segments K of --segments, or the fit rule's default."""
+    rule = FitRule(args.fit)
+    return default_segments(rule) if args.segments is None else int(args.segments)
 
 
 def cmd_import(args: argparse.Namespace) -> int:
@@ -78,14 +94,16 @@ def cmd_import(args: argparse.Namespace) -> int:
     from hev_ems.fastsim import adapter
     from hev_ems.fastsim.vehicle import import_vehicle, report_lines
 
+    segments = fit_segments_arg(args)
     imported = import_vehicle(
         adapter.vehicle_data(args.source),
         air_density_kg_m3=adapter.air_density_kg_m3(),
         rule=FitRule(args.fit),
+        segments=segments,
     )
     lines = report_lines(imported)
     header = [f'# hev_ems vehicle imported from FASTSim 3 ({args.source}) by hev-ems vehicle '
-              f'import-fastsim --fit {args.fit}.']
+              f'import-fastsim --fit {args.fit} --segments {segments}.']
     header += ['# ' + line for line in lines]
     text = '\n'.join(header) + '\n' + yaml.safe_dump(
         imported.params.to_dict(), sort_keys=False, width=99, default_flow_style=None
@@ -109,7 +127,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
         raise ConfigError(f'--methods {args.methods!r}: choose from {", ".join(METHODS)}')
 
     cycle = comparison_cycle(args.cycle)
-    result = compare(args.vehicle, cycle, runner(args), methods, FitRule(args.fit))
+    result = compare(args.vehicle, cycle, runner(args), methods, FitRule(args.fit),
+                     fit_segments_arg(args))
     data = as_dict(result)
     if not args.no_files:
         from hev_ems.plotting import plot_fastsim_compare
@@ -121,7 +140,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
             [r.fuel_l_per_100km for r in result.rows],
             [r.recost_l_per_100km for r in result.rows],
             (result.fastsim_tractive_j_per_km, result.tractive_j_per_km),
-            f'{data["vehicle"]} on {cycle.name} ({args.fit} fit)',
+            f'{data["vehicle"]} on {cycle.name} ({args.fit} fit, K = {data["segments"]})',
         )
         import json
 
@@ -154,6 +173,7 @@ def as_dict(c: Any) -> dict[str, Any]:
     return {
         'vehicle': c.vehicle.params.name.split(' (')[0],
         'fit': c.vehicle.rule.value,
+        'segments': c.vehicle.segments,
         'notes': list(c.vehicle.notes) + list(c.drive.notes),
         'cycle': c.cycle.name,
         'distance_km': c.cycle.distance_m / 1e3,
@@ -164,7 +184,13 @@ def as_dict(c: Any) -> dict[str, Any]:
         'eb_start_frac': c.window.start_frac,
         'eb_target_frac': c.window.target,
         'fit_errors': {
-            f.name: {'max_rel': f.error.max_rel, 'rms_rel': f.error.rms_rel}
+            f.name: {
+                'max_rel': f.error.max_rel,
+                'rms_rel': f.error.rms_rel,
+                'loaded_max_rel': f.loaded_error.max_rel,
+                'loaded_rms_rel': f.loaded_error.rms_rel,
+                'lines': len(f.segments),
+            }
             for f in c.vehicle.fits
         },
         'rows': [
@@ -190,7 +216,7 @@ def summary_lines(d: dict[str, Any]) -> list[str]:
         return 'n/a' if value is None else format(value, spec)
 
     lines = [
-        f'vehicle   {d["vehicle"]} ({d["fit"]} fit)',
+        f'vehicle   {d["vehicle"]} ({d["fit"]} fit, {d["segments"]} segments per map)',
         f'cycle     {d["cycle"]} ({d["distance_km"]:.2f} km)',
         *(f'note      {n}' for n in d['notes']),
         f'tractive  FASTSim {d["fastsim_tractive_wh_per_km"]:.2f} Wh/km, hev_ems '

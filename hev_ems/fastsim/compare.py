@@ -3,7 +3,7 @@
 Both models drive the same cycle on the same chassis. hev_ems's strategies start and end at
 FASTSim's SOC (mapped into the usable window), so every strategy has FASTSim's net battery
 energy change. Each strategy's engine trajectory is also re-costed on FASTSim's own engine
-efficiency curve, which shows how much of a saving the one-segment fit explains.
+efficiency curve, which shows how much of a saving the engine's fit explains.
 """
 
 from __future__ import annotations
@@ -99,6 +99,7 @@ def compare(
     run: Callable[[str, ImportedVehicle, Cycle, StepMaps, BatteryWindow], StrategyResult],
     methods: Sequence[str] = METHODS,
     rule: FitRule = FitRule.HULL,
+    segments: int | None = None,
 ) -> Comparison:
     """Drive ``cycle`` with FASTSim and with each of ``methods`` on the imported vehicle.
 
@@ -108,6 +109,8 @@ def compare(
         run: solves one method on (vehicle, cycle, maps, window).
         methods: hev_ems methods to run.
         rule: the fit rule of the import.
+        segments: most segments per map (None: the rule's default, see
+            :func:`~hev_ems.fastsim.vehicle.import_vehicle`).
 
     Raises:
         HevEmsError: the import, FASTSim's drive or a solve fails.
@@ -116,6 +119,7 @@ def compare(
         adapter.vehicle_data(vehicle_spec),
         air_density_kg_m3=adapter.air_density_kg_m3(),
         rule=rule,
+        segments=segments,
     )
     drive = adapter.simulate(vehicle_spec, cycle)
     params = imported.params

@@ -10,12 +10,17 @@ and motor both drive the transmission input):
   efficiency; gearbox and motor gear set are lossless.
 - engine: FASTSim's efficiency depends on output power only (no speed); a thermal model's
   derating is left out (coefficient 1, see :func:`hev_ems.fastsim.adapter.simulate`). One
-  Willans line (:mod:`hev_ems.fastsim.fits`) holds at every speed, and the full-load power is
-  flat: T_max(w) = P_max / w.
-- motor: constant motor-mode efficiency from the fit; generator mode uses FASTSim's efficiency
-  at zero power fraction, which is what FASTSim 3.1 applies to every regenerative step.
+  Willans line (:mod:`hev_ems.fastsim.fits`) and, with K > 1 segments, K - 1 fuel segments
+  hold at every speed, and the full-load power is flat: T_max(w) = P_max / w.
+- motor: motor-mode efficiency (and K - 1 electric segments) from the fit of P_dc(P_m);
+  generator mode uses FASTSim's efficiency at zero power fraction, which is what FASTSim 3.1
+  applies to every regenerative step (so that side is exact with its base line alone).
 - battery: usable energy = capacity x (max_soc - min_soc), so our [0, 1] fractions are FASTSim's
-  SOC window; efficiency from the fit (exact for a constant); FASTSim's base auxiliary load.
+  SOC window; FASTSim's base auxiliary load. One segment: one efficiency for both directions,
+  fitted over 0 to 2 C (exact for a constant). K > 1: P_i(P_b) fitted on each side over the
+  whole power range the motor can ask of the battery (FASTSim's P_i = P_b / eta discharging,
+  eta P_b charging, eta at the signed C-rate), each side with its base efficiency and up to
+  K - 1 internal segments.
 
 What FASTSim does not describe (documented rule): the gearing. FASTSim has no gearbox; the
 parallel equivalent takes hev_ems's default 5-speed gearbox, final drive, engine speed range and
@@ -34,21 +39,28 @@ import numpy as np
 
 from hev_ems.errors import ConfigError
 from hev_ems.fastsim.fits import (
+    SAMPLES,
     AffineSegment,
     FitError,
     FitRule,
+    battery_internal_curve,
+    evaluate,
     fit_error,
     fit_segments,
+    fit_two_sided,
     fuel_curve,
     loss_curve,
     sample_curve,
 )
 from hev_ems.powertrain.config import (
+    MAX_SEGMENTS,
     BatteryParams,
+    BatterySegment,
     ChassisParams,
     EngineParams,
     GearboxParams,
     MotorParams,
+    SpeedSegment,
     VehicleParams,
     load_vehicle,
 )
@@ -62,6 +74,14 @@ BATTERY_C_RATE_RANGE = (0.0, 2.0)
 LOADED_FRACTION = 0.1
 """Above this fraction of full power a fit's error is also reported on its own."""
 
+DEFAULT_SEGMENTS = 3
+"""Segments K per map of a hull fit (base included). Measured on the Prius Two and Sonata Hybrid:
+above 10 % load the engine's rms error is 7.5-10 % with K = 1, 1.2 % with 2, 0.5 % with 3 and
+0.4 % with 4, and bench/vs_fastsim.py's optima move by at most 0.13 % from K = 3 to 4."""
+
+MAX_FIT_SEGMENTS = 1 + MAX_SEGMENTS // 2
+"""Most segments K per map: the battery takes up to K - 1 extra segments on each side."""
+
 POWER_SPLIT_MARKERS = ('prius', 'camry hybrid', 'rav4 hybrid', 'fusion hybrid', 'lexus')
 """Name parts of HEVs that are power-split (eCVT) in reality (Toyota THS, Ford's hybrids)."""
 
@@ -72,7 +92,8 @@ class ComponentFit:
 
     Attributes:
         name: 'engine', 'motor' or 'battery'.
-        segments: the affine segments (one for now).
+        segments: the affine segments, the base line(s) first (the battery with K > 1: the
+            discharging, then the charging base, then the extra segments).
         error: the fit's error over FASTSim's curve.
         loaded_error: the same above :data:`LOADED_FRACTION` of full power.
         source_power_w: FASTSim's curve, output power [W].
@@ -100,6 +121,7 @@ class ImportedVehicle:
         soc_window: FASTSim's (min_soc, max_soc) [-].
         battery_total_j: FASTSim's total battery capacity [J].
         rule: the fit rule.
+        segments: the most segments K per map (base included).
     """
 
     params: VehicleParams
@@ -108,6 +130,7 @@ class ImportedVehicle:
     soc_window: tuple[float, float]
     battery_total_j: float
     rule: FitRule
+    segments: int = 1
 
     def fit(self, name: str) -> ComponentFit:
         """The fit of one component."""
@@ -163,8 +186,21 @@ def thermal_note(fc: Mapping[str, Any]) -> str:
     )
 
 
+def _crate_table(res: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, float]:
+    """FASTSim's battery efficiency against the C-rate at its temperature: rates, eta, degC."""
+    data = res['eff_interp']['CRateTemperature']['data']
+    rates = np.asarray(data['grid'][0], dtype=float)
+    temps = np.asarray(data['grid'][1], dtype=float)
+    values = np.asarray(data['values'], dtype=float)
+    temp_c = float(res.get('state', {}).get('temperature_kelvin', 296.15)) - 273.15
+    thermal = res.get('thrml')
+    if isinstance(thermal, Mapping) and 'RESLumpedThermal' in thermal:
+        temp_c = float(thermal['RESLumpedThermal']['state']['temperature_kelvin']) - 273.15
+    return rates, np.array([np.interp(temp_c, temps, row) for row in values]), temp_c
+
+
 def _battery_curve(res: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, str]:
-    """Battery efficiency against terminal power [W] (both directions alike)."""
+    """Battery efficiency against terminal power [W] (both directions alike), one segment."""
     eff = res['eff_interp']
     cap = float(res['energy_capacity_joules'])
     if 'Constant' in eff:
@@ -172,15 +208,7 @@ def _battery_curve(res: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, str]
         x = np.linspace(0.0, 1.0, 3) * cap / 3600.0  # up to 1 C
         return x, np.full_like(x, value), f'constant {value:.4f}'
     if 'CRateTemperature' in eff:
-        data = eff['CRateTemperature']['data']
-        rates = np.asarray(data['grid'][0], dtype=float)
-        temps = np.asarray(data['grid'][1], dtype=float)
-        values = np.asarray(data['values'], dtype=float)
-        temp_c = float(res.get('state', {}).get('temperature_kelvin', 296.15)) - 273.15
-        thermal = res.get('thrml')
-        if isinstance(thermal, Mapping) and 'RESLumpedThermal' in thermal:
-            temp_c = float(thermal['RESLumpedThermal']['state']['temperature_kelvin']) - 273.15
-        column = np.array([np.interp(temp_c, temps, row) for row in values])
+        rates, column, temp_c = _crate_table(res)
         lo, hi = BATTERY_C_RATE_RANGE
         c = np.linspace(lo, hi, 41)
         # Discharge (C > 0) and charge (C < 0) efficiencies, averaged: one constant serves both.
@@ -189,8 +217,42 @@ def _battery_curve(res: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray, str]
     raise ConfigError(f'the FASTSim battery efficiency {sorted(eff)} is not supported')
 
 
+def _battery_two_sided(
+    res: Mapping[str, Any], charge_w: float, discharge_w: float
+) -> tuple[np.ndarray, np.ndarray, str]:
+    """Battery efficiency at terminal powers from -charge_w to discharge_w [W], signed C-rate.
+
+    FASTSim 3.1 looks its efficiency up at the signed C-rate P_b / (capacity / 1 h) and clamps
+    it beyond the table (measured: 0.864 discharging, 0.892 charging beyond 5 C at 23 degC).
+    The table is read at the import temperature; FASTSim's battery warms while it drives (the
+    Sonata's efficiency rose by up to 0.9 points over UDDS), so there the fit may lie a little
+    above FASTSim's P_i (measured: up to 0.4 % on 14 % of UDDS's steps).
+    """
+    eff = res['eff_interp']
+    cap = float(res['energy_capacity_joules'])
+    x = np.concatenate((np.linspace(-charge_w, 0.0, SAMPLES)[:-1],
+                        np.linspace(0.0, discharge_w, SAMPLES)))
+    rate = x / (cap / 3600.0)
+    span = f'C in [{rate[0]:.1f}, {rate[-1]:.1f}]'
+    if 'Constant' in eff:
+        value = float(eff['Constant'])
+        return x, np.full_like(x, value), f'constant {value:.4f}, {span}'
+    if 'CRateTemperature' in eff:
+        rates, column, temp_c = _crate_table(res)
+        return x, np.interp(rate, rates, column), f'C-rate table at {temp_c:.0f} degC, {span}'
+    raise ConfigError(f'the FASTSim battery efficiency {sorted(eff)} is not supported')
+
+
+def _speed_segments(segments: list[AffineSegment], speeds: int) -> tuple[SpeedSegment, ...]:
+    """Segments that hold at every speed of a table of ``speeds`` speeds."""
+    return tuple(
+        SpeedSegment(slope=(s.slope,) * speeds, intercept_w=(s.intercept,) * speeds)
+        for s in segments
+    )
+
+
 def _loaded_error(segments: list[AffineSegment], x: np.ndarray, y: np.ndarray) -> FitError:
-    keep = x >= LOADED_FRACTION * x[-1]
+    keep = np.abs(x) >= LOADED_FRACTION * np.max(np.abs(x))
     return fit_error(segments, x[keep], y[keep])
 
 
@@ -224,19 +286,28 @@ def import_vehicle(
     *,
     air_density_kg_m3: float,
     rule: FitRule = FitRule.HULL,
-    segments: int = 1,
+    segments: int | None = None,
 ) -> ImportedVehicle:
     """Build an hev_ems vehicle from a FASTSim 3 vehicle's plain data.
 
     Args:
         data: ``fastsim.Vehicle.to_dict()``.
         air_density_kg_m3: the density FASTSim's drag uses (``fastsim.Air.get_density()``).
-        rule: how the one affine segment of each map is fitted.
-        segments: segments per map (1 until convex multi-segment maps land).
+        rule: how the affine segments of each map are fitted.
+        segments: most segments K per map, base included, 1 to :data:`MAX_FIT_SEGMENTS`
+            (None: :func:`default_segments` of the rule). 1 is the paper's model: a Willans
+            line, constant efficiencies.
 
     Raises:
-        ConfigError: the vehicle is not an HEV, or a field is missing or out of range.
+        ConfigError: the vehicle is not an HEV, a field is missing or out of range, or
+            ``segments`` is out of range (or above 1 with the lsq rule).
     """
+    k = default_segments(rule) if segments is None else segments
+    if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= MAX_FIT_SEGMENTS:
+        raise ConfigError(
+            f'segments = {k!r} is outside the allowed range [1, {MAX_FIT_SEGMENTS}] (the '
+            f'battery takes up to {MAX_SEGMENTS} extra segments, K - 1 on each side)'
+        )
     name = str(data.get('name', 'FASTSim vehicle'))
     pt = _get(data, 'pt_type')
     if not isinstance(pt, Mapping) or 'HEV' not in pt:
@@ -280,7 +351,7 @@ def import_vehicle(
         notes.append(thermal_note(fc))
     x, eta = sample_curve(*_curve(fc, 'eff_interp_from_pwr_out'), p_fc)
     fuel = fuel_curve(x, eta, float(fc.get('pwr_idle_fuel_watts') or 0.0))
-    eng_seg = fit_segments(x, fuel, rule, segments)
+    eng_seg = fit_segments(x, fuel, rule, k)
     e = 1.0 / eng_seg[0].slope
     p0 = eng_seg[0].intercept * e  # Eq. (1): P_f = (P_e + P_e,0) / e
     speeds = np.asarray(default.engine.speed_table_rad_s)
@@ -293,11 +364,13 @@ def import_vehicle(
         max_speed_rad_s=default.engine.max_speed_rad_s,
         fuel_lower_heating_value_j_kg=default.engine.fuel_lower_heating_value_j_kg,
         fuel_density_kg_m3=default.engine.fuel_density_kg_m3,
+        fuel_segments=_speed_segments(eng_seg[1:], speeds.size),
     )
     fits = [
         _component_fit(
             'engine', eng_seg, x, fuel, eta,
-            f'Willans e = {e:.4f}, P_e,0 = {p0:.0f} W at every speed; '
+            f'Willans e = {e:.4f}, P_e,0 = {p0:.0f} W at every speed'
+            f'{_extra_note(eng_seg[1:], "fuel")}; '
             f'FASTSim peak efficiency {eta.max():.4f} at {x[np.argmax(eta)] / 1e3:.1f} kW, '
             f'{eta[-1]:.4f} at full load {p_fc / 1e3:.0f} kW')
     ]
@@ -307,7 +380,7 @@ def import_vehicle(
     grid, values = _curve(em, 'eff_interp_achieved')
     x, eta = sample_curve(grid, values, p_em)
     elec = loss_curve(x, eta)
-    mot_seg = fit_segments(x, elec, rule, segments)
+    mot_seg = fit_segments(x, elec, rule, k)
     eta_m = 1.0 / mot_seg[0].slope
     eta_g = float(values[0])
     mspeeds = np.asarray(default.motor.speed_table_rad_s)
@@ -322,39 +395,61 @@ def import_vehicle(
         max_speed_rad_s=default.motor.max_speed_rad_s,
         gear_ratio=default.motor.gear_ratio,
         gear_efficiency=1.0,
+        electric_segments=_speed_segments(mot_seg[1:], mspeeds.size),
     )
     fits.append(
         _component_fit(
             'motor', mot_seg, x, elec, eta,
-            f'motor efficiency {eta_m:.4f}; generator {eta_g:.4f} (FASTSim 3.1 applies its '
-            'zero-power efficiency when regenerating)')
+            f'motor efficiency {eta_m:.4f}{_extra_note(mot_seg[1:], "electric")}; '
+            f'generator {eta_g:.4f} (FASTSim 3.1 applies its zero-power efficiency when '
+            'regenerating)')
     )
 
     res = hev['res']
     cap = _number(res, 'energy_capacity_joules')
     low, high = _number(res, 'min_soc'), _number(res, 'max_soc')
-    x, eta, how = _battery_curve(res)
-    chem = loss_curve(x, eta)
-    bat_seg = fit_segments(x, chem, rule, segments)
-    eta_b = 1.0 / bat_seg[0].slope
+    aux = _number(data, 'pwr_aux_base_watts')
+    if k == 1:
+        x, eta, how = _battery_curve(res)
+        chem = loss_curve(x, eta)
+        bat_seg = fit_segments(x, chem, rule, k)
+        eta_d = eta_c = 1.0 / bat_seg[0].slope
+        extra: list[AffineSegment] = []
+        both = f'efficiency {eta_d:.4f} both ways'
+    else:
+        # The model's battery sees P_b = P_dc + P_aux (Eq. 11): at most P_dc(P_m,max) + P_aux
+        # discharging, eta_g P_m,max charging.
+        dc_max = float(evaluate(mot_seg, np.array([p_em]))[0])
+        x, eta, how = _battery_two_sided(res, p_em * eta_g, dc_max + aux)
+        chem = battery_internal_curve(x, eta)
+        right, left = fit_two_sided(x, chem, rule, k)
+        eta_d, eta_c = 1.0 / right[0].slope, left[0].slope
+        extra = right[1:] + left[1:]
+        bat_seg = [right[0], left[0], *extra]
+        both = (f'discharge efficiency {eta_d:.4f}, charge {eta_c:.4f}'
+                f'{_extra_note(extra, "internal")}')
     battery = BatteryParams(
         energy_capacity_j=cap * (high - low),
-        charge_efficiency=eta_b,
-        discharge_efficiency=eta_b,
-        auxiliary_power_w=_number(data, 'pwr_aux_base_watts'),
+        charge_efficiency=eta_c,
+        discharge_efficiency=eta_d,
+        auxiliary_power_w=aux,
+        internal_segments=tuple(
+            BatterySegment(slope=s.slope, intercept_w=s.intercept) for s in extra
+        ),
     )
     fits.append(
         _component_fit(
             'battery', bat_seg, x, chem, eta,
-            f'efficiency {eta_b:.4f} both ways ({how}); usable {cap * (high - low) / 1e6:.3f}'
+            f'{both} ({how}); usable {cap * (high - low) / 1e6:.3f}'
             f' MJ = SOC {low:g} to {high:g} of {cap / 1e6:.3f} MJ')
     )
     notes.append(
         'not modelled: engine power ramp, battery power limit '
         f'({_number(res, "pwr_out_max_watts") / 1e3:g} kW), thermal and HVAC loads'
     )
+    label = f'{rule.value} fit' if k == 1 else f'{rule.value} fit, {k} segments'
     params = VehicleParams(
-        name=f'{name} (from FASTSim, {rule.value} fit)',
+        name=f'{name} (from FASTSim, {label})',
         chassis=chassis,
         gearbox=gearbox,
         engine=engine,
@@ -368,7 +463,21 @@ def import_vehicle(
         soc_window=(low, high),
         battery_total_j=cap,
         rule=rule,
+        segments=k,
     )
+
+
+def default_segments(rule: FitRule) -> int:
+    """Segments K per map unless asked: :data:`DEFAULT_SEGMENTS` for hull, 1 for lsq."""
+    return DEFAULT_SEGMENTS if rule is FitRule.HULL else 1
+
+
+def _extra_note(extra: list[AffineSegment], what: str) -> str:
+    """', + N <what> segments (...)' for a map's extra segments ('' without any)."""
+    if not extra:
+        return ''
+    slopes = ', '.join(f'{s.slope:.4f}' for s in extra)
+    return f', + {len(extra)} {what} segment{"s" if len(extra) > 1 else ""} (slopes {slopes})'
 
 
 def report_lines(imported: ImportedVehicle) -> list[str]:

@@ -53,8 +53,11 @@ class PreviewParams:
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class StepRecord:
-    """What the plant did in one step (``start_fuel_j``: the start's fuel if the engine started
-    in this step, off before it or at the start of the drive [J])."""
+    """What the plant did in one step.
+
+    ``start_fuel_j`` is the start's fuel if the engine started in this step (off before it, or
+    at the start of the drive) [J].
+    """
 
     engine_on: bool
     motor_power_w: float

@@ -392,8 +392,10 @@ _KINKS_LOCK = threading.Lock()
 
 def _per_root(maps: StepMaps, name: str, compute: Callable[[StepMaps], np.ndarray]
               ) -> np.ndarray:
-    """``compute(root)[rows of maps]``, computed once per root maps (row-wise functions only:
-    a window's rows are then its root's, bit for bit). Read-only."""
+    """``compute(root)`` at the rows of ``maps``, computed once per root maps (read-only).
+
+    Only for row-wise functions: a window's rows are then its root's, bit for bit.
+    """
     root, offset = maps.origin if maps.origin is not None else (maps, 0)
     key = (id(root), name)
     with _KINKS_LOCK:
