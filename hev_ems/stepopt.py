@@ -33,7 +33,9 @@ from __future__ import annotations
 import enum
 import threading
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 
@@ -83,13 +85,44 @@ class Candidates:
 
 _FIELD_NAMES = tuple(f.name for f in fields(Candidates))
 
-CACHE_SIZE = 6
-"""How many (maps, mode, k_eps) candidate tables :func:`candidates` keeps (two cycles' worth)."""
+CACHE_SIZE = 14
+"""How many (maps, kind, mode, k_eps) tables :func:`candidates`, :func:`envelope` and
+:func:`hull_candidates` keep together (two cycles' worth)."""
 
 # Keyed on the identity of the root maps; the entry holds a strong reference to them, so an id
 # cannot be reused while its entry lives.
-_CACHE: OrderedDict[tuple[int, EngineMode, float], tuple[StepMaps, Candidates]] = OrderedDict()
+_CACHE: OrderedDict[tuple[int, str, EngineMode, float], tuple[StepMaps, Any]] = OrderedDict()
 _CACHE_LOCK = threading.Lock()
+
+
+def _cached(maps: StepMaps, kind: str, mode: EngineMode, slack_penalty: float,
+            compute: Callable[[StepMaps], Any]) -> Any:
+    """``compute(root)`` once per (root maps, kind, mode, k_eps), read-only.
+
+    A window gets its rows (every field of the tables has one row per step).
+    """
+    root, offset = maps.origin if maps.origin is not None else (maps, 0)
+    key = (id(root), kind, EngineMode(mode), float(slack_penalty))
+    with _CACHE_LOCK:
+        entry = _CACHE.get(key)
+        if entry is not None and entry[0] is root:
+            _CACHE.move_to_end(key)
+            table = entry[1]
+        else:
+            table = None
+    if table is None:
+        table = compute(root)
+        for f in fields(table):
+            getattr(table, f.name).flags.writeable = False
+        with _CACHE_LOCK:
+            _CACHE[key] = (root, table)
+            _CACHE.move_to_end(key)
+            while len(_CACHE) > CACHE_SIZE:
+                _CACHE.popitem(last=False)
+    if root is maps:
+        return table
+    rows = slice(offset, offset + maps.steps)
+    return type(table)(**{f.name: getattr(table, f.name)[rows] for f in fields(table)})
 
 
 def _engine_breakpoints(
@@ -197,28 +230,47 @@ def candidates(maps: StepMaps, mode: EngineMode, slack_penalty: float) -> Candid
     (:meth:`~hev_ems.powertrain.model.StepMaps.window`) gets a slice of its root's tables. The
     arrays are read-only.
     """
-    root, offset = maps.origin if maps.origin is not None else (maps, 0)
-    key = (id(root), EngineMode(mode), float(slack_penalty))
-    with _CACHE_LOCK:
-        entry = _CACHE.get(key)
-        if entry is not None and entry[0] is root:
-            _CACHE.move_to_end(key)
-            table = entry[1]
-        else:
-            table = None
-    if table is None:
-        table = _compute_candidates(root, EngineMode(mode), float(slack_penalty))
-        for name in _FIELD_NAMES:
-            getattr(table, name).flags.writeable = False
-        with _CACHE_LOCK:
-            _CACHE[key] = (root, table)
-            _CACHE.move_to_end(key)
-            while len(_CACHE) > CACHE_SIZE:
-                _CACHE.popitem(last=False)
-    if root is maps:
-        return table
-    rows = slice(offset, offset + maps.steps)
-    return Candidates(**{name: getattr(table, name)[rows] for name in _FIELD_NAMES})
+    mode = EngineMode(mode)
+    penalty = float(slack_penalty)
+    table: Candidates = _cached(maps, 'candidates', mode, penalty,
+                                lambda root: _compute_candidates(root, mode, penalty))
+    return table
+
+
+def envelope(maps: StepMaps, mode: EngineMode, slack_penalty: float) -> PriceEnvelope:
+    """:func:`price_envelope` of a mode's candidates over lambda in [0, k_eps], cached.
+
+    The fast backend's tables and TB-LP's price rule (:func:`hull_candidates`) share it.
+    """
+    mode = EngineMode(mode)
+    penalty = float(slack_penalty)
+
+    def compute(root: StepMaps) -> PriceEnvelope:
+        cands = candidates(root, mode, penalty)
+        return price_envelope(cands.cost_w, cands.internal_power_w, penalty)
+
+    table: PriceEnvelope = _cached(maps, 'envelope', mode, penalty, compute)
+    return table
+
+
+def hull_candidates(maps: StepMaps, mode: EngineMode, slack_penalty: float) -> Candidates:
+    """The candidates at the vertices of each step's :func:`envelope` only, (N, W), cached.
+
+    For every lambda in [0, k_eps] a step's cheapest candidate (c + lambda P_i) lies among
+    them, so the price rule's per-step minima are those of the whole table at a fraction of
+    the width (convex NEDC engine-on: 14 columns instead of 105).
+    """
+    mode = EngineMode(mode)
+    penalty = float(slack_penalty)
+
+    def compute(root: StepMaps) -> Candidates:
+        cands = candidates(root, mode, penalty)
+        vertex = envelope(root, mode, penalty).vertex
+        return Candidates(**{name: np.ascontiguousarray(
+            np.take_along_axis(getattr(cands, name), vertex, axis=1)) for name in _FIELD_NAMES})
+
+    table: Candidates = _cached(maps, 'hull', mode, penalty, compute)
+    return table
 
 
 def clear_cache() -> None:

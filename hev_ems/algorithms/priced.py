@@ -56,10 +56,32 @@ def lagrangian_plan(
     if start_cost_w <= 0.0:
         schedule = cost_on < cost_off
     else:
-        schedule = two_state_path(cost_on.tolist(), cost_off.tolist(), start_cost_w,
-                                   initially_on)
+        schedule = two_state_runs(cost_on - cost_off, start_cost_w, initially_on)
     use = float(np.sum(np.where(schedule, use_on, use_off)))
     return schedule, use
+
+
+def two_state_runs(advantage_w: np.ndarray, start: float, initially_on: bool) -> np.ndarray:
+    """:func:`two_state_path` over runs of steps instead of steps: the same optimum, faster.
+
+    The runs alternate between steps where the engine pays (advantage < 0) and where it does
+    not. Some optimum runs each run whole or not at all: engine-on steps inside a run where it
+    does not pay only help when they join the runs on both sides (else dropping them costs no
+    more and saves a start or nothing), and inside a run where it pays, running one step
+    means running all (each more step lowers the cost and never adds a start). So the path is
+    found over the runs, each costing its steps' summed advantage (cost off = 0).
+    """
+    d = np.asarray(advantage_w, dtype=float)
+    n = d.size
+    if n == 0:
+        return np.zeros(0, dtype=bool)
+    d = np.where(np.isnan(d), np.inf, d)  # no engine and no feasible off point: not on
+    pays = d < 0.0
+    first = np.concatenate(([0], np.flatnonzero(pays[1:] != pays[:-1]) + 1))
+    with np.errstate(invalid='ignore'):
+        cost = np.add.reduceat(d, first)
+    runs = two_state_path(cost.tolist(), [0.0] * first.size, start, initially_on)
+    return np.repeat(runs, np.diff(np.append(first, n)))
 
 
 def two_state_path(

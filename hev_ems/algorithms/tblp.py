@@ -52,7 +52,7 @@ from hev_ems.problems import (
 from hev_ems.results import SLACK_TOLERANCE_J, LpRecord, StrategyResult, realised
 from hev_ems.segments import join_parts, split_at_violations
 from hev_ems.solution import LpSolution, SolveStatus
-from hev_ems.stepopt import Candidates, EngineMode, candidates
+from hev_ems.stepopt import Candidates, EngineMode, hull_candidates
 
 
 class ThresholdRule(enum.Enum):
@@ -153,8 +153,9 @@ class _Run:
         root, offset = maps.origin if maps.origin is not None else (maps, 0)
         if self.tables is None or self.root is not root:
             penalty = self.options.slack_penalty
-            self.tables = {
-                mode: candidates(root, mode, penalty) for mode in (EngineMode.ON, EngineMode.OFF)
+            self.tables = {  # the envelopes' vertices: the same minima, fewer columns
+                mode: hull_candidates(root, mode, penalty)
+                for mode in (EngineMode.ON, EngineMode.OFF)
             }
             self.root = root
         return self.tables, offset
@@ -647,8 +648,8 @@ def _tpbvp(
                                    cached=True))
         run.thresholds.append(threshold)
         return sol, schedule
-    rlx, _ = run.solve(relaxed(maps, **common), 'relaxed', segment, math.nan)
     if opts.rule is ThresholdRule.PAPER:
+        rlx, _ = run.solve(relaxed(maps, **common), 'relaxed', segment, math.nan)
         b_rlx = (
             np.asarray(rlx.values['engine_on'])
             if rlx.has_solution
@@ -656,11 +657,15 @@ def _tpbvp(
         )
         schedule, threshold = _paper_rule(search, b_rlx, opts.threshold_tol)
     else:
+        # The relaxed LP gives the price rule its first price. With convex maps the Lagrangian
+        # bracket's price comes first, and the LP (its tables: about 20 ms on NEDC) only if
+        # that finds nothing.
+        convex = convex_model(maps)
+        first: LpSolution | None = None
+        if not convex:
+            first, _ = run.solve(relaxed(maps, **common), 'relaxed', segment, math.nan)
         tables, offset = run.advantage_tables(maps)
         rows = slice(offset, offset + maps.steps)
-        start = run.price_hint
-        if start is None or not math.isfinite(start) or start <= 0.0:
-            start = rlx.energy_price if math.isfinite(rlx.energy_price) else 1.0
         max_price = opts.slack_penalty * TERMINAL_SLACK_WEIGHT  # no price exceeds the shortfall's
         start_cost_w = maps.start_fuel_j / maps.time_step_s
         avail = maps.engine_available
@@ -681,7 +686,7 @@ def _tpbvp(
                 np.abs(engine_advantage_w(tables, rows, price)), 1e-9
             )
 
-        if convex_model(maps):
+        if convex:
             _lagrangian_rule(
                 search,
                 plan,
@@ -690,6 +695,14 @@ def _tpbvp(
                 max_price,
                 whole_intervals=start_cost_w > 0.0,
             )
+        start = run.price_hint
+        if (convex and (start is None or not math.isfinite(start) or start <= 0.0)
+                and math.isfinite(search.best.threshold) and search.best.threshold > 0.0):
+            start = search.best.threshold  # the Lagrangian bracket's price: no relaxed LP
+        if start is None or not math.isfinite(start) or start <= 0.0:
+            if first is None:
+                first, _ = run.solve(relaxed(maps, **common), 'relaxed', segment, math.nan)
+            start = first.energy_price if math.isfinite(first.energy_price) else 1.0
         schedule, threshold = _price_rule(search, advantage, start, opts.threshold_tol, max_price)
         if start_cost_w > 0.0 and segment == (0, run.steps):
             # the whole horizon; MPBVP parts: after the polish

@@ -54,7 +54,13 @@ from hev_ems.problems import (
 )
 from hev_ems.segments import Segment, join_parts, split_at_violations
 from hev_ems.solution import LpSolution, SolveStatus
-from hev_ems.stepopt import EngineMode, candidates, price_envelope, relaxed_engine_on
+from hev_ems.stepopt import (
+    EngineMode,
+    candidates,
+    envelope,
+    price_envelope,
+    relaxed_engine_on,
+)
 
 PATH_TOLERANCE_J = 1e-6
 """Violations of the path bounds up to this size are accepted [J], plus
@@ -108,10 +114,11 @@ class _ModeTable:
 
 def _mode_table(maps: StepMaps, mode: EngineMode, penalty: float) -> _ModeTable:
     cands = candidates(maps, mode, penalty)
-    cost = cands.cost_w
     if mode is EngineMode.RELAXED:
-        cost = np.where(cands.slack_power_w > 0.0, np.inf, cost)
-    env = price_envelope(cost, cands.internal_power_w, penalty)
+        cost = np.where(cands.slack_power_w > 0.0, np.inf, cands.cost_w)
+        env = price_envelope(cost, cands.internal_power_w, penalty)
+    else:
+        env = envelope(maps, mode, penalty)  # shared with TB-LP's price rule
     rows = np.arange(maps.steps)[:, None]
     values = _lift(
         maps,
