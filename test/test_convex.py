@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from hev_ems.algorithms.dp import dp
-from hev_ems.algorithms.priced import two_state_path
+from hev_ems.algorithms.priced import two_state_path, two_state_runs
 from hev_ems.algorithms.reference import solve_milp, solve_relaxed
 from hev_ems.algorithms.tblp import tblp
 from hev_ems.backends.fast import FastBackend
@@ -33,7 +33,13 @@ from hev_ems.problems import (
     relaxed,
     scheduled,
 )
-from hev_ems.stepopt import EngineMode, candidates, fuel_power_w, internal_power_of_motor_w
+from hev_ems.stepopt import (
+    EngineMode,
+    candidates,
+    fuel_power_w,
+    hull_candidates,
+    internal_power_of_motor_w,
+)
 
 CONVEX_FILE = 'vehicle-convex.yaml'
 
@@ -164,7 +170,10 @@ def test_two_state_path_is_the_cheapest_sequence() -> None:
         on[rng.random(n) < 0.2] = np.inf  # engine unavailable
         start = float(rng.uniform(0.0, 3.0))
         initially = bool(rng.random() < 0.5)
+        on[rng.random(n) < 0.2] = off[0]  # ties between on and off
         schedule = two_state_path(on.tolist(), off.tolist(), start, initially)
+        # over runs of one sign of the advantage (TB-LP's price rule): the same optimum
+        runs = two_state_runs(on - off, start, initially)
 
         def cost(s: tuple[bool, ...], on=on, off=off, start=start, initially=initially) -> float:  # noqa: ANN001
             steps = np.where(np.asarray(s), on, off).sum()
@@ -172,6 +181,24 @@ def test_two_state_path_is_the_cheapest_sequence() -> None:
 
         best = min(cost(s) for s in itertools.product((False, True), repeat=n))
         assert cost(tuple(schedule)) == pytest.approx(best, abs=1e-9)
+        assert cost(tuple(runs)) == pytest.approx(best, abs=1e-9)
+
+
+@pytest.mark.parametrize('file', ['vehicle.yaml', CONVEX_FILE])
+def test_the_envelope_vertices_hold_every_per_step_minimum(file: str) -> None:
+    """TB-LP's price rule takes its per-step minima over the envelope's vertices only."""
+    maps = step_maps(load_vehicle(default_config_path(file)), load_cycle('nedc'))
+    window = maps.window(100, 700)
+    for mode in (EngineMode.ON, EngineMode.OFF):
+        full = candidates(maps, mode, DEFAULT_SLACK_PENALTY)
+        hull = hull_candidates(maps, mode, DEFAULT_SLACK_PENALTY)
+        assert hull.cost_w.shape[1] < full.cost_w.shape[1]
+        part = hull_candidates(window, mode, DEFAULT_SLACK_PENALTY)
+        assert np.array_equal(part.cost_w, hull.cost_w[100:700])
+        for price in (0.0, 0.37, 1.0, 2.5, 3.0, 3.049, 4.2, 9.99):
+            a = np.min(full.cost_w + price * full.internal_power_w, axis=1)
+            b = np.min(hull.cost_w + price * hull.internal_power_w, axis=1)
+            assert np.allclose(a, b, rtol=1e-12, atol=1e-9, equal_nan=True), (mode, price)
 
 
 def test_start_costs_in_milp_dp_and_tblp(convex: VehicleParams) -> None:
