@@ -52,7 +52,7 @@ from hev_ems.problems import (
 from hev_ems.results import SLACK_TOLERANCE_J, LpRecord, StrategyResult, realised
 from hev_ems.segments import join_parts, split_at_violations
 from hev_ems.solution import LpSolution, SolveStatus
-from hev_ems.stepopt import Candidates, EngineMode, hull_candidates
+from hev_ems.stepopt import Candidates, EngineMode, candidates, hull_candidates
 
 
 class ThresholdRule(enum.Enum):
@@ -122,7 +122,7 @@ class _Run:
     price_hint: float | None = None
     initial_engine_on: bool = False
     steps: int = 0
-    tables: dict[EngineMode, Candidates] | None = None
+    tables: dict[bool, dict[EngineMode, Candidates]] = field(default_factory=dict)
     root: StepMaps | None = None
     search: _Search | None = None
     clock: Callable[[], float] = time.perf_counter
@@ -149,16 +149,25 @@ class _Run:
         self.records.append(rec)
         return sol, rec
 
-    def advantage_tables(self, maps: StepMaps) -> tuple[dict[EngineMode, Candidates], int]:
+    def advantage_tables(self, maps: StepMaps, *, many_prices: bool = True
+                         ) -> tuple[dict[EngineMode, Candidates], int]:
+        """The engine-on and -off tables of the price rule, and the offset of ``maps`` in them.
+
+        With ``many_prices`` (a search) only the envelopes' vertices: the same per-step minima,
+        fewer columns (convex NEDC engine-on: 14 instead of 105); a single price (an online
+        horizon) reads the full tables rather than gather them.
+        """
         root, offset = maps.origin if maps.origin is not None else (maps, 0)
-        if self.tables is None or self.root is not root:
-            penalty = self.options.slack_penalty
-            self.tables = {  # the envelopes' vertices: the same minima, fewer columns
-                mode: hull_candidates(root, mode, penalty)
-                for mode in (EngineMode.ON, EngineMode.OFF)
-            }
+        if self.root is not root:
+            self.tables = {}
             self.root = root
-        return self.tables, offset
+        if many_prices not in self.tables:
+            table = hull_candidates if many_prices else candidates
+            penalty = self.options.slack_penalty
+            self.tables[many_prices] = {
+                mode: table(root, mode, penalty) for mode in (EngineMode.ON, EngineMode.OFF)
+            }
+        return self.tables[many_prices], offset
 
 
 def engine_advantage_w(
@@ -634,7 +643,7 @@ def _tpbvp(
     search = _Search(run, scheduled(maps, maps.engine_available, **common), segment)
     run.search = search
     if terminal_price is not None:
-        tables, offset = run.advantage_tables(maps)
+        tables, offset = run.advantage_tables(maps, many_prices=False)
         rows = slice(offset, offset + maps.steps)
         # with a start cost the two-state path at lambda (an online horizon whose engine runs
         # keeps it on at no cost); without one, where each step's engine pays
