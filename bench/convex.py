@@ -4,10 +4,11 @@ Run as ``.venv/bin/python bench/convex.py [--vehicle FILE] [--quick] [--repeat N
 
 For every built-in cycle, with the lower bound inactive (E_b,min = 0) and active (0.4 of the
 capacity), E_b,0 = E_b,target = 0.5: TB-LP (fast backend; median time over the repeats, warm
-tables), the MILP (HiGHS, MIP gap 1e-4, at most 120 s) and DP (default grid). Gaps are of the
-objective J (fuel, start fuel included) to the MILP, and to the better of MILP and DP (the
-MILP may stop at its time limit). Also: engine starts, the share of engine-on steps at full
-load, and the fuel in l/100 km. Nothing here fails on a time.
+tables, and for a cycle's first solve: new maps, new backend, empty table cache), the MILP
+(HiGHS, MIP gap 1e-4, at most 120 s) and DP (default grid). Gaps are of the objective J
+(fuel, start fuel included) to the MILP, and to the better of MILP and DP (the MILP may stop
+at its time limit). Also: engine starts, the share of engine-on steps at full load, and the
+fuel in l/100 km. Nothing here fails on a time.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from hev_ems.backends.highs import HighsBackend
 from hev_ems.powertrain.config import default_config_path, load_vehicle
 from hev_ems.powertrain.cycles import BUILTIN_CYCLES, load_cycle
 from hev_ems.powertrain.model import step_maps
+from hev_ems.stepopt import clear_cache
 
 CASES = {'inactive': 0.0, 'active': 0.4}
 
@@ -61,13 +63,14 @@ def main() -> int:
           f'{vehicle.engine.start_fuel_j / vehicle.engine.fuel_lower_heating_value_j_kg * 1e3:.2f}'
           ' g per start')
     head = (f'{"cycle":<12}{"bound":<9}{"MILP MJ":>9}{"MILP s":>8}{"status":>11}{"DP gap":>9}'
-            f'{"TB-LP gap":>10}{"vs best":>9}{"TB-LP ms":>9}{"starts":>7}{"full":>6}'
+            f'{"TB-LP gap":>10}{"vs best":>9}{"fresh ms":>9}{"warm ms":>9}{"starts":>7}{"full":>6}'
             f'{"l/100km":>8}')
     print(head)
     print('-' * len(head))
     rows = []
     for name in (('nedc',) if args.quick else tuple(BUILTIN_CYCLES)):
-        maps = step_maps(vehicle, load_cycle(name))
+        cycle = load_cycle(name)
+        maps = step_maps(vehicle, cycle)
         for case, low in CASES.items():
             b = dict(initial_energy_j=0.5 * cap, target_energy_j=0.5 * cap,
                      min_energy_j=low * cap, max_energy_j=cap)
@@ -78,6 +81,13 @@ def main() -> int:
                 started = time.perf_counter()
                 tblp(maps, backend, **b)
                 times.append(time.perf_counter() - started)
+            fresh = []
+            for _ in range(args.repeat):
+                first_maps = step_maps(vehicle, cycle)
+                clear_cache()
+                started = time.perf_counter()
+                tblp(first_maps, FastBackend(), **b)
+                fresh.append(time.perf_counter() - started)
             started = time.perf_counter()
             ref = solve_milp(maps, HighsBackend(mip_rel_gap=1e-4,
                                                 time_limit_s=args.milp_time_limit), **b)
@@ -91,7 +101,8 @@ def main() -> int:
                 'tblp_gap_pct': 100.0 * (res.objective_j / ref.objective_j - 1.0),
                 'tblp_gap_best_pct': 100.0 * (res.objective_j / best - 1.0),
                 'dp_gap_pct': 100.0 * (res_dp.objective_j / ref.objective_j - 1.0),
-                'tblp_ms': 1e3 * statistics.median(times), 'tblp_starts': res.engine_starts,
+                'tblp_ms': 1e3 * statistics.median(times),
+                'tblp_fresh_ms': 1e3 * statistics.median(fresh), 'tblp_starts': res.engine_starts,
                 'milp_starts': ref.engine_starts,
                 'tblp_full_load_share': full_load_share(res, maps),
                 'tblp_l_100km': litres_per_100km(res, maps, vehicle),
@@ -99,7 +110,8 @@ def main() -> int:
             rows.append(row)
             print(f'{name:<12}{case:<9}{ref.objective_j / 1e6:>9.4f}{milp_s:>8.1f}'
                   f'{ref.status.value:>11}{row["dp_gap_pct"]:>+8.3f}%{row["tblp_gap_pct"]:>+9.3f}%'
-                  f'{row["tblp_gap_best_pct"]:>+8.3f}%{row["tblp_ms"]:>9.1f}{res.engine_starts:>7}'
+                  f'{row["tblp_gap_best_pct"]:>+8.3f}%{row["tblp_fresh_ms"]:>9.1f}'
+                  f'{row["tblp_ms"]:>9.1f}{res.engine_starts:>7}'
                   f'{row["tblp_full_load_share"]:>6.2f}{row["tblp_l_100km"]:>8.2f}', flush=True)
     print('Goals (issue 11): TB-LP within +0.5 % of the MILP on every cycle, bound inactive and '
           'active; TB-LP on NEDC <= 100 ms; MILP to 0.01 % <= 120 s.')
