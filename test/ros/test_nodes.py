@@ -10,7 +10,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-import rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -22,16 +21,9 @@ from hev_ems.ros.entry import spin_in_background
 from hev_ems.ros.supervisor_node import QOS, SupervisorNode
 from hev_ems.ros.vehicle_sim import VehicleSimNode
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.usefixtures('ros')]
 
 WAIT_S = 20.0
-
-
-@pytest.fixture(scope='module', autouse=True)
-def ros() -> Iterator[None]:
-    rclpy.init()
-    yield
-    rclpy.shutdown()
 
 
 class Bus(Node):
