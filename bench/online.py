@@ -80,14 +80,22 @@ def _milp_at(maps: Any, cap: float, base: SupervisorParams, final_energy_j: floa
     return cache[key]
 
 
+def _gap_pct(fuel_j: float, reference_j: float) -> float:
+    """Fuel above the reference [%]; a drive that burns nothing, like its reference, is 0."""
+    if reference_j == 0.0:
+        return 0.0 if fuel_j == 0.0 else math.inf
+    return (fuel_j / reference_j - 1.0) * 100.0
+
+
 def terminal_table(cycles: tuple[str, ...],
-                   milp_time_limit_s: float = MILP_TIME_LIMIT_S) -> list[dict[str, Any]]:
+                   milp_time_limit_s: float = MILP_TIME_LIMIT_S,
+                   vehicle_file: Path | None = None) -> list[dict[str, Any]]:
     """Issue 10's table: price vs fixed vs ECMS against the MILP at each drive's final energy."""
     from hev_ems.algorithms.ecms import EcmsOptions, best_constant_factor, ecms
     from hev_ems.online.simulation import PreviewParams
     from hev_ems.powertrain.cycles import BUILTIN_CYCLES
 
-    vehicle = load_vehicle()
+    vehicle = load_vehicle(vehicle_file)
     cap = vehicle.battery.energy_capacity_j
     base = SupervisorParams()
     window = dict(initial_energy_j=0.5 * cap, target_energy_j=0.5 * cap,
@@ -107,7 +115,7 @@ def terminal_table(cycles: tuple[str, ...],
                    'fuel_mj': fuel_j / 1e6, 'milp_fuel_mj': milp.fuel_j / 1e6,
                    'reference_fuel_mj': ref / 1e6,
                    'milp_status': milp.status.value, 'milp_gap': milp.mip_gap,
-                   'gap_pct': (fuel_j / ref - 1.0) * 100.0, 'final_frac': end_j / cap, **extra}
+                   'gap_pct': _gap_pct(fuel_j, ref), 'final_frac': end_j / cap, **extra}
             print(f'  {_name:<12}{method:<14}{h:>5}{seed:>5}{out["gap_pct"]:>+9.3f}%'
                   f'{out["final_frac"]:>8.4f}  MILP {milp.status.value} (gap {milp.mip_gap:.2%}, '
                   f'{"MILP" if ref == milp.fuel_j else "TB-LP"} is the reference)', flush=True)
@@ -161,8 +169,9 @@ def summarize_terminal(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def closed_loop(horizons: tuple[int, ...], strategy: str = 'tblp') -> list[dict[str, Any]]:
-    vehicle = load_vehicle()
+def closed_loop(horizons: tuple[int, ...], strategy: str = 'tblp',
+                vehicle_file: Path | None = None) -> list[dict[str, Any]]:
+    vehicle = load_vehicle(vehicle_file)
     cap = vehicle.battery.energy_capacity_j
     base = SupervisorParams(strategy=strategy)
     maps = step_maps(vehicle, nedc())
@@ -222,6 +231,9 @@ def main() -> int:
     ap.add_argument('--terminal', action='store_true', help="issue 10's table only")
     ap.add_argument('--milp-time-limit', type=float, default=MILP_TIME_LIMIT_S,
                     help='--terminal: time limit of each reference MILP [s]')
+    ap.add_argument('--vehicle', type=Path, default=None,
+                    help="vehicle YAML (default: the package's config/vehicle.yaml; the demo "
+                    'always runs the default)')
     ap.add_argument('--cycles', default='nedc,ece15,eudc,nedc-hilly,synthetic-1,synthetic-2',
                     help='--terminal: comma-separated built-in cycles')
     args = ap.parse_args()
@@ -233,7 +245,7 @@ def main() -> int:
           'battery window [0.2, 0.8], start = target = 0.5')
     rows = []
     for strategy in args.strategies.split(','):
-        rows += closed_loop(horizons, strategy)
+        rows += closed_loop(horizons, strategy, args.vehicle)
     head = (f'{"strategy":<9}{"H":>5}{"p50 ms":>9}{"p99 ms":>9}{"max ms":>9}{"misses":>8}'
             f'{"fallb.":>8}{"LP/step":>9}{"fuel MJ":>9}{"vs MILP":>10}{"E_end":>8}{"wall s":>8}')
     print(head)
@@ -270,7 +282,8 @@ def main_terminal(args: argparse.Namespace) -> int:
           f'{NOISE}, bus preview = horizon, seeds {SEEDS} (fixed mode: seed 0); gap to the '
           f'better of the MILP ({args.milp_time_limit:g} s limit) and offline TB-LP, both '
           "solved with E_target = the drive's final energy, window [0.2, 0.8]")
-    rows = terminal_table(tuple(args.cycles.split(',')), args.milp_time_limit)
+    print(f'vehicle: {load_vehicle(args.vehicle).name}')
+    rows = terminal_table(tuple(args.cycles.split(',')), args.milp_time_limit, args.vehicle)
     summary = summarize_terminal(rows)
     head = (f'{"cycle":<13}{"method":<15}{"H":>5}{"runs":>5}{"vs MILP":>10}{"E_end":>8}'
             f'{"|dE| max":>9}{"fallb.":>7}{"misses":>7}{"p99 ms":>8}')
