@@ -31,8 +31,6 @@ price, which is what the fast backend (:mod:`hev_ems.backends.fast`) solves with
 from __future__ import annotations
 
 import enum
-import threading
-from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import Any
@@ -41,12 +39,14 @@ import numpy as np
 
 from hev_ems.powertrain.model import (
     StepMaps,
+    clear_tables,
     engine_fuel_w,
     engine_kinks_w,
     internal_battery_power_w,
     motor_electric_power_w,
     motor_kinks_w,
     motor_power_of_electric_w,
+    per_root,
     required_input_w,
     transmitted_w,
 )
@@ -85,44 +85,10 @@ class Candidates:
 
 _FIELD_NAMES = tuple(f.name for f in fields(Candidates))
 
-CACHE_SIZE = 14
-"""How many (maps, kind, mode, k_eps) tables :func:`candidates`, :func:`envelope` and
-:func:`hull_candidates` keep together (two cycles' worth)."""
-
-# Keyed on the identity of the root maps; the entry holds a strong reference to them, so an id
-# cannot be reused while its entry lives.
-_CACHE: OrderedDict[tuple[int, str, EngineMode, float], tuple[StepMaps, Any]] = OrderedDict()
-_CACHE_LOCK = threading.Lock()
-
-
 def _cached(maps: StepMaps, kind: str, mode: EngineMode, slack_penalty: float,
             compute: Callable[[StepMaps], Any]) -> Any:
-    """``compute(root)`` once per (root maps, kind, mode, k_eps), read-only.
-
-    A window gets its rows (every field of the tables has one row per step).
-    """
-    root, offset = maps.origin if maps.origin is not None else (maps, 0)
-    key = (id(root), kind, EngineMode(mode), float(slack_penalty))
-    with _CACHE_LOCK:
-        entry = _CACHE.get(key)
-        if entry is not None and entry[0] is root:
-            _CACHE.move_to_end(key)
-            table = entry[1]
-        else:
-            table = None
-    if table is None:
-        table = compute(root)
-        for f in fields(table):
-            getattr(table, f.name).flags.writeable = False
-        with _CACHE_LOCK:
-            _CACHE[key] = (root, table)
-            _CACHE.move_to_end(key)
-            while len(_CACHE) > CACHE_SIZE:
-                _CACHE.popitem(last=False)
-    if root is maps:
-        return table
-    rows = slice(offset, offset + maps.steps)
-    return type(table)(**{f.name: getattr(table, f.name)[rows] for f in fields(table)})
+    """``compute(root)`` once per (root maps, kind, mode, k_eps): :func:`per_root`."""
+    return per_root(maps, (kind, EngineMode(mode), float(slack_penalty)), compute)
 
 
 def _engine_breakpoints(
@@ -274,9 +240,8 @@ def hull_candidates(maps: StepMaps, mode: EngineMode, slack_penalty: float) -> C
 
 
 def clear_cache() -> None:
-    """Forget every cached candidate table (benchmarks measure cold starts with it)."""
-    with _CACHE_LOCK:
-        _CACHE.clear()
+    """Forget every cached table of every cycle (benchmarks measure cold starts with it)."""
+    clear_tables()
 
 
 def _compute_candidates(maps: StepMaps, mode: EngineMode, slack_penalty: float) -> Candidates:

@@ -15,7 +15,8 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
+from typing import Any
 
 import numpy as np
 
@@ -385,32 +386,57 @@ def _pairwise_kinks(
     return np.stack(points, axis=1)
 
 
-_KINK_CACHE_SIZE = 8
-_KINKS: OrderedDict[tuple[int, str], tuple[StepMaps, np.ndarray]] = OrderedDict()
-_KINKS_LOCK = threading.Lock()
+TABLE_CACHE_SIZE = 24
+"""How many per-cycle tables :func:`per_root` keeps (the kinks here and the candidate tables of
+:mod:`hev_ems.stepopt`: about two cycles' worth)."""
+
+# Keyed on the identity of the root maps; the entry holds a strong reference to them, so an id
+# cannot be reused while its entry lives.
+_TABLES: OrderedDict[tuple[Any, ...], tuple[StepMaps, Any]] = OrderedDict()
+_TABLES_LOCK = threading.Lock()
 
 
-def _per_root(maps: StepMaps, name: str, compute: Callable[[StepMaps], np.ndarray]
-              ) -> np.ndarray:
-    """``compute(root)`` at the rows of ``maps``, computed once per root maps (read-only).
+def per_root(maps: StepMaps, key: tuple[Any, ...], compute: Callable[[StepMaps], Any]) -> Any:
+    """``compute(root)`` once per (root maps, ``key``), read-only, at the rows of ``maps``.
 
-    Only for row-wise functions: a window's rows are then its root's, bit for bit.
+    The table is an array or a dataclass of arrays with one row per step, computed by a
+    row-wise function: a window's rows are then its root's, bit for bit, and the window gets
+    a view of them.
     """
     root, offset = maps.origin if maps.origin is not None else (maps, 0)
-    key = (id(root), name)
-    with _KINKS_LOCK:
-        entry = _KINKS.get(key)
+    full = (id(root), *key)
+    with _TABLES_LOCK:
+        entry = _TABLES.get(full)
         table = entry[1] if entry is not None and entry[0] is root else None
         if table is not None:
-            _KINKS.move_to_end(key)
+            _TABLES.move_to_end(full)
     if table is None:
         table = compute(root)
-        table.flags.writeable = False
-        with _KINKS_LOCK:
-            _KINKS[key] = (root, table)
-            while len(_KINKS) > _KINK_CACHE_SIZE:
-                _KINKS.popitem(last=False)
-    return table if root is maps else table[offset : offset + maps.steps]
+        for array in _arrays(table):
+            array.flags.writeable = False
+        with _TABLES_LOCK:
+            _TABLES[full] = (root, table)
+            _TABLES.move_to_end(full)
+            while len(_TABLES) > TABLE_CACHE_SIZE:
+                _TABLES.popitem(last=False)
+    if root is maps:
+        return table
+    rows = slice(offset, offset + maps.steps)
+    if isinstance(table, np.ndarray):
+        return table[rows]
+    return type(table)(**{f.name: getattr(table, f.name)[rows] for f in fields(table)})
+
+
+def _arrays(table: Any) -> list[np.ndarray]:
+    if isinstance(table, np.ndarray):
+        return [table]
+    return [getattr(table, f.name) for f in fields(table)]
+
+
+def clear_tables() -> None:
+    """Forget every table :func:`per_root` keeps (benchmarks measure cold starts with it)."""
+    with _TABLES_LOCK:
+        _TABLES.clear()
 
 
 def engine_kinks_w(maps: StepMaps) -> np.ndarray:
@@ -420,7 +446,8 @@ def engine_kinks_w(maps: StepMaps) -> np.ndarray:
     -P_e,0, a breakpoint already); none without extra segments. 0 where unavailable.
     Computed once per cycle's maps (the tables, the plant and the price rule all ask).
     """
-    return _per_root(maps, 'engine', _engine_kinks_w)
+    kinks: np.ndarray = per_root(maps, ('engine kinks',), _engine_kinks_w)
+    return kinks
 
 
 def _engine_kinks_w(maps: StepMaps) -> np.ndarray:
@@ -476,7 +503,8 @@ def motor_kinks_w(maps: StepMaps) -> np.ndarray:
     battery's kinks in P_b are mapped to P_m through the inverse motor map. Computed once per
     cycle's maps.
     """
-    return _per_root(maps, 'motor', _motor_kinks_w)
+    kinks: np.ndarray = per_root(maps, ('motor kinks',), _motor_kinks_w)
+    return kinks
 
 
 def _motor_kinks_w(maps: StepMaps) -> np.ndarray:
