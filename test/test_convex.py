@@ -16,6 +16,9 @@ from hev_ems.algorithms.tblp import tblp
 from hev_ems.backends.fast import FastBackend
 from hev_ems.backends.highs import HighsBackend
 from hev_ems.errors import ConfigError
+from hev_ems.online.closed_loop import DriveSetup, VirtualClock, drive
+from hev_ems.online.simulation import PreviewParams
+from hev_ems.online.supervisor import SupervisorParams
 from hev_ems.powertrain.config import (
     SpeedSegment,
     VehicleParams,
@@ -279,10 +282,6 @@ def test_online_supervisor_counts_and_prices_engine_starts(convex: VehicleParams
     the priced two-state path (1 start here) and the bus charges each off-to-on step its start
     fuel.
     """
-    from hev_ems.online.closed_loop import DriveSetup, VirtualClock, drive
-    from hev_ems.online.simulation import PreviewParams
-    from hev_ems.online.supervisor import SupervisorParams
-
     cycle = load_cycle('eudc')
     setup = DriveSetup(vehicle=convex, cycle=cycle,
                        params=SupervisorParams().with_changes(horizon_steps=30),
