@@ -46,6 +46,7 @@ from hev_ems.problems import (
     EnergyProblem,
     FinalEnergy,
     Formulation,
+    engine_starts,
     relaxed,
     scheduled,
 )
@@ -523,12 +524,6 @@ def _interval_moves(current: np.ndarray) -> list[np.ndarray]:
     return trials
 
 
-def _starts(schedule: np.ndarray, initially_on: bool) -> int:
-    """Engine starts of a schedule (off-to-on moves; none at step 0 if it ran before)."""
-    edges = np.diff(np.concatenate(([initially_on], schedule)).astype(np.int8))
-    return int(np.count_nonzero(edges == 1))
-
-
 def _priced_change_w(current: np.ndarray, current_starts: int, moved: np.ndarray,
                      gain_w: np.ndarray, start_cost_w: float, initially_on: bool = False) -> float:
     """The priced (Lagrangian) cost of a move [W x step].
@@ -539,7 +534,7 @@ def _priced_change_w(current: np.ndarray, current_starts: int, moved: np.ndarray
     """
     on = moved & ~current
     off = current & ~moved
-    starts = _starts(moved, initially_on) - current_starts
+    starts = engine_starts(moved, initially_on) - current_starts
     return float(np.sum(gain_w[on]) - np.sum(gain_w[off])) + starts * start_cost_w
 
 
@@ -577,7 +572,7 @@ def _improve_intervals(
         if gain is not None and math.isfinite(price) and price > 0.0:
             gain_w = gain(price)
             initially_on = search.template.initial_engine_on
-            starts = _starts(current, initially_on)
+            starts = engine_starts(current, initially_on)
             change = [_priced_change_w(current, starts, t, gain_w, start_cost_w, initially_on)
                       for t in trials]
             order = np.argsort(np.asarray(change), kind='stable')
