@@ -682,19 +682,20 @@ def _tpbvp(
                                                initially_on)
             return plans[price]
 
+        def gain(price: float) -> np.ndarray:  # each step's engine advantage at a price
+            return engine_advantage_w(tables, rows, price)
+
         def advantage(price: float) -> np.ndarray:
             if start_cost_w <= 0.0:
-                return engine_advantage_w(tables, rows, price)
+                return gain(price)
             # a schedule from the two-state path: negative (on) where it runs the engine
-            return np.where(plan(price)[0], -1.0, 1.0) * np.maximum(
-                np.abs(engine_advantage_w(tables, rows, price)), 1e-9
-            )
+            return np.where(plan(price)[0], -1.0, 1.0) * np.maximum(np.abs(gain(price)), 1e-9)
 
         if convex:
             _lagrangian_rule(
                 search,
                 plan,
-                lambda price: engine_advantage_w(tables, rows, price),
+                gain,
                 (initial_energy_j - final_energy_j) / maps.time_step_s,
                 max_price,
                 whole_intervals=start_cost_w > 0.0,
@@ -710,8 +711,7 @@ def _tpbvp(
         schedule, threshold = _price_rule(search, advantage, start, opts.threshold_tol, max_price)
         if start_cost_w > 0.0 and segment == (0, run.steps):
             # the whole horizon; MPBVP parts: after the polish
-            _improve_intervals(search, gain=lambda price: engine_advantage_w(tables, rows, price),
-                               start_cost_w=start_cost_w)
+            _improve_intervals(search, gain=gain, start_cost_w=start_cost_w)
             if search.best.schedule is not None:
                 schedule, threshold = search.best.schedule, search.best.threshold
         run.price_hint = threshold if threshold > 0.0 else run.price_hint
