@@ -1,6 +1,8 @@
 """Convex maps and start costs (issue 11 items 1-3): TB-LP against the MILP and DP.
 
-Run as ``.venv/bin/python bench/convex.py [--vehicle FILE] [--quick] [--repeat N] [--json F]``.
+Run as ``.venv/bin/python bench/convex.py [--vehicle FILE] [--min-on-time S] [--quick]
+[--repeat N] [--json F]`` (``--min-on-time``: the engine's minimum on-time [s], replacing the
+vehicle file's).
 
 For every built-in cycle, with the lower bound inactive (E_b,min = 0) and active (0.4 of the
 capacity), E_b,0 = E_b,target = 0.5: TB-LP (fast backend; median time over the repeats, warm
@@ -14,6 +16,7 @@ fuel in l/100 km. Nothing here fails on a time.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import sys
@@ -52,16 +55,21 @@ def litres_per_100km(res: Any, maps: Any, vehicle: Any) -> float:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument('--vehicle', type=Path, default=default_config_path('vehicle-convex.yaml'))
+    ap.add_argument('--min-on-time', type=float, default=None,
+                    help="engine minimum on-time [s] (default: the vehicle file's)")
     ap.add_argument('--quick', action='store_true', help='NEDC only')
     ap.add_argument('--repeat', type=int, default=5)
     ap.add_argument('--milp-time-limit', type=float, default=120.0)
     ap.add_argument('--json', type=Path, default=None)
     args = ap.parse_args()
     vehicle = load_vehicle(args.vehicle)
+    if args.min_on_time is not None:
+        vehicle = dataclasses.replace(
+            vehicle, engine=dataclasses.replace(vehicle.engine, min_on_time_s=args.min_on_time))
     cap = vehicle.battery.energy_capacity_j
     print(f'vehicle {vehicle.name} ({args.vehicle.name}), start fuel '
           f'{vehicle.engine.start_fuel_j / vehicle.engine.fuel_lower_heating_value_j_kg * 1e3:.2f}'
-          ' g per start')
+          f' g per start, minimum on-time {vehicle.engine.min_on_time_s:g} s')
     head = (f'{"cycle":<12}{"bound":<9}{"MILP MJ":>9}{"MILP s":>8}{"status":>11}{"DP gap":>9}'
             f'{"TB-LP gap":>10}{"vs best":>9}{"fresh ms":>9}{"warm ms":>9}{"starts":>7}{"full":>6}'
             f'{"l/100km":>8}')

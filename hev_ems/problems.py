@@ -49,7 +49,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from hev_ems.powertrain.model import StepMaps
+from hev_ems.powertrain.model import StepMaps, hold_min_on, initial_hold
 
 DEFAULT_SLACK_PENALTY = 100.0
 """k_eps [-]: joules of objective per joule of unmet request (Eq. 36).
@@ -188,6 +188,12 @@ class EnergyProblem:
             free); starts cost ``maps.start_fuel_j`` each: start variables in the MILP, a
             constant in the scheduled LP (:meth:`start_cost_j`), nothing in the relaxed LP
             (a lower bound).
+        initial_engine_hold_steps: steps from step 0 on which the engine must keep running:
+            what is left of a minimum on-time (``maps.min_on_steps``) begun before the horizon
+            (needs ``initial_engine_on``; ends early at a step that cannot run the engine).
+            Every start inside the horizon holds the engine on for ``maps.min_on_steps``
+            (:func:`hold_min_on`): rows of the MILP, the relaxed LP's bounds for the initial
+            hold only, and a scheduled LP's schedule must keep it.
     """
 
     maps: StepMaps
@@ -203,6 +209,7 @@ class EnergyProblem:
     big_m_w: float | None = None
     terminal_price: float | None = None
     initial_engine_on: bool = False
+    initial_engine_hold_steps: int = 0
     _lp: list[LinearProgram] = field(default_factory=list, repr=False)
 
     def __post_init__(self) -> None:
@@ -221,12 +228,24 @@ class EnergyProblem:
         ):
             raise ValueError(f'terminal_price = {self.terminal_price} is outside '
                              f'[0, slack_penalty = {self.slack_penalty})')
+        hold = self.initial_engine_hold_steps
+        if not 0 <= hold < max(self.maps.min_on_steps, 1) or (hold and not self.initial_engine_on):
+            raise ValueError(
+                f'initial_engine_hold_steps = {hold} must be in [0, min_on_steps = '
+                f'{self.maps.min_on_steps}), and 0 unless initial_engine_on')
         if self.kind is Kind.SCHEDULED:
             if self.schedule is None or np.shape(self.schedule) != (self.maps.steps,):
                 raise ValueError(
                     f'a scheduled problem needs a schedule of {self.maps.steps} steps'
                 )
             sched = np.asarray(self.schedule, dtype=bool) & self.maps.engine_available
+            held = hold_min_on(sched, self.maps.engine_available, self.maps.min_on_steps,
+                               self.initial_engine_on, hold)
+            if np.any(held & ~sched):
+                first = int(np.flatnonzero(held & ~sched)[0])
+                raise ValueError(
+                    f'schedule: the engine is off at step {first}, inside the minimum on-time '
+                    f'of {self.maps.min_on_steps} steps of a start (hold_min_on repairs it)')
             object.__setattr__(self, 'schedule', sched)
         elif self.schedule is not None:
             raise ValueError(f'a {self.kind.value} problem takes no schedule')
@@ -258,7 +277,10 @@ class EnergyProblem:
         if self.kind is Kind.SCHEDULED:
             fixed = np.asarray(self.schedule, dtype=float)
             return fixed, fixed
-        return np.zeros_like(avail), avail
+        lower = np.zeros_like(avail)
+        if self.initial_engine_hold_steps:
+            lower[initial_hold(self.maps.engine_available, self.initial_engine_hold_steps)] = 1.0
+        return lower, avail
 
 
 def engine_starts(engine_on: np.ndarray | None, initially_on: bool = False) -> int:
@@ -387,7 +409,8 @@ def _build(problem: EnergyProblem) -> LinearProgram:
     sizes = {name: n for name in _BLOCKS}
     sizes['battery_energy_j'] = n + 1
     sizes['terminal_slack_j'] = 1
-    starts = problem.kind is Kind.MILP and m.start_fuel_j > 0.0
+    min_on = m.min_on_steps if m.min_on_steps > 1 else 0
+    starts = problem.kind is Kind.MILP and (m.start_fuel_j > 0.0 or min_on > 0)
     sizes['engine_start'] = n if starts else 0
     asm = _Assembler(sizes)
     e = m.willans_efficiency
@@ -641,6 +664,18 @@ def _build(problem: EnergyProblem) -> LinearProgram:
             INF,
             [('engine_start', 1.0, 0), ('engine_on', -1.0, 0), ('engine_on', previous, -1)],
         )
+    if starts and min_on:
+        # Minimum on-time (Rajan and Takriti's min-up inequalities, tight for one unit): the
+        # starts of the last m steps keep b_k on, sum_{i = k-m+1..k} s_i <= b_k, counting only
+        # starts with no step between them and k that cannot run (which ends the hold).
+        avail = m.engine_available.astype(bool)
+        chained = avail.copy()  # chained[k]: steps k-d..k can all run, for the current d
+        terms: list[tuple[str, float | np.ndarray, int]] = [('engine_on', -1.0, 0),
+                                                            ('engine_start', 1.0, 0)]
+        for d in range(1, min_on):
+            chained = chained & np.concatenate((np.zeros(d, dtype=bool), avail[:-d]))
+            terms.append(('engine_start', chained.astype(float), -d))
+        asm.add('min_on', n, -INF, 0.0, terms)
 
     lower = {name: np.full(size, -INF) for name, size in sizes.items()}
     upper = {name: np.full(size, INF) for name, size in sizes.items()}

@@ -153,6 +153,7 @@ def realised(
     slack_penalty: float,
     terminal_price: float | None = None,
     initial_engine_on: bool = False,
+    initial_engine_hold_steps: int = 0,
 ) -> StrategyResult:
     """The result with its trajectory realised on the exact plant and checked.
 
@@ -177,6 +178,8 @@ def realised(
         min_energy_j=min_energy_j,
         max_energy_j=max_energy_j,
         exact_final=final_energy is FinalEnergy.EXACT and terminal_price is None,
+        initial_engine_on=initial_engine_on,
+        initial_engine_hold_steps=initial_engine_hold_steps,
     )
     values['terminal_slack_j'] = np.asarray(result.values['terminal_slack_j'], dtype=float)
     for name, extra in result.values.items():  # e.g. ECMS's equivalence factor

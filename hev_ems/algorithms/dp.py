@@ -245,7 +245,7 @@ def _controls(plant: PlantStep, grid: _Grid, options: DpOptions) -> _Controls:
     ts = plant.time_step_s
     h = grid.step_j
     drop, rise = _reach(plant)
-    starts = plant.start_fuel_j > 0.0
+    starts = plant.start_fuel_j > 0.0 or plant.min_on_steps > 1
     internal = plant.internal_power_w(plant.breakpoints_w())
     if options.control_levels:
         frac = np.linspace(0.0, 1.0, options.control_levels)
@@ -307,43 +307,71 @@ def _backward(plant: PlantStep, grid: _Grid, options: DpOptions) -> np.ndarray:
     return values
 
 
+def _engine_states(plant: PlantStep) -> int:
+    """Engine states of the DP with a start cost or a minimum on-time (m steps).
+
+    Off, and on with r = 0..m-1 steps still to run (m = 1 without a minimum on-time).
+    """
+    return 1 + max(plant.min_on_steps, 1)
+
+
+def _next_state(z: int, on: bool, available: bool, states: int) -> int:
+    """The engine state after a step (-1: not allowed) from state z (0 off, 1 + r on)."""
+    if on:
+        return states - 1 if z == 0 else max(z - 1, 1)
+    return 0 if z <= 1 or not available else -1
+
+
 def _backward_with_starts(plant: PlantStep, grid: _Grid, ctl: _Controls) -> np.ndarray:
-    """:func:`_backward` with the engine state: V[z, k] with z the engine in step k-1."""
+    """:func:`_backward` with the engine state: V[z, k], z the engine state before step k.
+
+    z = 0: off; z = 1 + r: on, with r steps of a minimum on-time still to run from step k on
+    (r > 0 keeps the engine on unless step k cannot run it, :func:`_next_state`). A start
+    enters the last state and costs the start fuel.
+    """
     assert ctl.on is not None
     n_steps = plant.steps
     n = grid.count
     start = plant.start_fuel_j
-    values = np.empty((2, n_steps + 1, n))
+    states = _engine_states(plant)
+    values = np.empty((states, n_steps + 1, n))
     values[:, -1] = np.where(grid.nodes_j(n_steps) <= grid.upper_j[-1], 0.0, np.inf)
     index = np.arange(n, dtype=float)
     shift = (ctl.delta_j + (grid.first_j[:-1] - grid.first_j[1:])[:, None]) / grid.step_j
     width = ctl.landing_cost_j.shape[1] // 2 if ctl.landing_on is not None else 0
     pad = int(np.max(np.abs(ctl.landing_first), initial=0)) + width
-    padded = np.full((2, n + 2 * pad), np.inf)
+    padded = np.full((states, n + 2 * pad), np.inf)
     for k in range(n_steps - 1, -1, -1):
+        available = bool(plant.engine_available[k])
         keep = np.isfinite(ctl.cost_j[k])
         on = ctl.on[k, keep][:, None]
         pos = index[None, :] + shift[k, keep][:, None]
-        ahead = np.where(on, _blend(values[1, k + 1], pos, n), _blend(values[0, k + 1], pos, n))
-        total = ctl.cost_j[k, keep][:, None] + ahead
-        best = [np.min(total + start * on, axis=0), np.min(total, axis=0)]
+        blended = [_blend(values[z, k + 1], pos, n) for z in range(states)]
+        cost = ctl.cost_j[k, keep][:, None]
+        windows = []
         if width and ctl.landing_on is not None:
             begin = pad + int(ctl.landing_first[k])
-            windows = []
-            for z in (0, 1):
+            for z in range(states):
                 padded[z, pad : pad + n] = values[z, k + 1]
                 windows.append(np.lib.stride_tricks.sliding_window_view(padded[z], width)[
                     begin : begin + n])
-            for half in (0, 1):  # the natural and the kept-on landings
-                cols = slice(half * width, (half + 1) * width)
-                l_on = ctl.landing_on[k, cols][None, :]
-                l_cost = ctl.landing_cost_j[k, cols][None, :]
-                ahead_l = np.where(l_on, windows[1], windows[0]) + l_cost
-                best[0] = np.minimum(best[0], np.min(ahead_l + start * l_on, axis=1))
-                best[1] = np.minimum(best[1], np.min(ahead_l, axis=1))
         inside = grid.nodes_j(k) <= grid.upper_j[k]
-        values[0, k] = np.where(inside, best[0], np.inf)
-        values[1, k] = np.where(inside, best[1], np.inf)
+        for z in range(states):
+            z_on = _next_state(z, True, available, states)
+            z_off = _next_state(z, False, available, states)
+            extra = start if z == 0 else 0.0
+            ahead_off = blended[z_off] if z_off >= 0 else np.inf
+            ahead = np.where(on, blended[z_on] + extra, ahead_off)
+            best = np.min(cost + ahead, axis=0)
+            if windows and ctl.landing_on is not None:
+                for half in (0, 1):  # the natural and the kept-on landings
+                    cols = slice(half * width, (half + 1) * width)
+                    l_on = ctl.landing_on[k, cols][None, :]
+                    l_cost = ctl.landing_cost_j[k, cols][None, :]
+                    off_l = windows[z_off] if z_off >= 0 else np.inf
+                    ahead_l = np.where(l_on, windows[z_on] + extra, off_l) + l_cost
+                    best = np.minimum(best, np.min(ahead_l, axis=1))
+            values[z, k] = np.where(inside, best, np.inf)
     return values
 
 
@@ -362,7 +390,8 @@ def _forward(
     on = np.zeros(n_steps, dtype=bool)
     energy = initial_energy_j
     starts = values.ndim == 3
-    was_on = False
+    states = values.shape[0] if starts else 2
+    state = 0  # the engine state before step k (_next_state)
     for k in range(n_steps):
         row = plant.take(k)
         if options.control_levels:
@@ -379,12 +408,20 @@ def _forward(
             flag = np.concatenate([p.engine_on[0] for p in points])
             nxt = energy - np.concatenate([p.internal_power_w[0] for p in points]) * ts
             step = np.concatenate([p.cost_w(options.slack_penalty)[0] for p in points]) * ts
-            ahead = np.where(flag, grid.interpolate(k + 1, values[1, k + 1], nxt),
-                             grid.interpolate(k + 1, values[0, k + 1], nxt))
-            total = step + ahead + plant.start_fuel_j * (flag & (not was_on))
-            choice = _best(total, nxt, grid.first_j[k + 1], grid.upper_j[k + 1])
+            available = bool(plant.engine_available[k])
+            z_on = _next_state(state, True, available, states)
+            z_off = _next_state(state, False, available, states)
+            ahead_off = (grid.interpolate(k + 1, values[z_off, k + 1], nxt) if z_off >= 0
+                         else np.full(nxt.shape, np.inf))
+            ahead = np.where(flag, grid.interpolate(k + 1, values[z_on, k + 1], nxt), ahead_off)
+            total = step + ahead + plant.start_fuel_j * (flag & (state == 0))
+            allowed = np.flatnonzero(flag) if z_off < 0 and np.any(flag) else np.arange(flag.size)
+            # (a hold: only the engine-on candidates, also where none keeps the grid)
+            choice = int(allowed[_best(total[allowed], nxt[allowed], grid.first_j[k + 1],
+                                       grid.upper_j[k + 1])])
             motor[k] = np.concatenate([p.motor_power_w[0] for p in points])[choice]
-            on[k] = was_on = bool(flag[choice])
+            on[k] = bool(flag[choice])
+            state = z_on if on[k] else max(z_off, 0)
             energy = float(nxt[choice])
             continue
         point = row.evaluate(row.motor_power_w(internal[None, :]))

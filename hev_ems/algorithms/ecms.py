@@ -209,11 +209,13 @@ class EcmsController:
         self.max_energy_j = float(max_energy_j)
         self.integral_s = 0.0
         self.engine_on = False
+        self.on_steps = 0  # steps the engine has run since its start
 
     def reset(self) -> None:
         """Forget the integral of the PI law (and that the engine ran)."""
         self.integral_s = 0.0
         self.engine_on = False
+        self.on_steps = 0
 
     def _factor(self, battery_energy_j: float, time_step_s: float) -> tuple[float, float]:
         """s_k and the integral after step k."""
@@ -242,7 +244,10 @@ class EcmsController:
         energy = float(battery_energy_j)
         factor, integral = self._factor(energy, row.time_step_s)
         motor = _candidates(row, energy, self.min_energy_j, self.max_energy_j)
-        point = row.evaluate(motor)
+        # inside a start's minimum on-time the engine keeps running where it can
+        held = (self.engine_on and self.on_steps < row.min_on_steps
+                and bool(row.engine_available[0]))
+        point = row.evaluate(motor, keep_on=held)
         cost = point.cost_w(self.options.slack_penalty) + factor * point.internal_power_w
         if row.start_fuel_j > 0.0 and not self.engine_on:
             # a start is paid in the step that makes it, spread over start_spread_s
@@ -257,7 +262,9 @@ class EcmsController:
         )
         self.integral_s = integral
         c = int(choice[0])
-        self.engine_on = bool(point.engine_on[0, c])
+        on = bool(point.engine_on[0, c])
+        self.on_steps = (self.on_steps + 1 if self.engine_on else 1) if on else 0
+        self.engine_on = on
         bound = ''
         if restricted[0]:
             bound = 'min' if nxt[0, int(np.argmin(cost[0]))] < self.min_energy_j else 'max'
@@ -400,7 +407,8 @@ def _run(
     on = np.zeros(n, dtype=bool)
     factor = np.full(n, opts.factor)
     controller.reset()
-    fast = opts.mode is EcmsMode.CONSTANT and plant.start_fuel_j == 0.0  # else: state-dependent
+    fast = (opts.mode is EcmsMode.CONSTANT and plant.start_fuel_j == 0.0
+            and plant.min_on_steps <= 1)  # else: state-dependent
     if fast:
         free = step_minimum(plant, opts.factor, opts.slack_penalty)
     low = controller.min_energy_j - 1e-9 * max(1.0, abs(controller.min_energy_j))

@@ -47,6 +47,7 @@ from hev_ems.problems import (
     FinalEnergy,
     Formulation,
     engine_starts,
+    hold_min_on,
     relaxed,
     scheduled,
 )
@@ -122,6 +123,7 @@ class _Run:
     thresholds: list[float] = field(default_factory=list)
     price_hint: float | None = None
     initial_engine_on: bool = False
+    initial_engine_hold_steps: int = 0
     steps: int = 0
     tables: dict[bool, dict[EngineMode, Candidates]] = field(default_factory=dict)
     root: StepMaps | None = None
@@ -186,7 +188,7 @@ def engine_advantage_w(
 
 
 def convex_model(maps: StepMaps) -> bool:
-    """Whether the maps go beyond the paper's model (convex segments or a start cost).
+    """Whether the maps go beyond the paper's model (convex segments, start cost, on-time).
 
     Then TB-LP's price rule also searches around the Lagrangian price
     (:func:`_lagrangian_rule`); the paper's model keeps its search, and its results, as they
@@ -197,7 +199,13 @@ def convex_model(maps: StepMaps) -> bool:
         or maps.motor_segment_slope is not None
         or bool(maps.battery_segments)
         or maps.start_fuel_j > 0.0
+        or maps.min_on_steps > 1
     )
+
+
+def engine_state_matters(maps: StepMaps) -> bool:
+    """Whether a step's engine choice depends on the step before (a start cost or on-time)."""
+    return maps.start_fuel_j > 0.0 or maps.min_on_steps > 1
 
 
 @dataclass
@@ -226,10 +234,19 @@ class _Search:
         self.best = _Best()
         self.seen: dict[bytes, tuple[LpSolution, LpRecord]] = {}
 
+    def held(self, schedule: np.ndarray) -> np.ndarray:
+        """The schedule as evaluated: & available, every start held for the minimum on-time."""
+        t = self.template
+        return hold_min_on(schedule & self.avail, self.avail, t.maps.min_on_steps,
+                           t.initial_engine_on, t.initial_engine_hold_steps)
+
     def evaluate(self, schedule: np.ndarray, threshold: float) -> bool:
-        """Solve the scheduled LP (Eq. 37); True if it needs no slack."""
-        schedule = schedule & self.avail
+        """Solve the scheduled LP (Eq. 37) of :meth:`held`; True if it needs no slack."""
+        asked = np.packbits(schedule & self.avail).tobytes()
+        schedule = self.held(schedule)
         key = np.packbits(schedule).tobytes()
+        if key != asked and key in self.seen:
+            self.seen[asked] = self.seen[key]
         if key in self.seen:
             sol, first = self.seen[key]
             rec = replace(first, threshold=threshold, solve_time_s=0.0, iterations=0, cached=True)
@@ -238,7 +255,7 @@ class _Search:
             sol, rec = self.run.solve(
                 self.template.with_schedule(schedule), 'search', self.segment, threshold
             )
-            self.seen[key] = (sol, rec)
+            self.seen[key] = self.seen[asked] = (sol, rec)
         self.best.offer(sol, rec, threshold, schedule)
         return rec.feasible
 
@@ -475,7 +492,7 @@ def _runs(schedule: np.ndarray) -> list[tuple[int, int]]:
                     strict=True))
 
 
-def _interval_moves(current: np.ndarray) -> list[np.ndarray]:
+def _interval_moves(current: np.ndarray, relocate: bool = False) -> list[np.ndarray]:
     """The neighbours of a schedule that :func:`_improve_intervals` tries.
 
     Single moves: an interval dropped, the gap to the next one filled, an end moved by
@@ -484,7 +501,9 @@ def _interval_moves(current: np.ndarray) -> list[np.ndarray]:
     end (:data:`TRANSFER_SIZES`), so that engine-on time moves from one place to the other
     (with a start cost, the energy one interval charges more is what another then need not; a
     single move leaves that half undone). About 24 x 2 x TRANSFER_REACH transfers per
-    interval.
+    interval. With ``relocate`` (a minimum on-time: a held interval cannot shrink below it, so
+    its time cannot move away in steps) also relocations: one interval dropped whole and its
+    length added at one end of another at most TRANSFER_REACH intervals away.
     """
     n = current.size
     runs = _runs(current)
@@ -521,6 +540,13 @@ def _interval_moves(current: np.ndarray) -> list[np.ndarray]:
                         moved[grown[0] : grown[1]] = True
                         moved[shrunk[0] : shrunk[1]] = True
                         trials.append(moved)
+            if relocate:
+                length = e - c
+                for grown in ((max(a - length, 0), b), (a, min(b + length, n))):
+                    moved = current.copy()
+                    moved[c:e] = False
+                    moved[grown[0] : grown[1]] = True
+                    trials.append(moved)
     return trials
 
 
@@ -562,7 +588,8 @@ def _improve_intervals(
     while improved and spent < budget:
         improved = False
         current = search.best.schedule
-        trials = [t & search.avail for t in _interval_moves(current)]
+        relocate = search.template.maps.min_on_steps > 1
+        trials = [t & search.avail for t in _interval_moves(current, relocate)]
         best = search.best.solution
         price = best.energy_price if best is not None else math.nan
         if not math.isfinite(price):
@@ -625,6 +652,7 @@ def _tpbvp(
     """
     opts = run.options
     initially_on = run.initial_engine_on and segment[0] == 0
+    hold = run.initial_engine_hold_steps if segment[0] == 0 else 0
     common = dict(
         initial_energy_j=initial_energy_j,
         target_energy_j=final_energy_j,
@@ -632,6 +660,7 @@ def _tpbvp(
         slack_penalty=opts.slack_penalty,
         formulation=opts.formulation,
         initial_engine_on=initially_on,
+        initial_engine_hold_steps=hold,
     )
     if terminal_price is not None:
         common['terminal_price'] = terminal_price
@@ -643,8 +672,9 @@ def _tpbvp(
         # with a start cost the two-state path at lambda (an online horizon whose engine runs
         # keeps it on at no cost); without one, where each step's engine pays
         schedule = lagrangian_plan(tables, rows, terminal_price, maps.engine_available,
-                                   maps.start_fuel_j / maps.time_step_s, initially_on)[0]
-        schedule &= search.avail
+                                   maps.start_fuel_j / maps.time_step_s, initially_on,
+                                   maps.min_on_steps, hold)[0]
+        schedule = search.held(schedule)
         search.evaluate(schedule, terminal_price)
         threshold = terminal_price
         sol, rec = search.seen[np.packbits(schedule).tobytes()]
@@ -679,14 +709,16 @@ def _tpbvp(
         def plan(price: float) -> tuple[np.ndarray, float]:
             if price not in plans:  # the searches ask for some prices more than once
                 plans[price] = lagrangian_plan(tables, rows, price, avail, start_cost_w,
-                                               initially_on)
+                                               initially_on, maps.min_on_steps, hold)
             return plans[price]
 
         def gain(price: float) -> np.ndarray:  # each step's engine advantage at a price
             return engine_advantage_w(tables, rows, price)
 
+        stateful = engine_state_matters(maps)
+
         def advantage(price: float) -> np.ndarray:
-            if start_cost_w <= 0.0:
+            if not stateful:
                 return gain(price)
             # a schedule from the two-state path: negative (on) where it runs the engine
             return np.where(plan(price)[0], -1.0, 1.0) * np.maximum(np.abs(gain(price)), 1e-9)
@@ -698,7 +730,7 @@ def _tpbvp(
                 gain,
                 (initial_energy_j - final_energy_j) / maps.time_step_s,
                 max_price,
-                whole_intervals=start_cost_w > 0.0,
+                whole_intervals=stateful,
             )
         start = run.price_hint
         if (convex and (start is None or not math.isfinite(start) or start <= 0.0)
@@ -709,12 +741,13 @@ def _tpbvp(
                 first, _ = run.solve(relaxed(maps, **common), 'relaxed', segment, math.nan)
             start = first.energy_price if math.isfinite(first.energy_price) else 1.0
         schedule, threshold = _price_rule(search, advantage, start, opts.threshold_tol, max_price)
-        if start_cost_w > 0.0 and segment == (0, run.steps):
+        if stateful and segment == (0, run.steps):
             # the whole horizon; MPBVP parts: after the polish
             _improve_intervals(search, gain=gain, start_cost_w=start_cost_w)
             if search.best.schedule is not None:
                 schedule, threshold = search.best.schedule, search.best.threshold
         run.price_hint = threshold if threshold > 0.0 else run.price_hint
+    schedule = search.held(schedule)
     sol, rec = search.seen[np.packbits(schedule).tobytes()]
     run.records.append(
         replace(rec, stage='final', threshold=threshold, solve_time_s=0.0, iterations=0,
@@ -739,6 +772,7 @@ def tblp(
     clock: Callable[[], float] = time.perf_counter,
     terminal_price: float | None = None,
     initial_engine_on: bool = False,
+    initial_engine_hold_steps: int = 0,
 ) -> StrategyResult:
     """Run TB-LP (relaxed LP, TPBVP, MPBVP, polish) on a cycle.
 
@@ -766,6 +800,8 @@ def tblp(
             (the optimum lies there, the objective being convex in the final energy).
         initial_engine_on: whether the engine runs before step 0 (an online horizon whose
             engine is on): then keeping it on at step 0 costs no start.
+        initial_engine_hold_steps: steps from step 0 on which that engine must keep running
+            (the rest of its minimum on-time, :class:`~hev_ems.problems.EnergyProblem`).
 
     Returns:
         The result; ``status`` is OPTIMAL when every part found a feasible schedule,
@@ -774,7 +810,8 @@ def tblp(
     opts = options if options is not None else TblpOptions()
     started = time.perf_counter()
     run = _Run(backend=backend, options=opts, deadline=deadline, price_hint=price_hint,
-               clock=clock, initial_engine_on=initial_engine_on, steps=maps.steps)
+               clock=clock, initial_engine_on=initial_engine_on,
+               initial_engine_hold_steps=initial_engine_hold_steps, steps=maps.steps)
     scale = max(
         abs(min_energy_j) if math.isfinite(min_energy_j) else 0.0,
         abs(max_energy_j) if math.isfinite(max_energy_j) else 0.0,
@@ -828,6 +865,7 @@ def tblp(
             slack_penalty=opts.slack_penalty,
             terminal_price=terminal_price,
             initial_engine_on=initial_engine_on,
+            initial_engine_hold_steps=initial_engine_hold_steps,
         )
 
     try:
@@ -856,6 +894,9 @@ def tblp(
     schedule = np.zeros(maps.steps, dtype=bool)
     for seg in segments:
         schedule[seg.start : seg.stop] = seg.result[1]
+    # parts joined: an interval cut at a part's end is held on into the next one
+    schedule = hold_min_on(schedule, maps.engine_available, maps.min_on_steps,
+                           initial_engine_on, initial_engine_hold_steps)
     spans = tuple((seg.start, seg.stop) for seg in segments)
     values = join_parts([seg.result[0].values for seg in segments])
     objective = float(sum(seg.result[0].objective for seg in segments))
@@ -873,12 +914,13 @@ def tblp(
             formulation=opts.formulation,
             terminal_price=terminal_price,
             initial_engine_on=initial_engine_on,
+            initial_engine_hold_steps=initial_engine_hold_steps,
         )
         try:
             polished, rec = run.solve(problem, 'polish', (0, maps.steps), math.nan)
             if polished.has_solution:
                 values, objective = _copy(polished.values), polished.objective
-            if polished.has_solution and maps.start_fuel_j > 0.0 and len(spans) > 1:
+            if polished.has_solution and engine_state_matters(maps) and len(spans) > 1:
                 # The parts were searched apart; move the intervals on the whole cycle.
                 search = _Search(run, problem, (0, maps.steps))
                 search.seen[np.packbits(schedule & search.avail).tobytes()] = (polished, rec)
@@ -897,6 +939,35 @@ def tblp(
                     values, objective = _copy(best.values), best.objective
         except BudgetExhaustedError:
             status = SolveStatus.TIME_LIMIT
+    if maps.min_on_steps > 1 and status is SolveStatus.OPTIMAL:
+        # A minimum on-time changes the parts the MPBVP splits into (a held short interval
+        # moves the bound violations), and each part starts with the engine off. The plan
+        # without the on-time, held (hold_min_on), is a feasible candidate that is often
+        # better (convex NEDC, [0.2, 0.8], 10 s: +0.08 % against DP, the search alone +3.5 %).
+        free = tblp(replace(maps, min_on_steps=0, origin=maps.origin or (maps, 0)), backend,
+                    initial_energy_j=initial_energy_j, target_energy_j=target_energy_j,
+                    min_energy_j=min_energy_j, max_energy_j=max_energy_j,
+                    final_energy=final_energy, options=opts, deadline=deadline,
+                    price_hint=price_hint, clock=clock, terminal_price=terminal_price,
+                    initial_engine_on=initial_engine_on)
+        if free.has_solution:
+            held = hold_min_on(np.asarray(free.values['engine_on']) >= 0.5,
+                               maps.engine_available, maps.min_on_steps, initial_engine_on,
+                               initial_engine_hold_steps)
+            try:
+                sol, _ = run.solve(scheduled(
+                    maps, held, initial_energy_j=initial_energy_j,
+                    target_energy_j=target_energy_j, min_energy_j=min_energy_j,
+                    max_energy_j=max_energy_j, final_energy=final_energy,
+                    slack_penalty=opts.slack_penalty, formulation=opts.formulation,
+                    terminal_price=terminal_price, initial_engine_on=initial_engine_on,
+                    initial_engine_hold_steps=initial_engine_hold_steps),
+                    'held', (0, maps.steps), math.nan)
+                if sol.has_solution and sol.objective < objective:
+                    values, objective = _copy(sol.values), sol.objective
+            except BudgetExhaustedError:
+                status = SolveStatus.TIME_LIMIT
+            run.records.extend(r for r in free.records)
     if terminal_price is not None:
         end = float(values['battery_energy_j'][-1])
         if not min_energy_j - 1e-6 * scale <= end <= max_energy_j + 1e-6 * scale:
@@ -904,7 +975,8 @@ def tblp(
             again = tblp(maps, backend, initial_energy_j=initial_energy_j, target_energy_j=bound,
                          min_energy_j=min_energy_j, max_energy_j=max_energy_j, options=opts,
                          deadline=deadline, price_hint=price_hint, clock=clock,
-                         initial_engine_on=initial_engine_on)
+                         initial_engine_on=initial_engine_on,
+                         initial_engine_hold_steps=initial_engine_hold_steps)
             if again.has_solution:
                 end = float(again.values['battery_energy_j'][-1])
                 return replace(again, objective_j=again.objective_j - terminal_price * end,

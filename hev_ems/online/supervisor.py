@@ -328,6 +328,7 @@ class Supervisor:
     _longest_lp_s: float = field(default=0.0, repr=False)
     _estimator: PriceEstimator = field(default_factory=PriceEstimator, repr=False)
     _engine_on: bool = field(default=False, repr=False)
+    _engine_on_steps: int = field(default=0, repr=False)  # steps run since its start
 
     def set_params(self, params: SupervisorParams) -> None:
         """Apply new parameters from the next step on."""
@@ -346,6 +347,7 @@ class Supervisor:
         self._price_hint = None
         self._estimator.reset()
         self._engine_on = False
+        self._engine_on_steps = 0
 
     @property
     def backend(self) -> Backend:
@@ -427,9 +429,14 @@ class Supervisor:
         result: StrategyResult | None = None
         error = ''
         # With a start cost the plan knows whether the engine runs now (a start after an off
-        # step costs, keeping it on does not).
-        starts = ({'initial_engine_on': self._engine_on}
-                  if self.vehicle.engine.start_fuel_j > 0.0 else {})
+        # step costs, keeping it on does not); with a minimum on-time also how long it must
+        # still run.
+        hold = self._hold_steps(maps)
+        starts: dict[str, object] = {}
+        if self.vehicle.engine.start_fuel_j > 0.0 or maps.min_on_steps > 1:
+            starts = {'initial_engine_on': self._engine_on}
+        if hold:
+            starts['initial_engine_hold_steps'] = hold
         try:
             result = self.solver(
                 maps,
@@ -494,7 +501,9 @@ class Supervisor:
         if plan is None:
             plan, fallback = self._fallback(maps, e0)
         self._previous = plan
-        engine_on, motor = _clip_first(maps, plan)
+        engine_on, motor = _clip_first(maps, plan, hold)
+        self._engine_on_steps = (self._engine_on_steps + 1 if self._engine_on else 1
+                                 ) if engine_on else 0
         self._engine_on = bool(engine_on)
         elapsed = self.clock() - started
         return StepOutput(
@@ -519,6 +528,12 @@ class Supervisor:
                 **_price_fields(estimate),
             ),
         )
+
+    def _hold_steps(self, maps: StepMaps) -> int:
+        """Steps the running engine must still run (its minimum on-time; 0 without one)."""
+        if not self._engine_on or maps.min_on_steps <= 1:
+            return 0
+        return max(maps.min_on_steps - self._engine_on_steps, 0)
 
     def _price(self, maps: StepMaps, e0: float) -> PriceEstimate:
         """Lambda of this step (advances the estimator; see :mod:`hev_ems.online.price`)."""
@@ -560,7 +575,7 @@ class Supervisor:
                 motor_power_w=prev.motor_power_w[1:],
                 battery_energy_j=prev.battery_energy_j[1:],
             )
-            on, motor = _clip_first(maps, shifted)
+            on, motor = _clip_first(maps, shifted, self._hold_steps(maps))
             first = simulate(maps.window(0, 1), np.array([on]), np.array([motor]), e0)
             if first.unmet_power_w[0] <= 1e-6 * max(1.0, abs(maps.power_request_w[0])):
                 return shifted, Fallback.SHIFTED_PLAN
@@ -601,9 +616,13 @@ def rule_plan(maps: StepMaps, initial_energy_j: float) -> _Plan:
                  battery_energy_j=traj.battery_energy_j)
 
 
-def _clip_first(maps: StepMaps, plan: _Plan) -> tuple[bool, float]:
-    """First-step setpoints within the current step's actuator limits."""
-    on = bool(plan.engine_on[0]) and bool(maps.engine_available[0])
+def _clip_first(maps: StepMaps, plan: _Plan, hold_steps: int = 0) -> tuple[bool, float]:
+    """First-step setpoints within the current step's actuator limits.
+
+    With ``hold_steps`` > 0 (a minimum on-time still running) the engine stays on where it can
+    run, whatever a fallback plan says.
+    """
+    on = (bool(plan.engine_on[0]) or hold_steps > 0) and bool(maps.engine_available[0])
     motor = float(np.clip(plan.motor_power_w[0], maps.motor_min_power_w[0],
                           maps.motor_max_power_w[0]))
     return on, motor

@@ -201,6 +201,9 @@ class EngineParams:
             piecewise-linear map whose best efficiency may lie at part load. None: the paper's
             Willans line alone.
         start_fuel_j: fuel energy of one engine start [J] (0: starts are free, as in the paper).
+        min_on_time_s: minimum on-time [s]: a started engine runs at least this long, or until
+            a step where it cannot be engaged (the model has no idle: the clutch opens and the
+            engine stops) or the end of the horizon (0: none, as in the paper).
     """
 
     speed_table_rad_s: tuple[float, ...]
@@ -213,6 +216,7 @@ class EngineParams:
     fuel_density_kg_m3: float
     fuel_segments: tuple[SpeedSegment, ...] = ()
     start_fuel_j: float = 0.0
+    min_on_time_s: float = 0.0
 
     def __post_init__(self) -> None:
         _check_speed_table('engine.speed_table_rad_s', self.speed_table_rad_s)
@@ -236,6 +240,7 @@ class EngineParams:
         _check_range('engine.fuel_density_kg_m3', self.fuel_density_kg_m3, 100.0, 2000.0)
         _check_segments('engine.fuel_segments', self.fuel_segments, n)
         _check_range('engine.start_fuel_j', self.start_fuel_j, 0.0, 1e7)
+        _check_range('engine.min_on_time_s', self.min_on_time_s, 0.0, 3600.0)
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -338,6 +343,7 @@ class VehicleParams:
 _OPTIONAL = (
     ('engine', 'fuel_segments'),
     ('engine', 'start_fuel_j'),
+    ('engine', 'min_on_time_s'),
     ('motor', 'electric_segments'),
     ('battery', 'internal_segments'),
 )

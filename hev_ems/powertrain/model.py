@@ -12,6 +12,7 @@ vehicle or discharge the battery; P_i > 0 discharges, dE_b/dt = -P_i (Eq. 19); P
 
 from __future__ import annotations
 
+import math
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
@@ -130,6 +131,9 @@ class StepMaps:
         battery_segments: the battery's extra pieces (slope, intercept [W]);
             P_i = max(eta_c P_b, P_b / eta_d, max_l slope_l P_b + intercept_l).
         start_fuel_j: fuel energy of one engine start [J].
+        min_on_steps: minimum on-time in steps, ceil(min_on_time_s / Ts) (0 or 1: none): a
+            start keeps the engine on for this many steps, fewer only where a step cannot
+            run it (engine_available false) or the maps end (:func:`hold_min_on`).
         origin: for a window, the maps it was cut from and its first step (lets solvers reuse
             per-step tables computed on the whole cycle).
     """
@@ -161,6 +165,7 @@ class StepMaps:
     motor_segment_intercept_w: np.ndarray | None = None
     battery_segments: tuple[tuple[float, float], ...] = ()
     start_fuel_j: float = 0.0
+    min_on_steps: int = 0
     origin: tuple[StepMaps, int] | None = None
 
     @property
@@ -179,6 +184,44 @@ class StepMaps:
         }
         root, offset = self.origin if self.origin is not None else (self, 0)
         return replace(self, origin=(root, offset + start), **sliced)
+
+
+def initial_hold(available: np.ndarray, hold_steps: int) -> slice:
+    """The steps an initial hold keeps on: [0, hold), up to the first that cannot run."""
+    head = np.asarray(available[:hold_steps], dtype=bool)
+    return slice(0, int(np.argmin(head)) if not head.all() else head.size)
+
+
+def hold_min_on(engine_on: np.ndarray, available: np.ndarray, min_on_steps: int,
+                initially_on: bool = False, hold_steps: int = 0) -> np.ndarray:
+    """The schedule with every start held on for ``min_on_steps`` steps (a minimum on-time).
+
+    A start at step k keeps the engine on over [k, k + min_on_steps), ended early by a step
+    where it cannot run (``available`` false: the clutch opens and the model has no idle) or by
+    the end; ``hold_steps`` > 0 holds it on from step 0 likewise (a start before the horizon,
+    ``initially_on``). Holding an interval longer can join it to the next one (a start fewer),
+    never add a start. With ``min_on_steps`` <= 1 and no hold: the schedule itself (& available).
+    """
+    on = np.asarray(engine_on, dtype=bool) & np.asarray(available, dtype=bool)
+    avail = np.asarray(available, dtype=bool)
+    if min_on_steps <= 1 and hold_steps <= 0:
+        return on
+    on = on.copy()
+    if hold_steps > 0:
+        on[initial_hold(avail, hold_steps)] = True
+    if min_on_steps > 1:
+        n = on.size
+        before = np.concatenate(([initially_on], on[:-1]))
+        held_to = 0  # steps before this are on through an earlier start's hold
+        for k in np.flatnonzero(on & ~before).tolist():
+            if 0 < k <= held_to:
+                continue  # the hold reached step k - 1: no start here any more
+            stop = min(k + min_on_steps, n)
+            run = avail[k:stop]
+            stop = k + (int(np.argmin(run)) if not run.all() else run.size)
+            on[k:stop] = True
+            held_to = stop
+    return on
 
 
 def step_maps(vehicle: VehicleParams, cycle: Cycle) -> StepMaps:
@@ -284,6 +327,7 @@ def maps_from_signals(
             (seg.slope, seg.intercept_w) for seg in vehicle.battery.internal_segments
         ),
         start_fuel_j=eng.start_fuel_j,
+        min_on_steps=math.ceil(eng.min_on_time_s / time_step_s - 1e-9),
     )
 
 

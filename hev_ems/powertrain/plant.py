@@ -86,6 +86,7 @@ class PlantStep:
         engine_kink_w: engine powers where the fuel map kinks, (N, P) [W].
         motor_kink_w: motor powers where P_m,dc or P_i kinks beyond P_m = 0 and P_m0, (N, Q).
         start_fuel_j: fuel of one engine start [J].
+        min_on_steps: minimum on-time in steps (StepMaps).
     """
 
     time_step_s: float
@@ -114,6 +115,7 @@ class PlantStep:
     battery_segment_slope: np.ndarray | None = None
     battery_segment_intercept_w: np.ndarray | None = None
     start_fuel_j: float = 0.0
+    min_on_steps: int = 0
 
     @classmethod
     def from_maps(cls, maps: StepMaps) -> PlantStep:
@@ -154,6 +156,7 @@ class PlantStep:
             battery_segment_slope=battery_slope,
             battery_segment_intercept_w=battery_intercept,
             start_fuel_j=maps.start_fuel_j,
+            min_on_steps=maps.min_on_steps,
         )
 
     @property

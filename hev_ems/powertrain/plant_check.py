@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from hev_ems.powertrain.model import StepMaps, simulate
+from hev_ems.powertrain.model import StepMaps, hold_min_on, simulate
 from hev_ems.powertrain.plant import PlantStep, plant_values
 
 POWER_TOLERANCE_W = 1.0
@@ -64,6 +64,8 @@ class PlantCheck:
         realised_waste_j: battery energy the solution threw away that the realisation turned
             into less regeneration and more braking [J].
         engine_fraction: whether some step had a fractional b_e (a relaxation, not a plan).
+        min_on_shortfall_steps: steps with the engine off inside the minimum on-time of a
+            start (:func:`~hev_ems.powertrain.model.hold_min_on`; 0 without one).
         bound_tolerance_j: accepted bound violation and final shortfall [J].
     """
 
@@ -75,6 +77,7 @@ class PlantCheck:
     final_shortfall_j: float
     realised_waste_j: float
     engine_fraction: bool = False
+    min_on_shortfall_steps: int = 0
     bound_tolerance_j: float = ENERGY_TOLERANCE_J
 
     @property
@@ -82,6 +85,7 @@ class PlantCheck:
         """Whether the trajectory is one the vehicle can drive, within the tolerances."""
         return (
             not self.engine_fraction
+            and self.min_on_shortfall_steps == 0
             and self.power_residual_w <= POWER_TOLERANCE_W
             and self.energy_residual_j <= ENERGY_TOLERANCE_J
             and self.fuel_residual_j <= ENERGY_TOLERANCE_J
@@ -95,6 +99,9 @@ class PlantCheck:
         parts = []
         if self.engine_fraction:
             parts.append('the engine is partly on (a relaxation)')
+        if self.min_on_shortfall_steps:
+            parts.append(f'the engine stops before its minimum on-time '
+                         f'({self.min_on_shortfall_steps} steps short)')
         if self.power_residual_w > POWER_TOLERANCE_W:
             parts.append(f'a power differs by {self.power_residual_w:.4g} W from the plant '
                          f'(battery energy thrown away that braking cannot absorb)')
@@ -128,6 +135,8 @@ def realise(
     min_energy_j: float = -math.inf,
     max_energy_j: float = math.inf,
     exact_final: bool = False,
+    initial_engine_on: bool = False,
+    initial_engine_hold_steps: int = 0,
 ) -> tuple[dict[str, np.ndarray], PlantCheck]:
     """Realise a trajectory on the exact plant and check it (see the module docstring).
 
@@ -139,6 +148,8 @@ def realise(
         min_energy_j: path lower bound on E_b[1..N] [J].
         max_energy_j: path upper bound on E_b[1..N] [J].
         exact_final: the final condition is E_b[N] = target (else >= target).
+        initial_engine_on: the engine runs before step 0 (for the minimum on-time).
+        initial_engine_hold_steps: steps from step 0 it must still run.
 
     Returns:
         The realised trajectory (same keys, plus ``brake_power_w``) and the check.
@@ -147,6 +158,8 @@ def realise(
     on_level = np.asarray(values['engine_on'], dtype=float)
     fractional = bool(np.any((on_level > 1e-9) & (on_level < 1.0 - 1e-9)))
     engine_on = on_level >= ENGINE_ON_LEVEL
+    held = hold_min_on(engine_on, maps.engine_available, maps.min_on_steps, initial_engine_on,
+                       initial_engine_hold_steps)
     engine_power = np.asarray(values['engine_power_w'], dtype=float)
     claimed_internal = np.asarray(values['internal_power_w'], dtype=float)
     plant = PlantStep.from_maps(maps)
@@ -189,6 +202,7 @@ def realise(
         final_shortfall_j=max(gap, 0.0),
         realised_waste_j=waste,
         engine_fraction=fractional,
+        min_on_shortfall_steps=int(np.sum(held & ~engine_on)),
         bound_tolerance_j=ENERGY_TOLERANCE_J + BOUND_TOLERANCE_REL * magnitude,
     )
     return out, check
