@@ -123,74 +123,75 @@ def two_state_path(
 
 def min_on_path(advantage_w: np.ndarray, start: float, initially_on: bool, min_on_steps: int,
                 hold_steps: int = 0) -> np.ndarray:
-    """Cheapest on/off sequence with a start cost and a minimum on-time (Viterbi, m + 1 states).
+    """Cheapest on/off sequence with a start cost and a minimum on-time, O(N).
 
-    States per step: off, and on with r = 0..m-1 steps still to run after this one (r > 0: the
-    engine may not stop). A start enters r = m - 1; r > 0 moves to r - 1, or to off where the
-    engine cannot run (advantage inf: the hold ends there, as in
-    :func:`hev_ems.problems.hold_min_on`); r = 0 stays on or stops. ``advantage_w`` is cost on
-    minus cost off per step (nan or inf: the engine cannot run); ``hold_steps`` the steps from
-    step 0 that an engine running before the horizon must still run (at most m - 1).
+    A start at step k commits the engine to the block [k, k + L_k), L_k = min(m, steps to the
+    first that cannot run or to the end), as :func:`hev_ems.problems.hold_min_on` holds it;
+    after the block the engine runs freely (stays on or stops). Two values per step: the
+    cheapest cost of the steps before k with the engine off, and with it on and its hold done;
+    a block is a jump from the first to the second at its end (prefix sums give its cost).
+    ``advantage_w`` is cost on minus cost off per step (nan or inf: the engine cannot run);
+    ``hold_steps`` the steps from step 0 that an engine running before the horizon must still
+    run.
     """
     d = np.asarray(advantage_w, dtype=float)
-    d = np.where(np.isnan(d), np.inf, d).tolist()
-    n = len(d)
+    d = np.where(np.isnan(d), np.inf, d)
+    n = d.size
     m = max(int(min_on_steps), 1)
-    inf = math.inf
-    top = m - 1  # the state a start enters
-    v_off = inf if initially_on else 0.0
-    v_on = [inf] * m  # v_on[r]: engine on in the step before, r steps still to run from now
-    if initially_on:
-        v_on[min(max(hold_steps, 0), top)] = 0.0
-    # choice[k]: how each state of step k was entered: off <- 0 off, 1 on r=0, 2 forced (r>0);
-    # on r=0 <- 0 from on r=0, 1 from on r=1 (or a start when m = 1)
-    off_from = bytearray(n)
-    on0_from = bytearray(n)
-    forced_from = [0] * n  # the r (> 0) an off state was forced from
-    for k in range(n):
-        cost = d[k]
-        # off at k
-        best_off, how, forced_r = v_off, 0, 0
-        if v_on[0] < best_off:
-            best_off, how = v_on[0], 1
-        if cost == inf:  # the engine cannot run: a hold ends here
-            for r in range(1, m):
-                if v_on[r] < best_off:
-                    best_off, how, forced_r = v_on[r], 2, r
-        off_from[k], forced_from[k] = how, forced_r
-        if cost == inf:
-            v_off, v_on = best_off, [inf] * m
-            continue
-        new_on = [inf] * m
-        # on, r = 0: from on r = 0 (stays) or on r = 1 (the hold ends); m = 1: or a start
-        stay = v_on[0]
-        prev = v_on[1] if m > 1 else v_off + start
-        if prev < stay:
-            new_on[0], on0_from[k] = prev + cost, 1
-        else:
-            new_on[0] = stay + cost
-        for r in range(1, m - 1):  # forced
-            new_on[r] = v_on[r + 1] + cost
-        if m > 1:
-            new_on[top] = v_off + start + cost
-        v_off, v_on = best_off, new_on
-    schedule = np.zeros(n, dtype=bool)
-    # the end: the cheapest state (a hold cut by the end of the horizon is allowed)
-    state = -1 if v_off <= min(v_on) else int(np.argmin(v_on))  # -1: off, else r
+    can = np.isfinite(d)
+    # L_k: steps from k to the first that cannot run (0 where k cannot), at most m
+    reach = np.zeros(n + 1, dtype=np.int64)
     for k in range(n - 1, -1, -1):
-        if state < 0:
-            schedule[k] = False
-            how = off_from[k]
-            state = -1 if how == 0 else (0 if how == 1 else forced_from[k])
+        reach[k] = reach[k + 1] + 1 if can[k] else 0
+    length = np.minimum(reach[:n], m)
+    prefix = np.concatenate(([0.0], np.cumsum(np.where(can, d, 0.0))))
+    block = (prefix[np.arange(n) + length] - prefix[:n] + start).tolist()
+    ends = (np.arange(n) + length).tolist()
+    adv = d.tolist()
+    ok = can.tolist()
+    inf = math.inf
+    off = [inf] * (n + 1)  # off[k]: steps < k done, engine off before step k
+    on = [inf] * (n + 1)  # on[k]: engine on before step k, its hold done
+    off_from = bytearray(n + 1)  # 1: off[k] came from on[k-1] (a stop)
+    on_from = [-1] * (n + 1)  # -1: on[k] continued from on[k-1]; else the block's start
+    if initially_on:
+        h = min(max(hold_steps, 0), int(reach[0]))
+        on[h] = float(prefix[h])
+        on_from[h] = -2 if h else -1  # -2: the hold from before step 0
+        if h == 0:
+            on_from[0] = -3  # the start state itself
+    else:
+        off[0] = 0.0
+    for k in range(n):
+        v_off, v_on = off[k], on[k]
+        # stay off (or be forced off), or stop a running engine
+        if v_on < v_off:
+            off[k + 1], off_from[k + 1] = v_on, 1
         else:
-            schedule[k] = True
-            if state == 0:
-                if on0_from[k]:
-                    state = 1 if m > 1 else -1
-                else:
-                    state = 0
-            elif state == top:
-                state = -1  # a start
-            else:
-                state = state + 1
+            off[k + 1] = v_off
+        if ok[k]:
+            if v_on + adv[k] < on[k + 1]:
+                on[k + 1], on_from[k + 1] = v_on + adv[k], -1
+            e = ends[k]
+            if v_off + block[k] < on[e]:
+                on[e], on_from[e] = v_off + block[k], k
+    schedule = np.zeros(n, dtype=bool)
+    state_on = on[n] < off[n]
+    k = n
+    while k > 0:
+        if state_on:
+            how = on_from[k]
+            if how == -1:
+                schedule[k - 1] = True
+                k -= 1
+            elif how == -2:  # the initial hold: steps [0, k)
+                schedule[:k] = True
+                k = 0
+            else:  # a block [how, k) started from off
+                schedule[how:k] = True
+                k = how
+                state_on = False
+        else:
+            state_on = bool(off_from[k])
+            k -= 1
     return schedule
