@@ -2,8 +2,10 @@
 against the MILP, TB-LP, DP and ECMS on the imported vehicle (issue 11, items 3-4).
 
 Run: ``.venv/bin/python bench/vs_fastsim.py [--quick] [--fit hull|lsq|both] [--segments K[,K]]
-[--json FILE]`` (``make bench`` runs it too); ``--segments 1,3`` puts the one-segment fit (a
-Willans line, constant efficiencies) beside the convex three-segment maps (column K). Every
+[--min-on-time S] [--json FILE]`` (``make bench`` runs it too); ``--segments 1,3`` puts the
+one-segment fit (a Willans line, constant efficiencies) beside the convex three-segment maps
+(column K). The engine keeps FASTSim's controller's minimum on-time (column "min on", seconds)
+unless ``--min-on-time`` sets one for every vehicle (0: none). Every
 strategy ends at FASTSim's final SOC, so all have its net battery energy change; ECMS's miss is
 valued at TB-LP's price ("at target"). Each engine trajectory is also costed on FASTSim's own
 engine curve ("FASTSim map"). Never fails on a time.
@@ -41,6 +43,9 @@ def main() -> int:
     ap.add_argument('--segments', default='',
                     help="comma-separated segments per map (default: the fit rule's, "
                     f'{DEFAULT_SEGMENTS} for hull, 1 for lsq; lsq runs only with 1)')
+    ap.add_argument('--min-on-time', type=float, default=None, metavar='S',
+                    help="the engine's minimum on-time [s] for every vehicle (default: FASTSim's "
+                    "controller's, RGWDB fc_min_time_on_seconds; 0: none)")
     ap.add_argument('--milp-time-limit', type=float, default=120.0)
     ap.add_argument('--json', type=Path, default=None)
     ap.add_argument('--repeat', type=int, default=1, help='ignored (one run each; for make bench)')
@@ -64,7 +69,11 @@ def main() -> int:
     print('fuel in l/100 km (gasoline 42.7 MJ/kg, 745 kg/m3 for all); own: the model the method '
           "optimised; map: its engine trajectory on FASTSim's engine curve; saving of the MILP "
           "over FASTSim's controller at the same net battery energy change")
-    head = (f'{"vehicle":<8}{"cycle":<7}{"fit":<6}{"K":>2}{"trac %":>8}{"FASTSim":>8}{"starts":>7}'
+    print("min on: the engine's minimum on-time [s] every method obeys, "
+          + ("FASTSim's controller's (RGWDB fc_min_time_on_seconds)" if args.min_on_time is None
+             else f'--min-on-time {args.min_on_time:g}'))
+    head = (f'{"vehicle":<8}{"cycle":<7}{"fit":<6}{"K":>2}{"min on":>7}{"trac %":>8}{"FASTSim":>8}'
+            f'{"starts":>7}'
             f'{"MILP":>7}{"map":>7}{"starts":>7}{"TB-LP":>7}{"DP":>7}{"ECMS":>7}{"miss Wh":>8}'
             f'{"MILP s":>7}'
             f'{"saving":>8}{"on map":>8}')
@@ -77,7 +86,7 @@ def main() -> int:
             '--segments', str(k), '--json', '--milp-time-limit', str(args.milp_time_limit)])
         started = time.perf_counter()
         result = compare(vehicle, comparison_cycle(cycle_name), runner(cli),
-                         ('milp', 'tblp', 'dp', 'ecms'), FitRule(fit), k)
+                         ('milp', 'tblp', 'dp', 'ecms'), FitRule(fit), k, args.min_on_time)
         data = as_dict(result)
         data['wall_s'] = time.perf_counter() - started
         out.append(data)
@@ -86,7 +95,8 @@ def main() -> int:
         on_map = 1.0 - milp['recost_l_per_100km'] / fs['fuel_l_per_100km']
         ecms_miss_wh = 1000 * (r['ecms']['battery_change_kwh'] - data['battery_change_kwh'])
         flag = '' if milp['status'] == 'optimal' else f'  (MILP {milp["status"]})'
-        print(f'{vehicle:<8}{cycle_name:<7}{fit:<6}{k:>2}{100 * data["tractive_rel_diff"]:>+8.3f}'
+        print(f'{vehicle:<8}{cycle_name:<7}{fit:<6}{k:>2}{data["min_on_time_s"]:>7.1f}'
+              f'{100 * data["tractive_rel_diff"]:>+8.3f}'
               f'{fs["fuel_l_per_100km"]:>8.3f}{fs["engine_starts"]:>7}'
               f'{milp["fuel_l_per_100km"]:>7.3f}{milp["recost_l_per_100km"]:>7.3f}'
               f'{milp["engine_starts"]:>7}{r["tblp"]["fuel_l_per_100km"]:>7.3f}'

@@ -27,19 +27,26 @@ from hev_ems.fastsim.fits import (
     loss_curve,
     sample_curve,
 )
-from hev_ems.fastsim.vehicle import DEFAULT_SEGMENTS, MAX_FIT_SEGMENTS, import_vehicle
+from hev_ems.fastsim.vehicle import (
+    DEFAULT_SEGMENTS,
+    MAX_FIT_SEGMENTS,
+    controller_min_on_time,
+    import_vehicle,
+)
 from hev_ems.powertrain.config import default_config_path, load_vehicle
-from hev_ems.powertrain.cycles import read_csv
+from hev_ems.powertrain.cycles import Cycle, read_csv
+from hev_ems.powertrain.model import hold_min_on
 
 needs_fastsim = pytest.mark.skipif(
     importlib.util.find_spec('fastsim') is None, reason='the fastsim extra (make venv installs it)'
 )
 
 
-def _imported(name: str, rule: FitRule = FitRule.HULL, segments: int | None = None):
+def _imported(name: str, rule: FitRule = FitRule.HULL, segments: int | None = None,
+              min_on_time_s: float | None = None):
     return import_vehicle(
         adapter.vehicle_data(name), air_density_kg_m3=adapter.air_density_kg_m3(), rule=rule,
-        segments=segments,
+        segments=segments, min_on_time_s=min_on_time_s,
     )
 
 
@@ -211,12 +218,15 @@ def test_segments_out_of_range_and_lsq(tmp_path, capsys):
 @needs_fastsim
 def test_multi_segment_vehicle_solves_and_passes_the_plant_check(tmp_path, capsys):
     out = tmp_path / 'sonata.yaml'
-    assert main(['vehicle', 'import-fastsim', 'sonata', '--out', str(out)]) == 0
+    # Without the controller's 12.7 s minimum on-time: the DP's state per step still to run
+    # would take 14 s here (the on-time is tested on the Prius below).
+    argv = ['vehicle', 'import-fastsim', 'sonata', '--out', str(out), '--min-on-time', '0']
+    assert main(argv) == 0
     printed = capsys.readouterr().out
     assert 'internal segments' in printed and 'fuel segments' in printed
     assert f'--segments {DEFAULT_SEGMENTS}' in out.read_text().splitlines()[0]
     loaded = load_vehicle(out)
-    assert loaded.to_dict() == _imported('sonata').params.to_dict()
+    assert loaded.to_dict() == _imported('sonata', min_on_time_s=0.0).params.to_dict()
     assert len(loaded.battery.internal_segments) == 2 * (DEFAULT_SEGMENTS - 1)
     udds = adapter.load_cycle('udds')
     path = tmp_path / 'udds-300.csv'
@@ -235,7 +245,8 @@ def test_multi_segment_vehicle_solves_and_passes_the_plant_check(tmp_path, capsy
     assert fuel['tblp'] == pytest.approx(fuel['milp'], rel=2e-3)
     assert fuel['dp'] == pytest.approx(fuel['milp'], rel=5e-3)
     one = tmp_path / 'sonata-1.yaml'
-    assert main(['vehicle', 'import-fastsim', 'sonata', '--out', str(one), '--segments', '1']) == 0
+    assert main(['vehicle', 'import-fastsim', 'sonata', '--out', str(one), '--segments', '1',
+                 '--min-on-time', '0']) == 0
     capsys.readouterr()
     assert main(['solve', '--vehicle', str(one), '--cycle', str(path), '--method', 'milp',
                  '--json', '--no-files']) == 0
@@ -320,6 +331,7 @@ def test_fastsim_compare_cli_short_cycle(tmp_path, capsys):
     data = json.loads(capsys.readouterr().out)
     assert abs(data['tractive_rel_diff']) < 0.02
     assert data['segments'] == DEFAULT_SEGMENTS
+    assert (data['min_on_time_s'], data['min_on_steps']) == (5.0, 5)  # FASTSim's controller's
     assert data['fit_errors']['engine']['lines'] == DEFAULT_SEGMENTS
     rows = {r['label']: r for r in data['rows']}
     assert set(rows) == {'fastsim', 'milp', 'tblp'}
@@ -329,6 +341,85 @@ def test_fastsim_compare_cli_short_cycle(tmp_path, capsys):
             data['battery_change_kwh'], abs=1e-6)
     assert rows['milp']['fuel_l_per_100km'] <= rows['tblp']['fuel_l_per_100km'] * (1 + 1e-3)
     assert (tmp_path / 'out').is_dir() and any((tmp_path / 'out').glob('*.png'))
+
+
+# FASTSim 3.1's RGWDB fc_min_time_on_seconds of the shipped HEVs [s]
+CONTROLLER_MIN_ON_S = {'prius': 5.0, 'sonata': 12.722580080119371}
+
+
+@needs_fastsim
+@pytest.mark.parametrize('name', ['prius', 'sonata'])
+def test_import_keeps_the_controllers_min_on_time(name):
+    hev = adapter.vehicle_data(name)['pt_type']['HEV']
+    assert hev['pt_cntrl']['RGWDB']['fc_min_time_on_seconds'] == CONTROLLER_MIN_ON_S[name]
+    imported = _imported(name)
+    assert imported.params.engine.min_on_time_s == CONTROLLER_MIN_ON_S[name]
+    assert imported.params.to_dict()['engine']['min_on_time_s'] == CONTROLLER_MIN_ON_S[name]
+    note = next(n for n in imported.notes if 'minimum on-time' in n)
+    assert "FASTSim's controller's (RGWDB fc_min_time_on_seconds)" in note
+    assert '--min-on-time 0' in note
+    # a FASTSim vehicle without its controller: no minimum on-time, said so
+    data = adapter.vehicle_data(name)
+    del data['pt_type']['HEV']['pt_cntrl']
+    bare = import_vehicle(data, air_density_kg_m3=adapter.air_density_kg_m3())
+    assert bare.params.engine.min_on_time_s == 0.0
+    assert 'engine: no minimum on-time: the FASTSim vehicle names no HEV controller' in bare.notes
+
+
+def test_controller_min_on_time_of_other_controllers():
+    assert controller_min_on_time({'pt_cntrl': {'RGWDB': {'fc_min_time_on_seconds': 7}}})[0] == 7
+    for hev, why in [({}, 'names no HEV controller'),
+                     ({'pt_cntrl': {'Placeholder': {}}}, 'Placeholder is not RGWDB'),
+                     ({'pt_cntrl': {'RGWDB': {}}}, 'has no fc_min_time_on_seconds')]:
+        value, note = controller_min_on_time(hev)
+        assert value == 0.0 and why in note
+    with pytest.raises(ConfigError, match=r'RGWDB.fc_min_time_on_seconds = -2.0 is outside'):
+        controller_min_on_time({'pt_cntrl': {'RGWDB': {'fc_min_time_on_seconds': -2.0}}})
+
+
+@needs_fastsim
+def test_min_on_time_override(tmp_path, capsys):
+    dropped = _imported('prius', min_on_time_s=0.0)
+    assert dropped.params.engine.min_on_time_s == 0.0
+    assert 'min_on_time_s' not in dropped.params.to_dict()['engine']
+    assert ("engine: no minimum on-time, as asked (--min-on-time 0; FASTSim's controller's is "
+            '5 s)') in dropped.notes
+    assert _imported('prius', min_on_time_s=8).params.engine.min_on_time_s == 8.0
+    for bad in (-1.0, math.nan, True, 3601.0):
+        with pytest.raises(ConfigError, match=rf'min_on_time_s \(--min-on-time\) = {bad!r} is'):
+            _imported('prius', min_on_time_s=bad)
+    out = tmp_path / 'v.yaml'
+    argv = ['vehicle', 'import-fastsim', 'prius', '--out', str(out)]
+    assert main([*argv, '--min-on-time', '-1']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'min_on_time_s (--min-on-time) = -1.0 is outside' in err[0]
+    assert not out.exists()
+    assert main([*argv, '--min-on-time', '0']) == 0
+    capsys.readouterr()
+    assert out.read_text().splitlines()[0].endswith('--min-on-time 0.')
+    assert load_vehicle(out).engine.min_on_time_s == 0.0
+
+
+@needs_fastsim
+def test_comparison_optimum_obeys_the_controllers_min_on_time():
+    from hev_ems.cli import build_parser
+    from hev_ems.cli.fastsim import runner
+
+    udds = adapter.load_cycle('udds')
+    cycle = Cycle(name='UDDS-200', time_step_s=1.0, speed_m_s=udds.speed_m_s[:201], gear=None,
+                  grade_rad=udds.grade_rad[:200])
+    run = runner(build_parser().parse_args(['fastsim-compare', '--vehicle', 'prius', '--json']))
+    held = compare('prius', cycle, run, ('milp', 'tblp'))
+    free = compare('prius', cycle, run, ('tblp',), min_on_time_s=0.0)
+    maps = held.maps
+    assert maps.min_on_steps == 5 and free.maps.min_on_steps == 0
+    for method, result in held.results.items():
+        assert result.status.value == 'optimal', method
+        on = result.engine_on
+        assert np.array_equal(hold_min_on(on, maps.engine_available, maps.min_on_steps), on)
+    # without it the TB-LP optimum runs the engine for shorter than FASTSim's controller may
+    on = free.results['tblp'].engine_on
+    assert not np.array_equal(hold_min_on(on, maps.engine_available, maps.min_on_steps), on)
 
 
 def test_missing_extra_is_one_line(monkeypatch, tmp_path, capsys):

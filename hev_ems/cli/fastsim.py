@@ -37,6 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     q.add_argument('source', metavar='NAME|FILE.yaml', help='e.g. prius, sonata, or a file')
     q.add_argument('--out', type=Path, required=True, help='the hev_ems vehicle YAML to write')
     add_fit_arg(q)
+    add_min_on_arg(q)
     q.set_defaults(handler=cmd_import)
 
     p = sub.add_parser(
@@ -55,6 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help='comma-separated hev_ems methods (default milp,tblp,dp,ecms)',
     )
     add_fit_arg(p)
+    add_min_on_arg(p)
     add_solver_args(p)
     add_baseline_args(p)
     p.add_argument('--json', action='store_true', help='print one JSON object')
@@ -83,6 +85,20 @@ def add_fit_arg(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_min_on_arg(p: argparse.ArgumentParser) -> None:
+    """--min-on-time."""
+    p.add_argument(
+        '--min-on-time',
+        type=float,
+        default=None,
+        metavar='S',
+        help="the engine's minimum on-time in seconds, engine.min_on_time_s (default: that of "
+        "FASTSim's controller, RGWDB fc_min_time_on_seconds: 5 s on the Prius Two, 12.72 s on "
+        "the Sonata Hybrid; a rule of FASTSim's controller, kept so that the optimum obeys what "
+        "FASTSim's controller obeys; 0: none)",
+    )
+
+
 def fit_segments_arg(args: argparse.Namespace) -> int:
     """The segments K of --segments, or the fit rule's default."""
     rule = FitRule(args.fit)
@@ -100,10 +116,12 @@ def cmd_import(args: argparse.Namespace) -> int:
         air_density_kg_m3=adapter.air_density_kg_m3(),
         rule=FitRule(args.fit),
         segments=segments,
+        min_on_time_s=args.min_on_time,
     )
     lines = report_lines(imported)
+    asked = '' if args.min_on_time is None else f' --min-on-time {args.min_on_time:g}'
     header = [f'# hev_ems vehicle imported from FASTSim 3 ({args.source}) by hev-ems vehicle '
-              f'import-fastsim --fit {args.fit} --segments {segments}.']
+              f'import-fastsim --fit {args.fit} --segments {segments}{asked}.']
     header += ['# ' + line for line in lines]
     text = '\n'.join(header) + '\n' + yaml.safe_dump(
         imported.params.to_dict(), sort_keys=False, width=99, default_flow_style=None
@@ -128,7 +146,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     cycle = comparison_cycle(args.cycle)
     result = compare(args.vehicle, cycle, runner(args), methods, FitRule(args.fit),
-                     fit_segments_arg(args))
+                     fit_segments_arg(args), args.min_on_time)
     data = as_dict(result)
     if not args.no_files:
         from hev_ems.plotting import plot_fastsim_compare
@@ -174,6 +192,8 @@ def as_dict(c: Any) -> dict[str, Any]:
         'vehicle': c.vehicle.params.name.split(' (')[0],
         'fit': c.vehicle.rule.value,
         'segments': c.vehicle.segments,
+        'min_on_time_s': c.vehicle.params.engine.min_on_time_s,
+        'min_on_steps': c.maps.min_on_steps,
         'notes': list(c.vehicle.notes) + list(c.drive.notes),
         'cycle': c.cycle.name,
         'distance_km': c.cycle.distance_m / 1e3,
@@ -218,6 +238,7 @@ def summary_lines(d: dict[str, Any]) -> list[str]:
     lines = [
         f'vehicle   {d["vehicle"]} ({d["fit"]} fit, {d["segments"]} segments per map)',
         f'cycle     {d["cycle"]} ({d["distance_km"]:.2f} km)',
+        f'min on    {d["min_on_time_s"]:g} s, {d["min_on_steps"]} steps, for every method',
         *(f'note      {n}' for n in d['notes']),
         f'tractive  FASTSim {d["fastsim_tractive_wh_per_km"]:.2f} Wh/km, hev_ems '
         f'{d["tractive_wh_per_km"]:.2f} Wh/km ({100 * d["tractive_rel_diff"]:+.3f} %)',

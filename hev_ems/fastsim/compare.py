@@ -3,7 +3,9 @@
 Both models drive the same cycle on the same chassis. hev_ems's strategies start and end at
 FASTSim's SOC (mapped into the usable window), so every strategy has FASTSim's net battery
 energy change. Each strategy's engine trajectory is also re-costed on FASTSim's own engine
-efficiency curve, which shows how much of a saving the engine's fit explains.
+efficiency curve, which shows how much of a saving the engine's fit explains. The imported
+engine keeps FASTSim's controller's minimum on-time unless asked otherwise, so the optimum obeys
+the rule FASTSim's own drive obeys.
 """
 
 from __future__ import annotations
@@ -100,6 +102,7 @@ def compare(
     methods: Sequence[str] = METHODS,
     rule: FitRule = FitRule.HULL,
     segments: int | None = None,
+    min_on_time_s: float | None = None,
 ) -> Comparison:
     """Drive ``cycle`` with FASTSim and with each of ``methods`` on the imported vehicle.
 
@@ -111,6 +114,8 @@ def compare(
         rule: the fit rule of the import.
         segments: most segments per map (None: the rule's default, see
             :func:`~hev_ems.fastsim.vehicle.import_vehicle`).
+        min_on_time_s: the engine's minimum on-time [s] (None: FASTSim's controller's; 0:
+            none).
 
     Raises:
         HevEmsError: the import, FASTSim's drive or a solve fails.
@@ -120,6 +125,7 @@ def compare(
         air_density_kg_m3=adapter.air_density_kg_m3(),
         rule=rule,
         segments=segments,
+        min_on_time_s=min_on_time_s,
     )
     drive = adapter.simulate(vehicle_spec, cycle)
     params = imported.params

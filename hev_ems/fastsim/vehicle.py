@@ -21,6 +21,16 @@ and motor both drive the transmission input):
   whole power range the motor can ask of the battery (FASTSim's P_i = P_b / eta discharging,
   eta P_b charging, eta at the signed C-rate), each side with its base efficiency and up to
   K - 1 internal segments.
+- controller: FASTSim's HEV controller (``RGWDB``) keeps a started engine on for at least
+  ``fc_min_time_on_seconds`` (5 s on the Prius Two, 12.72 s on the Sonata Hybrid; measured:
+  its shortest on-runs over UDDS and HWFET are 5 and 13 steps of 1 s). That is a rule of
+  FASTSim's controller, not of the engine; it is carried over as ``engine.min_on_time_s`` so
+  that the optimum obeys what FASTSim's controller obeys (``min_on_time_s=0`` drops it). The
+  model's hold is the weaker one: it ends where the engine cannot be engaged (the clutch
+  opens, below ~8 km/h), where FASTSim's engine stays on (it runs at standstill too, at its
+  best-efficiency power, charging the battery). With P_e,0 = 0 and free starts, a held engine
+  at zero power burns nothing, so the hold changes the optimal schedules, not the optimal fuel
+  (bench/vs_fastsim.py: every optimum within 5e-14 of that without it).
 
 What FASTSim does not describe (documented rule): the gearing. FASTSim has no gearbox; the
 parallel equivalent takes hev_ems's default 5-speed gearbox, final drive, engine speed range and
@@ -81,6 +91,9 @@ above 10 % load the engine's rms error is 7.5-10 % with K = 1, 1.2 % with 2, 0.5
 
 MAX_FIT_SEGMENTS = 1 + MAX_SEGMENTS // 2
 """Most segments K per map: the battery takes up to K - 1 extra segments on each side."""
+
+MAX_MIN_ON_TIME_S = 3600.0
+"""Longest minimum engine on-time an import accepts [s] (``engine.min_on_time_s``'s range)."""
 
 POWER_SPLIT_MARKERS = ('prius', 'camry hybrid', 'rav4 hybrid', 'fusion hybrid', 'lexus')
 """Name parts of HEVs that are power-split (eCVT) in reality (Toyota THS, Ford's hybrids)."""
@@ -281,12 +294,74 @@ def architecture_note(name: str) -> str:
     return f'{name}: modelled as a parallel hybrid (FASTSim does not name the architecture)'
 
 
+def controller_min_on_time(hev: Mapping[str, Any]) -> tuple[float, str]:
+    """FASTSim's controller's minimum engine on-time [s] and where it came from.
+
+    Args:
+        hev: the ``pt_type.HEV`` part of ``fastsim.Vehicle.to_dict()``.
+
+    Returns:
+        ``fc_min_time_on_seconds`` of the ``RGWDB`` controller, and a note; 0 and a note
+        saying so when the controller is missing or of another kind.
+
+    Raises:
+        ConfigError: the controller's value is not a number of seconds in range.
+    """
+    cntrl = hev.get('pt_cntrl')
+    if not isinstance(cntrl, Mapping) or not cntrl:
+        return 0.0, 'engine: no minimum on-time: the FASTSim vehicle names no HEV controller'
+    if not isinstance(cntrl.get('RGWDB'), Mapping):
+        return 0.0, (
+            f"engine: no minimum on-time: FASTSim's HEV controller {', '.join(sorted(cntrl))} "
+            'is not RGWDB, the one with fc_min_time_on_seconds'
+        )
+    rgwdb = cntrl['RGWDB']
+    if 'fc_min_time_on_seconds' not in rgwdb:
+        return 0.0, (
+            "engine: no minimum on-time: FASTSim's RGWDB controller has no "
+            'fc_min_time_on_seconds'
+        )
+    value = _number(rgwdb, 'fc_min_time_on_seconds')
+    if not 0.0 <= value <= MAX_MIN_ON_TIME_S:
+        raise ConfigError(
+            f'the FASTSim controller field pt_type.HEV.pt_cntrl.RGWDB.fc_min_time_on_seconds '
+            f'= {value!r} is outside the allowed range [0, {MAX_MIN_ON_TIME_S:g}] s'
+        )
+    return value, (
+        f"engine: minimum on-time {value:g} s, FASTSim's controller's (RGWDB "
+        'fc_min_time_on_seconds): a rule of that controller, not of the engine, kept so that '
+        "the optimum obeys what FASTSim's controller obeys (held until the engine cannot be "
+        "engaged; FASTSim's also runs at standstill); --min-on-time 0 (min_on_time_s=0) drops it"
+    )
+
+
+def _min_on_time(hev: Mapping[str, Any], asked: float | None) -> tuple[float, str]:
+    """The minimum on-time to import [s] and its note: FASTSim's controller's unless asked."""
+    fastsim_s, note = controller_min_on_time(hev)
+    if asked is None:
+        return fastsim_s, note
+    ok = isinstance(asked, (int, float)) and not isinstance(asked, bool)
+    if not ok or not math.isfinite(asked) or not 0.0 <= asked <= MAX_MIN_ON_TIME_S:
+        raise ConfigError(
+            f'min_on_time_s (--min-on-time) = {asked!r} is outside the allowed range '
+            f"[0, {MAX_MIN_ON_TIME_S:g}] s (0: none; None: FASTSim's controller's value)"
+        )
+    theirs = f"FASTSim's controller's is {fastsim_s:g} s" if fastsim_s > 0.0 else (
+        "FASTSim's controller has none")
+    if asked == 0.0:
+        return 0.0, f'engine: no minimum on-time, as asked (--min-on-time 0; {theirs})'
+    return float(asked), (
+        f'engine: minimum on-time {asked:g} s, as asked (--min-on-time; {theirs})'
+    )
+
+
 def import_vehicle(
     data: Mapping[str, Any],
     *,
     air_density_kg_m3: float,
     rule: FitRule = FitRule.HULL,
     segments: int | None = None,
+    min_on_time_s: float | None = None,
 ) -> ImportedVehicle:
     """Build an hev_ems vehicle from a FASTSim 3 vehicle's plain data.
 
@@ -297,10 +372,13 @@ def import_vehicle(
         segments: most segments K per map, base included, 1 to :data:`MAX_FIT_SEGMENTS`
             (None: :func:`default_segments` of the rule). 1 is the paper's model: a Willans
             line, constant efficiencies.
+        min_on_time_s: the engine's minimum on-time [s], 0 to :data:`MAX_MIN_ON_TIME_S`
+            (None: FASTSim's controller's, :func:`controller_min_on_time`; 0: none).
 
     Raises:
         ConfigError: the vehicle is not an HEV, a field is missing or out of range, or
-            ``segments`` is out of range (or above 1 with the lsq rule).
+            ``segments`` or ``min_on_time_s`` is out of range (``segments`` above 1 with the
+            lsq rule).
     """
     k = default_segments(rule) if segments is None else segments
     if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= MAX_FIT_SEGMENTS:
@@ -314,6 +392,7 @@ def import_vehicle(
         kind = sorted(pt) if isinstance(pt, Mapping) else pt
         raise ConfigError(f'{name} is not a hybrid (FASTSim powertrain {kind}); need an HEV')
     hev = pt['HEV']
+    min_on_s, min_on_note = _min_on_time(hev, min_on_time_s)
     default = load_vehicle()
     notes = [architecture_note(name)]
 
@@ -365,7 +444,9 @@ def import_vehicle(
         fuel_lower_heating_value_j_kg=default.engine.fuel_lower_heating_value_j_kg,
         fuel_density_kg_m3=default.engine.fuel_density_kg_m3,
         fuel_segments=_speed_segments(eng_seg[1:], speeds.size),
+        min_on_time_s=min_on_s,
     )
+    notes.append(min_on_note)
     fits = [
         _component_fit(
             'engine', eng_seg, x, fuel, eta,
