@@ -89,15 +89,19 @@ def _gap_pct(fuel_j: float, reference_j: float) -> float:
 
 def terminal_table(cycles: tuple[str, ...],
                    milp_time_limit_s: float = MILP_TIME_LIMIT_S,
-                   vehicle_file: Path | None = None) -> list[dict[str, Any]]:
-    """Issue 10's table: price vs fixed vs ECMS against the MILP at each drive's final energy."""
+                   vehicle_file: Path | None = None,
+                   changes: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+    """Issue 10's table: price vs fixed vs ECMS against the MILP at each drive's final energy.
+
+    ``changes``: supervisor parameters other than the defaults (every drive).
+    """
     from hev_ems.algorithms.ecms import EcmsOptions, best_constant_factor, ecms
     from hev_ems.online.simulation import PreviewParams
     from hev_ems.powertrain.cycles import BUILTIN_CYCLES
 
     vehicle = load_vehicle(vehicle_file)
     cap = vehicle.battery.energy_capacity_j
-    base = SupervisorParams()
+    base = SupervisorParams().with_changes(**(changes or {}))
     window = dict(initial_energy_j=0.5 * cap, target_energy_j=0.5 * cap,
                   min_energy_j=base.min_energy_frac * cap,
                   max_energy_j=base.max_energy_frac * cap)
@@ -236,6 +240,9 @@ def main() -> int:
                     'always runs the default)')
     ap.add_argument('--cycles', default='nedc,ece15,eudc,nedc-hilly,synthetic-1,synthetic-2',
                     help='--terminal: comma-separated built-in cycles')
+    ap.add_argument('--params', type=json.loads, default={},
+                    help='--terminal: supervisor parameters as JSON, e.g. '
+                    '\'{"price_gain_p": 1.0, "price_end_credit": 1.0}\'')
     args = ap.parse_args()
     if args.terminal:
         return main_terminal(args)
@@ -282,8 +289,10 @@ def main_terminal(args: argparse.Namespace) -> int:
           f'{NOISE}, bus preview = horizon, seeds {SEEDS} (fixed mode: seed 0); gap to the '
           f'better of the MILP ({args.milp_time_limit:g} s limit) and offline TB-LP, both '
           "solved with E_target = the drive's final energy, window [0.2, 0.8]")
-    print(f'vehicle: {load_vehicle(args.vehicle).name}')
-    rows = terminal_table(tuple(args.cycles.split(',')), args.milp_time_limit, args.vehicle)
+    print(f'vehicle: {load_vehicle(args.vehicle).name}; supervisor parameters changed: '
+          f'{args.params or "none"}')
+    rows = terminal_table(tuple(args.cycles.split(',')), args.milp_time_limit, args.vehicle,
+                          args.params)
     summary = summarize_terminal(rows)
     head = (f'{"cycle":<13}{"method":<15}{"H":>5}{"runs":>5}{"vs MILP":>10}{"E_end":>8}'
             f'{"|dE| max":>9}{"fallb.":>7}{"misses":>7}{"p99 ms":>8}')

@@ -26,6 +26,8 @@ hev_ems_supervisor:
     price_preview_weight: 1.0   # w: weight of the horizon's relaxed-LP price in the base [-]
     price_preview_time_s: 120.0 # T_w: a preview of T s weighs w T^4 / (T^4 + T_w^4) [s]
     price_kinetic_weight: 0.5   # share of the kinetic energy expected back by braking [-]
+    price_end_credit: 0.0       # start cost only: a run paying at a full horizon's end counts
+                                # as lasting as long again (its extra gain <= one start) [-]
     k_eps: 100.0                # slack penalty k_eps, Eq. (36) [J/J]
     backend: fast               # fast | highs
     strategy: tblp              # tblp | ecms

@@ -65,6 +65,7 @@ engine:
       intercept_w: [-7028.9169, -9599.31089, -14707.67575, -25393.50584, -39037.1976,
                     -46179.56943, -45784.45108, -35263.3888]
   start_fuel_j: 213500.0           # 5 g of fuel per start (42.7 MJ/kg) [8]
+  # min_on_time_s: 10.0           # optional minimum on-time [s] (0 or absent: none; README)
 
 motor:
   # 0, 1000, 2000, 4000, 6000, 8000, 10000, 12000 rpm

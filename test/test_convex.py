@@ -187,6 +187,33 @@ def test_two_state_path_is_the_cheapest_sequence() -> None:
         assert cost(tuple(runs)) == pytest.approx(best, abs=1e-9)
 
 
+def test_end_credit_counts_a_run_paying_at_the_end_as_lasting_as_long_again() -> None:
+    """The priced two-state path of a horizon cut short: a run paying to the last step."""
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        d = rng.normal(0.0, 1.0, 8)
+        start = float(rng.uniform(0.0, 3.0))
+        initially = bool(rng.random() < 0.5)
+        assert np.array_equal(two_state_runs(d, start, initially, 0.0),
+                              two_state_runs(d, start, initially))
+        d[-1] = -abs(d[-1])  # the last step pays
+        credit = float(rng.uniform(0.0, 1.0))
+        runs = two_state_runs(d, start, initially, credit)
+        # the path with the trailing paying run's gain counted again, capped at one start
+        rest = np.flatnonzero(d >= 0.0)
+        first = int(rest[-1]) + 1 if rest.size else 0  # the trailing paying run's first step
+        cost = d.copy()
+        gain = -float(np.sum(d[first:]))
+        cost[-1] -= credit * min(start, gain)
+        assert np.array_equal(runs, two_state_path(cost.tolist(), [0.0] * d.size, start,
+                                                   initially))
+    # one cruise of 10 steps gaining 15 against a start of 20: pays only with the credit
+    cruise = np.full(10, -1.5)
+    assert not two_state_runs(cruise, 20.0, False).any()
+    assert two_state_runs(cruise, 20.0, False, 1.0).all()
+    assert not two_state_runs(cruise, 20.0, False, 0.3).any()
+
+
 @pytest.mark.parametrize('file', ['vehicle.yaml', CONVEX_FILE])
 def test_the_envelope_vertices_hold_every_per_step_minimum(file: str) -> None:
     """TB-LP's price rule takes its per-step minima over the envelope's vertices only."""
@@ -298,3 +325,26 @@ def test_online_supervisor_counts_and_prices_engine_starts(convex: VehicleParams
     running_j = float(np.sum(plant.fuel_power_w) * maps.time_step_s)
     assert result.fuel_j == pytest.approx(running_j + starts * convex.engine.start_fuel_j,
                                           rel=1e-9)
+
+
+def test_supervisor_gives_the_end_credit_only_to_full_horizons(convex: VehicleParams,
+                                                                vehicle: VehicleParams) -> None:
+    """``price_end_credit``: a horizon cut by the planner, not one that shows the trip's end."""
+    from hev_ems.online.supervisor import Horizon, Supervisor
+
+    seen: list[dict] = []
+
+    def spy(maps, backend, **kwargs):  # noqa: ANN001, ANN003, ANN202
+        seen.append(kwargs)
+        return tblp(maps, backend, **kwargs)
+
+    maps = step_maps(convex, load_cycle('eudc'))
+    params = SupervisorParams().with_changes(horizon_steps=20, price_end_credit=0.5)
+    for car, steps, credit in ((convex, 20, 0.5), (convex, 12, None), (vehicle, 20, None)):
+        sup = Supervisor(car, params, solver=spy)
+        sl = slice(100, 100 + steps)
+        sup.step(Horizon(speed_m_s=maps.speed_m_s[sl], gear=maps.gear[sl],
+                         power_request_w=maps.power_request_w[sl],
+                         battery_energy_j=0.5 * car.battery.energy_capacity_j))
+        assert seen[-1].get('end_credit') == credit, (car.name, steps)
+    assert SupervisorParams().price_end_credit == 0.0  # opt-in: the shipped behaviour stays

@@ -42,6 +42,7 @@ def lagrangian_plan(
     initially_on: bool = False,
     min_on_steps: int = 0,
     hold_steps: int = 0,
+    end_credit: float = 0.0,
 ) -> tuple[np.ndarray, float]:
     """The engine schedule that minimises the priced cost at ``price``, and its battery use.
 
@@ -50,7 +51,8 @@ def lagrangian_plan(
     on/off sequence is a shortest path through two states per step (off, on), an off-to-on
     move costing the start: O(N), exact for the priced (Lagrangian) problem. With a minimum
     on-time (``min_on_steps`` > 1; ``hold_steps`` of it left from before step 0) the path has
-    a state per step still to run (:func:`min_on_path`), O(N m).
+    a block per start (:func:`min_on_path`), O(N). ``end_credit`` (two-state
+    path only): see :func:`two_state_runs`.
 
     Returns:
         The schedule and the sum of its steps' P_i [W].
@@ -63,12 +65,13 @@ def lagrangian_plan(
     elif start_cost_w <= 0.0:
         schedule = cost_on < cost_off
     else:
-        schedule = two_state_runs(cost_on - cost_off, start_cost_w, initially_on)
+        schedule = two_state_runs(cost_on - cost_off, start_cost_w, initially_on, end_credit)
     use = float(np.sum(np.where(schedule, use_on, use_off)))
     return schedule, use
 
 
-def two_state_runs(advantage_w: np.ndarray, start: float, initially_on: bool) -> np.ndarray:
+def two_state_runs(advantage_w: np.ndarray, start: float, initially_on: bool,
+                   end_credit: float = 0.0) -> np.ndarray:
     """:func:`two_state_path` over runs of steps instead of steps: the same optimum, faster.
 
     The runs alternate between steps where the engine pays (advantage < 0) and where it does
@@ -77,6 +80,14 @@ def two_state_runs(advantage_w: np.ndarray, start: float, initially_on: bool) ->
     more and saves a start or nothing), and inside a run where it pays, running one step
     means running all (each more step lowers the cost and never adds a start). So the path is
     found over the runs, each costing its steps' summed advantage (cost off = 0).
+
+    ``end_credit`` (0 to 1; 0: the path as it is) is for a horizon cut short of the drive:
+    there an engine still running at the last step can run on without a start, which the path
+    does not see, so a run whose gain lies mostly beyond the end never pays its start (convex
+    car, 10 steps, 5 g per start: not in synthetic-1's 66 km/h cruise even at a price of 3.76,
+    and the battery ran down to its bound). With a credit, a run that pays up to the
+    last step is taken to last as long again beyond it: its gain counts twice, the added part
+    capped at one start and scaled by ``end_credit``.
     """
     d = np.asarray(advantage_w, dtype=float)
     n = d.size
@@ -87,7 +98,10 @@ def two_state_runs(advantage_w: np.ndarray, start: float, initially_on: bool) ->
     first = np.concatenate(([0], np.flatnonzero(pays[1:] != pays[:-1]) + 1))
     with np.errstate(invalid='ignore'):
         cost = np.add.reduceat(d, first)
-    runs = two_state_path(cost.tolist(), [0.0] * first.size, start, initially_on)
+    run_cost = cost.tolist()
+    if end_credit > 0.0 and pays[-1]:
+        run_cost[-1] -= end_credit * min(start, -run_cost[-1])
+    runs = two_state_path(run_cost, [0.0] * first.size, start, initially_on)
     return np.repeat(runs, np.diff(np.append(first, n)))
 
 

@@ -124,6 +124,7 @@ class _Run:
     price_hint: float | None = None
     initial_engine_on: bool = False
     initial_engine_hold_steps: int = 0
+    end_credit: float = 0.0
     steps: int = 0
     tables: dict[bool, dict[EngineMode, Candidates]] = field(default_factory=dict)
     root: StepMaps | None = None
@@ -673,7 +674,7 @@ def _tpbvp(
         # keeps it on at no cost); without one, where each step's engine pays
         schedule = lagrangian_plan(tables, rows, terminal_price, maps.engine_available,
                                    maps.start_fuel_j / maps.time_step_s, initially_on,
-                                   maps.min_on_steps, hold)[0]
+                                   maps.min_on_steps, hold, run.end_credit)[0]
         schedule = search.held(schedule)
         search.evaluate(schedule, terminal_price)
         threshold = terminal_price
@@ -773,6 +774,7 @@ def tblp(
     terminal_price: float | None = None,
     initial_engine_on: bool = False,
     initial_engine_hold_steps: int = 0,
+    end_credit: float = 0.0,
 ) -> StrategyResult:
     """Run TB-LP (relaxed LP, TPBVP, MPBVP, polish) on a cycle.
 
@@ -802,6 +804,9 @@ def tblp(
             engine is on): then keeping it on at step 0 costs no start.
         initial_engine_hold_steps: steps from step 0 on which that engine must keep running
             (the rest of its minimum on-time, :class:`~hev_ems.problems.EnergyProblem`).
+        end_credit: with a ``terminal_price`` and a start cost, the credit of the priced
+            two-state path to a run still paying at the last step
+            (:func:`~hev_ems.algorithms.priced.two_state_runs`; 0: none) [-].
 
     Returns:
         The result; ``status`` is OPTIMAL when every part found a feasible schedule,
@@ -811,7 +816,8 @@ def tblp(
     started = time.perf_counter()
     run = _Run(backend=backend, options=opts, deadline=deadline, price_hint=price_hint,
                clock=clock, initial_engine_on=initial_engine_on,
-               initial_engine_hold_steps=initial_engine_hold_steps, steps=maps.steps)
+               initial_engine_hold_steps=initial_engine_hold_steps, steps=maps.steps,
+               end_credit=end_credit)
     scale = max(
         abs(min_energy_j) if math.isfinite(min_energy_j) else 0.0,
         abs(max_energy_j) if math.isfinite(max_energy_j) else 0.0,

@@ -120,6 +120,7 @@ RANGES: dict[str, tuple[float, float]] = {
     'price_preview_weight': (0.0, 1.0),
     'price_preview_time_s': (0.0, 1e6),
     'price_kinetic_weight': (0.0, 1.0),
+    'price_end_credit': (0.0, 1.0),
 }
 """Allowed range of each numeric parameter (integer bounds: an integer parameter); the ROS node
 builds its parameter descriptors from this table."""
@@ -159,6 +160,10 @@ class SupervisorParams:
             w T^4 / (T^4 + T_w^4), so a short preview's price hardly counts (0: always w) [s].
         price_kinetic_weight: share of the kinetic energy the price mode expects back by
             regenerative braking; its reference is lowered by that much [-].
+        price_end_credit: price mode with a start cost: credit of a run that pays up to the
+            end of a full-length horizon, as the share of its gain counted again beyond the
+            end, at most one start (:func:`hev_ems.algorithms.priced.two_state_runs`; 0: none;
+            no effect without a start cost) [-].
         k_eps: slack penalty of Eq. (36) [-].
         backend: 'fast' or 'highs'.
         strategy: 'tblp' (receding-horizon TB-LP) or 'ecms' (causal ECMS with a PI-adapted
@@ -183,6 +188,7 @@ class SupervisorParams:
     price_preview_weight: float = 1.0
     price_preview_time_s: float = 120.0
     price_kinetic_weight: float = 0.5
+    price_end_credit: float = 0.0
     k_eps: float = DEFAULT_SLACK_PENALTY
     backend: str = 'fast'
     strategy: str = 'tblp'
@@ -437,6 +443,11 @@ class Supervisor:
             starts = {'initial_engine_on': self._engine_on}
         if hold:
             starts['initial_engine_hold_steps'] = hold
+        # A full-length horizon is cut by the planner, not by the trip: an engine running at
+        # its end may run on without a start (a shorter one shows the trip's end: no credit).
+        if (estimate is not None and self.vehicle.engine.start_fuel_j > 0.0
+                and p.price_end_credit > 0.0 and n >= p.horizon_steps):
+            starts['end_credit'] = p.price_end_credit
         try:
             result = self.solver(
                 maps,

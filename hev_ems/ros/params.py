@@ -40,6 +40,7 @@ DESCRIPTIONS = {
     'price_preview_weight': 'price mode: weight of the preview price in the base price [-]',
     'price_preview_time_s': 'price mode: preview length at which the weight is halved [s]',
     'price_kinetic_weight': 'price mode: share of kinetic energy expected back by braking [-]',
+    'price_end_credit': 'price mode, start cost: credit of a run paying at the horizon end [-]',
     'k_eps': 'slack penalty k_eps of Eq. (36) [J/J]',
     'backend': 'LP solver',
     'strategy': 'energy management strategy',
