@@ -37,7 +37,7 @@ import numpy as np
 from hev_ems.algorithms.priced import lagrangian_plan
 from hev_ems.backends import Backend
 from hev_ems.errors import ConfigError, SolverError
-from hev_ems.powertrain.model import StepMaps
+from hev_ems.powertrain.model import StepMaps, hold_min_on
 from hev_ems.problems import (
     DEFAULT_SLACK_PENALTY,
     MAX_SLACK_PENALTY,
@@ -47,7 +47,6 @@ from hev_ems.problems import (
     FinalEnergy,
     Formulation,
     engine_starts,
-    hold_min_on,
     relaxed,
     scheduled,
 )
@@ -973,7 +972,7 @@ def tblp(
                     values, objective = _copy(sol.values), sol.objective
             except BudgetExhaustedError:
                 status = SolveStatus.TIME_LIMIT
-            run.records.extend(r for r in free.records)
+            run.records.extend(free.records)
     if terminal_price is not None:
         end = float(values['battery_energy_j'][-1])
         if not min_energy_j - 1e-6 * scale <= end <= max_energy_j + 1e-6 * scale:
