@@ -140,7 +140,7 @@ def min_on_path(advantage_w: np.ndarray, start: float, initially_on: bool, min_o
     """Cheapest on/off sequence with a start cost and a minimum on-time, O(N).
 
     A start at step k commits the engine to the block [k, k + L_k), L_k = min(m, steps to the
-    first that cannot run or to the end), as :func:`hev_ems.problems.hold_min_on` holds it;
+    first that cannot run or to the end), as :func:`hev_ems.powertrain.model.hold_min_on` holds it;
     after the block the engine runs freely (stays on or stops). Two values per step: the
     cheapest cost of the steps before k with the engine off, and with it on and its hold done;
     a block is a jump from the first to the second at its end (prefix sums give its cost).

@@ -63,6 +63,7 @@ from hev_ems.fastsim.fits import (
     sample_curve,
 )
 from hev_ems.powertrain.config import (
+    MAX_MIN_ON_TIME_S,
     MAX_SEGMENTS,
     BatteryParams,
     BatterySegment,
@@ -91,9 +92,6 @@ above 10 % load the engine's rms error is 7.5-10 % with K = 1, 1.2 % with 2, 0.5
 
 MAX_FIT_SEGMENTS = 1 + MAX_SEGMENTS // 2
 """Most segments K per map: the battery takes up to K - 1 extra segments on each side."""
-
-MAX_MIN_ON_TIME_S = 3600.0
-"""Longest minimum engine on-time an import accepts [s] (``engine.min_on_time_s``'s range)."""
 
 POWER_SPLIT_MARKERS = ('prius', 'camry hybrid', 'rav4 hybrid', 'fusion hybrid', 'lexus')
 """Name parts of HEVs that are power-split (eCVT) in reality (Toyota THS, Ford's hybrids)."""

@@ -183,6 +183,10 @@ class GearboxParams:
         )
 
 
+MAX_MIN_ON_TIME_S = 3600.0
+"""Longest accepted minimum engine on-time, ``engine.min_on_time_s`` [s]."""
+
+
 @dataclass(frozen=True, kw_only=True, slots=True)
 class EngineParams:
     """Speed-dependent Willans engine, Eqs. (1)-(3) and (31).
@@ -240,7 +244,7 @@ class EngineParams:
         _check_range('engine.fuel_density_kg_m3', self.fuel_density_kg_m3, 100.0, 2000.0)
         _check_segments('engine.fuel_segments', self.fuel_segments, n)
         _check_range('engine.start_fuel_j', self.start_fuel_j, 0.0, 1e7)
-        _check_range('engine.min_on_time_s', self.min_on_time_s, 0.0, 3600.0)
+        _check_range('engine.min_on_time_s', self.min_on_time_s, 0.0, MAX_MIN_ON_TIME_S)
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
