@@ -135,14 +135,29 @@ def _blend(cost: np.ndarray, pos: np.ndarray, count: int) -> np.ndarray:
 
     Positions within 1e-9 of a node snap to it.
     """
+    return _blend_at(cost, _blend_weights(pos, count))
+
+
+_Weights = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _blend_weights(pos: np.ndarray, count: int) -> _Weights:
+    """The nodes and weights of :func:`_blend` at ``pos``, to apply to several cost vectors."""
     base = np.floor(pos + 1e-9)
     frac = pos - base
     frac = np.where(frac < 1e-9, 0.0, frac)
-    inside = (base >= 0) & (base + (frac > 0.0) <= count - 1)
+    between = frac > 0.0
+    inside = (base >= 0) & (base + between <= count - 1)
     low = np.clip(base, 0, count - 1).astype(np.int64)
     high = np.minimum(low + 1, count - 1)
+    return low, high, frac, 1.0 - frac, between, inside
+
+
+def _blend_at(cost: np.ndarray, weights: _Weights) -> np.ndarray:
+    """:func:`_blend` of ``cost`` with weights from :func:`_blend_weights`."""
+    low, high, frac, rest, between, inside = weights
     with np.errstate(invalid='ignore'):
-        value = np.where(frac > 0.0, cost[low] * (1.0 - frac) + cost[high] * frac, cost[low])
+        value = np.where(between, cost[low] * rest + cost[high] * frac, cost[low])
     return np.where(inside, value, np.inf)
 
 
@@ -346,7 +361,8 @@ def _backward_with_starts(plant: PlantStep, grid: _Grid, ctl: _Controls) -> np.n
         keep = np.isfinite(ctl.cost_j[k])
         on = ctl.on[k, keep][:, None]
         pos = index[None, :] + shift[k, keep][:, None]
-        blended = [_blend(values[z, k + 1], pos, n) for z in range(states)]
+        weights = _blend_weights(pos, n)  # the same positions for every engine state
+        blended = [_blend_at(values[z, k + 1], weights) for z in range(states)]
         cost = ctl.cost_j[k, keep][:, None]
         windows = []
         if width and ctl.landing_on is not None:
@@ -356,21 +372,39 @@ def _backward_with_starts(plant: PlantStep, grid: _Grid, ctl: _Controls) -> np.n
                 windows.append(np.lib.stride_tricks.sliding_window_view(padded[z], width)[
                     begin : begin + n])
         inside = grid.nodes_j(k) <= grid.upper_j[k]
+        # The engine-on and -off candidates apart: a state's best is the better of the best
+        # on-candidate into its on-successor and the best off-candidate into 'off'; each is
+        # computed once per successor state (the forced states share them).
+        cost_on = np.where(on, cost, np.inf)
+        cost_off = np.where(on, np.inf, cost)
+        landings = []
+        if windows and ctl.landing_on is not None:
+            for half in (0, 1):  # the natural and the kept-on landings
+                cols = slice(half * width, (half + 1) * width)
+                l_on = ctl.landing_on[k, cols][None, :]
+                l_cost = ctl.landing_cost_j[k, cols][None, :]
+                landings.append((np.where(l_on, l_cost, np.inf), np.where(l_on, np.inf, l_cost)))
+        into_on: dict[tuple[int, float], np.ndarray] = {}
+        into_off: list[np.ndarray] = []
         for z in range(states):
             z_on = _next_state(z, True, available, states)
             z_off = _next_state(z, False, available, states)
             extra = start if z == 0 else 0.0
-            ahead_off = blended[z_off] if z_off >= 0 else np.inf
-            ahead = np.where(on, blended[z_on] + extra, ahead_off)
-            best = np.min(cost + ahead, axis=0)
-            if windows and ctl.landing_on is not None:
-                for half in (0, 1):  # the natural and the kept-on landings
-                    cols = slice(half * width, (half + 1) * width)
-                    l_on = ctl.landing_on[k, cols][None, :]
-                    l_cost = ctl.landing_cost_j[k, cols][None, :]
-                    off_l = windows[z_off] if z_off >= 0 else np.inf
-                    ahead_l = np.where(l_on, windows[z_on] + extra, off_l) + l_cost
-                    best = np.minimum(best, np.min(ahead_l, axis=1))
+            if (z_on, extra) not in into_on:
+                ahead = blended[z_on] + extra if extra else blended[z_on]
+                best_on = np.min(cost_on + ahead, axis=0)
+                for l_cost_on, _ in landings:
+                    ahead_l = windows[z_on] + extra if extra else windows[z_on]
+                    best_on = np.minimum(best_on, np.min(ahead_l + l_cost_on, axis=1))
+                into_on[(z_on, extra)] = best_on
+            best = into_on[(z_on, extra)]
+            if z_off >= 0:
+                if not into_off:
+                    best_off = np.min(cost_off + blended[0], axis=0)
+                    for _, l_cost_off in landings:
+                        best_off = np.minimum(best_off, np.min(windows[0] + l_cost_off, axis=1))
+                    into_off.append(best_off)
+                best = np.minimum(best, into_off[0])
             values[z, k] = np.where(inside, best, np.inf)
     return values
 
