@@ -171,9 +171,7 @@ def min_on_path(advantage_w: np.ndarray, start: float, initially_on: bool, min_o
     if initially_on:
         h = min(max(hold_steps, 0), int(reach[0]))
         on[h] = float(prefix[h])
-        on_from[h] = -2 if h else -1  # -2: the hold from before step 0
-        if h == 0:
-            on_from[0] = -3  # the start state itself
+        on_from[h] = -2  # the hold from before step 0 (h = 0: the state before step 0)
     else:
         off[0] = 0.0
     for k in range(n):
