@@ -154,13 +154,13 @@ def min_on_path(advantage_w: np.ndarray, start: float, initially_on: bool, min_o
     m = max(int(min_on_steps), 1)
     can = np.isfinite(d)
     # L_k: steps from k to the first that cannot run (0 where k cannot), at most m
-    reach = np.zeros(n + 1, dtype=np.int64)
-    for k in range(n - 1, -1, -1):
-        reach[k] = reach[k + 1] + 1 if can[k] else 0
-    length = np.minimum(reach[:n], m)
+    steps = np.arange(n)
+    blocked = np.minimum.accumulate(np.where(can, n, steps)[::-1])[::-1]  # first j >= k
+    reach = blocked - steps
+    length = np.minimum(reach, m)
     prefix = np.concatenate(([0.0], np.cumsum(np.where(can, d, 0.0))))
-    block = (prefix[np.arange(n) + length] - prefix[:n] + start).tolist()
-    ends = (np.arange(n) + length).tolist()
+    block = (prefix[steps + length] - prefix[:n] + start).tolist()
+    ends = (steps + length).tolist()
     adv = d.tolist()
     ok = can.tolist()
     inf = math.inf
@@ -169,7 +169,7 @@ def min_on_path(advantage_w: np.ndarray, start: float, initially_on: bool, min_o
     off_from = bytearray(n + 1)  # 1: off[k] came from on[k-1] (a stop)
     on_from = [-1] * (n + 1)  # -1: on[k] continued from on[k-1]; else the block's start
     if initially_on:
-        h = min(max(hold_steps, 0), int(reach[0]))
+        h = min(max(hold_steps, 0), int(reach[0]) if n else 0)
         on[h] = float(prefix[h])
         on_from[h] = -2  # the hold from before step 0 (h = 0: the state before step 0)
     else:

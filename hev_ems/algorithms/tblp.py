@@ -906,21 +906,22 @@ def tblp(
     values = join_parts([seg.result[0].values for seg in segments])
     objective = float(sum(seg.result[0].objective for seg in segments))
     status = SolveStatus.OPTIMAL
+    # the whole cycle's scheduled LP (the polish, and the held plan below)
+    problem = scheduled(
+        maps,
+        schedule,
+        initial_energy_j=initial_energy_j,
+        target_energy_j=target_energy_j,
+        min_energy_j=min_energy_j,
+        max_energy_j=max_energy_j,
+        final_energy=final_energy,
+        slack_penalty=opts.slack_penalty,
+        formulation=opts.formulation,
+        terminal_price=terminal_price,
+        initial_engine_on=initial_engine_on,
+        initial_engine_hold_steps=initial_engine_hold_steps,
+    )
     if opts.polish:
-        problem = scheduled(
-            maps,
-            schedule,
-            initial_energy_j=initial_energy_j,
-            target_energy_j=target_energy_j,
-            min_energy_j=min_energy_j,
-            max_energy_j=max_energy_j,
-            final_energy=final_energy,
-            slack_penalty=opts.slack_penalty,
-            formulation=opts.formulation,
-            terminal_price=terminal_price,
-            initial_engine_on=initial_engine_on,
-            initial_engine_hold_steps=initial_engine_hold_steps,
-        )
         try:
             polished, rec = run.solve(problem, 'polish', (0, maps.steps), math.nan)
             if polished.has_solution:
@@ -960,14 +961,8 @@ def tblp(
                                maps.engine_available, maps.min_on_steps, initial_engine_on,
                                initial_engine_hold_steps)
             try:
-                sol, _ = run.solve(scheduled(
-                    maps, held, initial_energy_j=initial_energy_j,
-                    target_energy_j=target_energy_j, min_energy_j=min_energy_j,
-                    max_energy_j=max_energy_j, final_energy=final_energy,
-                    slack_penalty=opts.slack_penalty, formulation=opts.formulation,
-                    terminal_price=terminal_price, initial_engine_on=initial_engine_on,
-                    initial_engine_hold_steps=initial_engine_hold_steps),
-                    'held', (0, maps.steps), math.nan)
+                sol, _ = run.solve(problem.with_schedule(held), 'held', (0, maps.steps),
+                                   math.nan)
                 if sol.has_solution and sol.objective < objective:
                     values, objective = _copy(sol.values), sol.objective
             except BudgetExhaustedError:
