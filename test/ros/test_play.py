@@ -37,21 +37,25 @@ def test_play_clock_variants_and_loop(tmp_path: Path, short_bag: Path,
     from hev_ems.ros.play import run
 
     with faults.harness() as h:
-        # At 40x real time steps come 25 ms apart: the step window must be shorter than that
+        # At 20x real time steps come 50 ms apart: the step window must be shorter than that
         # (the default 50 ms suits a bus at real time), else a one-message lag on one topic
         # can pair pieces of neighbouring steps, which their lengths then refuse every time.
-        sup = faults.supervisor(tmp_path, 'sup-play', input_sync_window_s=0.01)
+        # 2 s of sim time (the default input age limit) are 100 ms of wall time, which a loaded
+        # machine can exceed; staleness has tests of its own. (At 40x, a 10 ms window and the
+        # default age limit, one CI run lost a step of the play with the bag's /clock.)
+        sup = faults.supervisor(tmp_path, 'sup-play', input_sync_window_s=0.02,
+                                max_input_age_s=60.0)
         faults.wait_until(h.subscribed, faults.WAIT_S, 'the supervisor')
         # Each play is a new DDS participant, which the supervisor discovers 0.2-3 s late on
         # this machine: wait as long as the other fault tests do (returns as soon as matched).
         # Only the four inputs, no clock: sim time stays 0, ages are not checked.
-        run(short_bag, rate=40.0, clock='none', wait_timeout_s=faults.WAIT_S)
+        run(short_bag, rate=20.0, clock='none', wait_timeout_s=faults.WAIT_S)
         # The bag's own /clock (ros2 bag play --topics /clock + the inputs).
-        run(short_bag, rate=40.0, wait_timeout_s=faults.WAIT_S)
+        run(short_bag, rate=20.0, wait_timeout_s=faults.WAIT_S)
         # A clock made from the log times (ros2 bag play --clock): starts again at 0.
-        run(short_bag, rate=40.0, clock='generated', wait_timeout_s=faults.WAIT_S)
+        run(short_bag, rate=20.0, clock='generated', wait_timeout_s=faults.WAIT_S)
         # --loop 2: the clock jumps back once more between the passes.
-        run(short_bag, rate=40.0, loops=2, wait_timeout_s=faults.WAIT_S)
+        run(short_bag, rate=20.0, loops=2, wait_timeout_s=faults.WAIT_S)
         out = capsys.readouterr().out
         time.sleep(0.3)
         last = h.step_values()[-1]
