@@ -44,7 +44,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from hev_ems.errors import ConfigError
-from hev_ems.powertrain.model import StepMaps, simulate
+from hev_ems.powertrain.model import (
+    StepMaps,
+    engine_run_steps,
+    remaining_hold_steps,
+    simulate,
+)
 from hev_ems.powertrain.plant import PlantStep, StepPoint, check_energies, is_real, plant_values
 from hev_ems.problems import DEFAULT_SLACK_PENALTY, objective_j
 from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult, realised
@@ -245,7 +250,7 @@ class EcmsController:
         factor, integral = self._factor(energy, row.time_step_s)
         motor = _candidates(row, energy, self.min_energy_j, self.max_energy_j)
         # inside a start's minimum on-time the engine keeps running where it can
-        held = (self.engine_on and self.on_steps < row.min_on_steps
+        held = (remaining_hold_steps(self.on_steps, self.engine_on, row.min_on_steps) > 0
                 and bool(row.engine_available[0]))
         point = row.evaluate(motor, keep_on=held)
         cost = point.cost_w(self.options.slack_penalty) + factor * point.internal_power_w
@@ -263,7 +268,7 @@ class EcmsController:
         self.integral_s = integral
         c = int(choice[0])
         on = bool(point.engine_on[0, c])
-        self.on_steps = (self.on_steps + 1 if self.engine_on else 1) if on else 0
+        self.on_steps = engine_run_steps(self.on_steps, self.engine_on, on)
         self.engine_on = on
         bound = ''
         if restricted[0]:

@@ -57,7 +57,9 @@ from hev_ems.online.price import PriceEstimate, PriceEstimator
 from hev_ems.powertrain.config import VehicleParams
 from hev_ems.powertrain.model import (
     StepMaps,
+    engine_run_steps,
     maps_from_signals,
+    remaining_hold_steps,
     required_input_w,
     simulate,
     transmitted_w,
@@ -513,8 +515,8 @@ class Supervisor:
             plan, fallback = self._fallback(maps, e0)
         self._previous = plan
         engine_on, motor = _clip_first(maps, plan, hold)
-        self._engine_on_steps = (self._engine_on_steps + 1 if self._engine_on else 1
-                                 ) if engine_on else 0
+        self._engine_on_steps = engine_run_steps(self._engine_on_steps, self._engine_on,
+                                                 bool(engine_on))
         self._engine_on = bool(engine_on)
         elapsed = self.clock() - started
         return StepOutput(
@@ -542,9 +544,7 @@ class Supervisor:
 
     def _hold_steps(self, maps: StepMaps) -> int:
         """Steps the running engine must still run (its minimum on-time; 0 without one)."""
-        if not self._engine_on or maps.min_on_steps <= 1:
-            return 0
-        return max(maps.min_on_steps - self._engine_on_steps, 0)
+        return remaining_hold_steps(self._engine_on_steps, self._engine_on, maps.min_on_steps)
 
     def _price(self, maps: StepMaps, e0: float) -> PriceEstimate:
         """Lambda of this step (advances the estimator; see :mod:`hev_ems.online.price`)."""

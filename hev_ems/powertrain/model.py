@@ -224,6 +224,22 @@ def hold_min_on(engine_on: np.ndarray, available: np.ndarray, min_on_steps: int,
     return on
 
 
+def engine_run_steps(run_steps: int, was_on: bool, on: bool) -> int:
+    """Steps the engine has run since its start, after a step with ``on`` (0: it is off)."""
+    return (run_steps + 1 if was_on else 1) if on else 0
+
+
+def remaining_hold_steps(run_steps: int, is_on: bool, min_on_steps: int) -> int:
+    """Steps a running engine must still run to finish its minimum on-time (0: none left).
+
+    ``run_steps`` counts its steps since the start (:func:`engine_run_steps`); the hold itself
+    ends early where the engine cannot run (:func:`hold_min_on`).
+    """
+    if not is_on or min_on_steps <= 1:
+        return 0
+    return max(min_on_steps - run_steps, 0)
+
+
 def step_maps(vehicle: VehicleParams, cycle: Cycle) -> StepMaps:
     """Evaluate the speed-dependent maps of Eqs. (1)-(20) for every interval of a cycle.
 
