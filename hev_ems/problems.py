@@ -194,6 +194,14 @@ class EnergyProblem:
             Every start inside the horizon holds the engine on for ``maps.min_on_steps``
             (:func:`hold_min_on`): rows of the MILP, the relaxed LP's bounds for the initial
             hold only, and a scheduled LP's schedule must keep it.
+        split_engine_states: MILP in the hull form only: every step's motor, battery and
+            final-drive variables get an engine-off part, the rest being the engine-on part,
+            and each row of that chain holds for both parts with its constants scaled by
+            1 - b_e and b_e (:meth:`_Assembler.add_split`). With b_e binary it is the same
+            MILP; its LP relaxation is Balas' convex hull of each step's two states, tighter
+            than the one-part rows, in which a fractional b_e could charge and discharge in
+            the same step and pay the losses of the net power only. False: the one-part rows
+            (kept to measure the difference).
     """
 
     maps: StepMaps
@@ -210,6 +218,7 @@ class EnergyProblem:
     terminal_price: float | None = None
     initial_engine_on: bool = False
     initial_engine_hold_steps: int = 0
+    split_engine_states: bool = True
     _lp: list[LinearProgram] = field(default_factory=list, repr=False)
 
     def __post_init__(self) -> None:
@@ -347,7 +356,13 @@ STEP_VARIABLES = (
 )
 """The variables with one value per step (the table above, without the energies)."""
 
-_BLOCKS = (*STEP_VARIABLES, 'battery_energy_j', 'terminal_slack_j', 'engine_start')
+_CHAIN = ('motor_power_w', 'motor_gear_w', 'motor_electric_w', 'battery_power_w',
+          'internal_power_w', 'powertrain_power_w', 'final_drive_power_w')
+"""The variables of the drive's electric path and of the final drive: in a disjunctive MILP
+each has an engine-off part (block ``off_<name>``); the engine-on part is the rest."""
+
+_BLOCKS = (*STEP_VARIABLES, 'battery_energy_j', 'terminal_slack_j', 'engine_start',
+           *(f'off_{name}' for name in _CHAIN))
 """Column blocks; ``engine_start`` (s_k >= b_k - b_k-1) only in a MILP with a start cost."""
 
 
@@ -391,6 +406,51 @@ class _Assembler:
         self.rows[name] = slice(self.num_row, self.num_row + n)
         self.num_row += n
 
+    def add_split(
+        self,
+        name: str,
+        n: int,
+        lower: float | np.ndarray,
+        upper: float | np.ndarray,
+        terms: list[tuple[str, float | np.ndarray, int]],
+    ) -> None:
+        """A row of the per-step chain: :meth:`add`, or one row per engine state if split.
+
+        With the ``off_`` blocks (``split_engine_states``), the row holds for the engine-off
+        parts with its bound c scaled by 1 - b_e (``off_<name>``: sum a x_off + c b_e vs c),
+        and for the engine-on parts, the totals minus the off parts, with c scaled by b_e
+        (``name``: sum a (x - x_off) - c b_e vs 0); their sum is the row itself. Terms outside
+        the chain (the engine's gearbox power, the request slack) belong to the on part. Rows
+        of the chain bound one side, or are equalities.
+        """
+        if not self.sizes.get('off_motor_power_w'):
+            self.add(name, n, lower, upper, terms)
+            return
+        lo = np.broadcast_to(np.asarray(lower, dtype=float), (n,))
+        hi = np.broadcast_to(np.asarray(upper, dtype=float), (n,))
+        equality = bool(np.array_equal(lo, hi))
+        on_low: float | np.ndarray
+        on_high: float | np.ndarray
+        off_low: float | np.ndarray
+        off_high: float | np.ndarray
+        if equality or not np.isfinite(hi).any():  # lower <= row (<= upper = lower)
+            bounded = np.isfinite(lo)
+            c = np.where(bounded, lo, 0.0)
+            on_low, on_high = np.where(bounded, 0.0, -INF), 0.0 if equality else INF
+            off_low, off_high = np.where(bounded, lo, -INF), lo if equality else INF
+        elif not np.isfinite(lo).any():  # row <= upper
+            bounded = np.isfinite(hi)
+            c = np.where(bounded, hi, 0.0)
+            on_low, on_high = -INF, np.where(bounded, 0.0, INF)
+            off_low, off_high = -INF, np.where(bounded, hi, INF)
+        else:
+            raise ValueError(f'row {name}: a split row bounds one side or is an equality')
+        off = [(f'off_{block}', coef, offset) for block, coef, offset in terms
+               if block in _CHAIN]
+        on = [*terms, *((block, -np.asarray(coef), offset) for block, coef, offset in off)]
+        self.add(name, n, on_low, on_high, [*on, ('engine_on', -c, 0)])
+        self.add(f'off_{name}', n, off_low, off_high, [*off, ('engine_on', c, 0)])
+
     def csc(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         i = np.concatenate(self.i)
         j = np.concatenate(self.j)
@@ -412,6 +472,10 @@ def _build(problem: EnergyProblem) -> LinearProgram:
     min_on = m.min_on_steps if m.min_on_steps > 1 else 0
     starts = problem.kind is Kind.MILP and (m.start_fuel_j > 0.0 or min_on > 0)
     sizes['engine_start'] = n if starts else 0
+    split = (problem.kind is Kind.MILP and problem.split_engine_states
+             and problem.formulation is Formulation.HULL)
+    for name in _CHAIN:
+        sizes[f'off_{name}'] = n if split else 0
     asm = _Assembler(sizes)
     e = m.willans_efficiency
     eta_gb = m.gearbox_efficiency
@@ -531,14 +595,14 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         [('engine_gearbox_w', 1.0, 0), ('engine_power_w', -eta_gb, 0)],
     )
     # Eq. (7): P_m,dc >= eta_g P_m, P_m,dc >= P_m / eta_m
-    asm.add(
+    asm.add_split(
         'motor_generator',
         n,
         0.0,
         INF,
         [('motor_electric_w', 1.0, 0), ('motor_power_w', -m.generator_efficiency, 0)],
     )
-    asm.add(
+    asm.add_split(
         'motor_motor',
         n,
         0.0,
@@ -548,7 +612,7 @@ def _build(problem: EnergyProblem) -> LinearProgram:
     # Convex motor map: P_m,dc >= a_k P_m + c_k
     if m.motor_segment_slope is not None and m.motor_segment_intercept_w is not None:
         for k in range(m.motor_segment_slope.shape[1]):
-            asm.add(
+            asm.add_split(
                 f'motor_segment_{k}',
                 n,
                 m.motor_segment_intercept_w[:, k],
@@ -556,18 +620,18 @@ def _build(problem: EnergyProblem) -> LinearProgram:
                 [('motor_electric_w', 1.0, 0), ('motor_power_w', -m.motor_segment_slope[:, k], 0)],
             )
     # Eq. (10): P_m,gb <= P_m / eta_gb,m, P_m,gb <= eta_gb,m P_m
-    asm.add(
+    asm.add_split(
         'motor_gear_neg',
         n,
         -INF,
         0.0,
         [('motor_gear_w', 1.0, 0), ('motor_power_w', -1.0 / eta_gm, 0)],
     )
-    asm.add(
+    asm.add_split(
         'motor_gear_pos', n, -INF, 0.0, [('motor_gear_w', 1.0, 0), ('motor_power_w', -eta_gm, 0)]
     )
     # Eq. (11): P_b = P_m,dc + P_aux
-    asm.add(
+    asm.add_split(
         'battery_terminal',
         n,
         m.auxiliary_power_w,
@@ -575,14 +639,14 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         [('battery_power_w', 1.0, 0), ('motor_electric_w', -1.0, 0)],
     )
     # Eq. (13): P_i >= eta_c P_b, P_i >= P_b / eta_d
-    asm.add(
+    asm.add_split(
         'battery_charge',
         n,
         0.0,
         INF,
         [('internal_power_w', 1.0, 0), ('battery_power_w', -m.charge_efficiency, 0)],
     )
-    asm.add(
+    asm.add_split(
         'battery_discharge',
         n,
         0.0,
@@ -591,7 +655,7 @@ def _build(problem: EnergyProblem) -> LinearProgram:
     )
     # Convex battery map: P_i >= a_l P_b + c_l
     for k, (slope, intercept) in enumerate(m.battery_segments):
-        asm.add(
+        asm.add_split(
             f'battery_segment_{k}',
             n,
             intercept,
@@ -599,7 +663,7 @@ def _build(problem: EnergyProblem) -> LinearProgram:
             [('internal_power_w', 1.0, 0), ('battery_power_w', -slope, 0)],
         )
     # Eq. (14)/(27): P_p = P_m,gb + P_e,gb
-    asm.add(
+    asm.add_split(
         'power_sum',
         n,
         0.0,
@@ -607,14 +671,14 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         [('powertrain_power_w', 1.0, 0), ('motor_gear_w', -1.0, 0), ('engine_gearbox_w', -1.0, 0)],
     )
     # Eq. (16): P_p,fd <= P_p / eta_fd, P_p,fd <= eta_fd P_p
-    asm.add(
+    asm.add_split(
         'final_drive_neg',
         n,
         -INF,
         0.0,
         [('final_drive_power_w', 1.0, 0), ('powertrain_power_w', -1.0 / eta_fd, 0)],
     )
-    asm.add(
+    asm.add_split(
         'final_drive_pos',
         n,
         -INF,
@@ -622,7 +686,7 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         [('final_drive_power_w', 1.0, 0), ('powertrain_power_w', -eta_fd, 0)],
     )
     # Eq. (18) with the slack of Eq. (35): P_p,fd + eps >= P_req
-    asm.add(
+    asm.add_split(
         'request',
         n,
         m.power_request_w,
@@ -677,6 +741,20 @@ def _build(problem: EnergyProblem) -> LinearProgram:
             terms.append(('engine_start', chained.astype(float), -d))
         asm.add('min_on', n, -INF, 0.0, terms)
 
+    if split:
+        # each part of the motor's power within its limits times its engine state
+        p_lo, p_hi = m.motor_min_power_w, m.motor_max_power_w
+        asm.add('off_motor_min', n, p_lo, INF, [('off_motor_power_w', 1.0, 0),
+                                                 ('engine_on', p_lo, 0)])
+        asm.add('off_motor_max', n, -INF, p_hi, [('off_motor_power_w', 1.0, 0),
+                                                  ('engine_on', p_hi, 0)])
+        asm.add('on_motor_min', n, 0.0, INF, [('motor_power_w', 1.0, 0),
+                                              ('off_motor_power_w', -1.0, 0),
+                                              ('engine_on', -p_lo, 0)])
+        asm.add('on_motor_max', n, -INF, 0.0, [('motor_power_w', 1.0, 0),
+                                               ('off_motor_power_w', -1.0, 0),
+                                               ('engine_on', -p_hi, 0)])
+
     lower = {name: np.full(size, -INF) for name, size in sizes.items()}
     upper = {name: np.full(size, INF) for name, size in sizes.items()}
     lower['fuel_power_w'][:] = 0.0
@@ -713,7 +791,7 @@ def _build(problem: EnergyProblem) -> LinearProgram:
     columns = {
         name: slice(asm.start[name], asm.start[name] + sizes[name])
         for name in _BLOCKS
-        if sizes[name] or name != 'engine_start'
+        if sizes[name] or name not in ('engine_start', *(f'off_{c}' for c in _CHAIN))
     }
     return LinearProgram(
         cost=np.concatenate([cost[name] for name in _BLOCKS]),

@@ -152,3 +152,48 @@ def test_problem_validation(ece_maps) -> None:  # noqa: ANN001
     assert p.kind is Kind.SCHEDULED
     # The schedule is masked by availability: the engine cannot run in gear 0.
     assert not p.schedule[ece_maps.gear == 0].any()
+
+
+def _relaxation_j(problem) -> float:  # noqa: ANN001
+    """The optimum of a MILP's LP relaxation (integrality dropped) [J]."""
+    import dataclasses
+
+    import highspy
+
+    from hev_ems.backends.highs import _pass
+
+    h = highspy.Highs()
+    h.setOptionValue('output_flag', False)
+    _pass(h, dataclasses.replace(problem.linear_program(), integrality=None))
+    h.run()
+    assert h.getModelStatus() == highspy.HighsModelStatus.kOptimal
+    return float(h.getInfo().objective_function_value)
+
+
+@pytest.mark.parametrize('vehicle_file', ['vehicle.yaml', 'vehicle-convex.yaml'])
+def test_split_engine_states_is_the_same_milp_with_a_tighter_relaxation(vehicle_file: str) -> None:
+    from hev_ems.powertrain.config import default_config_path, load_vehicle
+    from hev_ems.powertrain.cycles import ece15
+
+    vehicle = load_vehicle(default_config_path(vehicle_file))
+    maps = step_maps(vehicle, ece15())
+    cap = vehicle.battery.energy_capacity_j
+    bounds = dict(initial_energy_j=0.5 * cap, target_energy_j=0.5 * cap,
+                  min_energy_j=0.45 * cap, max_energy_j=cap)
+    split = milp(maps, **bounds)
+    one_part = milp(maps, split_engine_states=False, **bounds)
+    assert split.split_engine_states and 'off_motor_power_w' in split.linear_program().columns
+    assert 'off_motor_power_w' not in one_part.linear_program().columns
+    hb = HighsBackend(mip_rel_gap=1e-6, time_limit_s=60)
+    a, b = hb.solve(split), hb.solve(one_part)
+    assert a.ok and b.ok
+    assert a.objective == pytest.approx(b.objective, rel=1e-5)
+    # the totals hold the whole plan: the same plant trajectory as the one-part MILP's rows
+    traj = simulate(maps, a.values['engine_on'] > 0.5, a.values['motor_power_w'], 0.5 * cap,
+                    engine_power_w=a.values['engine_power_w'])
+    np.testing.assert_allclose(traj.battery_energy_j, a.values['battery_energy_j'], atol=1e-2)
+    assert np.all(traj.unmet_power_w < 1e-3)
+    # Balas' hull: a fractional b_e can no longer charge and discharge in one step
+    low_split, low_one = _relaxation_j(split), _relaxation_j(one_part)
+    assert low_one < low_split * (1 - 1e-3)
+    assert low_split <= a.objective * (1 + 1e-9)
