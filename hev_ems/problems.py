@@ -366,6 +366,11 @@ _BLOCKS = (*STEP_VARIABLES, 'battery_energy_j', 'terminal_slack_j', 'engine_star
 """Column blocks; ``engine_start`` (s_k >= b_k - b_k-1) only in a MILP with a start cost."""
 
 
+_Bound = float | np.ndarray
+_Terms = list[tuple[str, float | np.ndarray, int]]
+"""A row's terms: (column block, coefficient per row, offset of the step)."""
+
+
 class _Assembler:
     """Collects rows as (coefficient array per column block) and emits CSC."""
 
@@ -385,14 +390,7 @@ class _Assembler:
         self.rows: dict[str, slice] = {}
         self.num_row = 0
 
-    def add(
-        self,
-        name: str,
-        n: int,
-        lower: float | np.ndarray,
-        upper: float | np.ndarray,
-        terms: list[tuple[str, float | np.ndarray, int]],
-    ) -> None:
+    def add(self, name: str, n: int, lower: _Bound, upper: _Bound, terms: _Terms) -> None:
         """Add n rows lower <= sum coef * x[block][offset + r] <= upper, r = 0..n-1."""
         rows = self.num_row + np.arange(n)
         for block, coef, offset in terms:
@@ -406,14 +404,7 @@ class _Assembler:
         self.rows[name] = slice(self.num_row, self.num_row + n)
         self.num_row += n
 
-    def add_split(
-        self,
-        name: str,
-        n: int,
-        lower: float | np.ndarray,
-        upper: float | np.ndarray,
-        terms: list[tuple[str, float | np.ndarray, int]],
-    ) -> None:
+    def add_split(self, name: str, n: int, lower: _Bound, upper: _Bound, terms: _Terms) -> None:
         """A row of the per-step chain: :meth:`add`, or one row per engine state if split.
 
         With the ``off_`` blocks (``split_engine_states``), the row holds for the engine-off
@@ -734,7 +725,7 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         # starts with no step between them and k that cannot run (which ends the hold).
         avail = m.engine_available.astype(bool)
         chained = avail.copy()  # chained[k]: steps k-d..k can all run, for the current d
-        terms: list[tuple[str, float | np.ndarray, int]] = [('engine_on', -1.0, 0),
+        terms: _Terms = [('engine_on', -1.0, 0),
                                                             ('engine_start', 1.0, 0)]
         for d in range(1, min_on):
             chained = chained & np.concatenate((np.zeros(d, dtype=bool), avail[:-d]))
