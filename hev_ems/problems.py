@@ -725,8 +725,7 @@ def _build(problem: EnergyProblem) -> LinearProgram:
         # starts with no step between them and k that cannot run (which ends the hold).
         avail = m.engine_available.astype(bool)
         chained = avail.copy()  # chained[k]: steps k-d..k can all run, for the current d
-        terms: _Terms = [('engine_on', -1.0, 0),
-                                                            ('engine_start', 1.0, 0)]
+        terms: _Terms = [('engine_on', -1.0, 0), ('engine_start', 1.0, 0)]
         for d in range(1, min_on):
             chained = chained & np.concatenate((np.zeros(d, dtype=bool), avail[:-d]))
             terms.append(('engine_start', chained.astype(float), -d))
