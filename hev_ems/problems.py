@@ -198,7 +198,8 @@ class EnergyProblem:
             final-drive variables get an engine-off part, the rest being the engine-on part,
             and each row of that chain holds for both parts with its constants scaled by
             1 - b_e and b_e (:meth:`_Assembler.add_split`). With b_e binary it is the same
-            MILP; its LP relaxation is Balas' convex hull of each step's two states, tighter
+            MILP; its LP relaxation is Balas' convex hull of each step's two states (E. Balas,
+            Disjunctive programming, Annals of Discrete Mathematics 5, 1979), tighter
             than the one-part rows, in which a fractional b_e could charge and discharge in
             the same step and pay the losses of the net power only. False: the one-part rows
             (kept to measure the difference).
