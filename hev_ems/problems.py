@@ -362,8 +362,11 @@ _CHAIN = ('motor_power_w', 'motor_gear_w', 'motor_electric_w', 'battery_power_w'
 """The variables of the drive's electric path and of the final drive: in a disjunctive MILP
 each has an engine-off part (block ``off_<name>``); the engine-on part is the rest."""
 
+ENGINE_OFF_PARTS = tuple(f'off_{name}' for name in _CHAIN)
+"""Columns of a split MILP's engine-off parts: the formulation's, not the trajectory's."""
+
 _BLOCKS = (*STEP_VARIABLES, 'battery_energy_j', 'terminal_slack_j', 'engine_start',
-           *(f'off_{name}' for name in _CHAIN))
+           *ENGINE_OFF_PARTS)
 """Column blocks; ``engine_start`` (s_k >= b_k - b_k-1) only in a MILP with a start cost."""
 
 
@@ -782,7 +785,7 @@ def _build(problem: EnergyProblem) -> LinearProgram:
     columns = {
         name: slice(asm.start[name], asm.start[name] + sizes[name])
         for name in _BLOCKS
-        if sizes[name] or name not in ('engine_start', *(f'off_{c}' for c in _CHAIN))
+        if sizes[name] or name not in ('engine_start', *ENGINE_OFF_PARTS)
     }
     return LinearProgram(
         cost=np.concatenate([cost[name] for name in _BLOCKS]),

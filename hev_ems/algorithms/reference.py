@@ -12,6 +12,7 @@ from hev_ems.backends import Backend
 from hev_ems.powertrain.model import StepMaps
 from hev_ems.problems import (
     DEFAULT_SLACK_PENALTY,
+    ENGINE_OFF_PARTS,
     EnergyProblem,
     FinalEnergy,
     Formulation,
@@ -27,7 +28,8 @@ def _run(
 ) -> StrategyResult:
     started = time.perf_counter()
     sol = backend.solve(problem, time_limit_s=time_limit_s)
-    values = {k: np.asarray(v, dtype=float) for k, v in sol.values.items()}
+    values = {k: np.asarray(v, dtype=float) for k, v in sol.values.items()
+              if k not in ENGINE_OFF_PARTS}
     record = LpRecord(
         stage=method,
         segment=(0, problem.maps.steps),
