@@ -197,3 +197,52 @@ def test_split_engine_states_is_the_same_milp_with_a_tighter_relaxation(vehicle_
     low_split, low_one = _relaxation_j(split), _relaxation_j(one_part)
     assert low_one < low_split * (1 - 1e-3)
     assert low_split <= a.objective * (1 + 1e-9)
+
+
+def _hypothesis_split_case():  # noqa: ANN202
+    from convex_cases import convex_params
+    from hypothesis import strategies as st
+
+    return st.tuples(
+        st.lists(st.floats(-1.0, 2.0), min_size=6, max_size=30),  # accelerations [m/s2]
+        st.one_of(st.none(), convex_params()),
+        st.sampled_from([0.0, 3.0]),  # minimum on-time [s]
+        st.booleans(),  # engine on before the horizon
+        st.floats(0.3, 0.7), st.floats(-0.05, 0.0),  # E_0 and E_target - E_0, / capacity
+    )
+
+
+def test_split_engine_states_on_random_vehicles(vehicle) -> None:  # noqa: ANN001
+    """The split MILP and the one-part MILP: same status and optimum, tighter or equal bound."""
+    import dataclasses
+
+    from convex_cases import convex_vehicle
+    from hypothesis import HealthCheck, given, settings
+
+    solved: list[bool] = []
+
+    @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    @given(case=_hypothesis_split_case())
+    def check(case) -> None:  # noqa: ANN001
+        accelerations, convex, min_on_s, engine_on, e0, de = case
+        veh = vehicle if convex is None else convex_vehicle(vehicle, convex)
+        veh = dataclasses.replace(veh, engine=dataclasses.replace(veh.engine,
+                                                                  min_on_time_s=min_on_s))
+        speed = np.clip(np.concatenate(([0.0], np.cumsum(accelerations))), 0.0, 30.0)
+        cyc = Cycle(name='random', time_step_s=1.0, speed_m_s=speed, gear=None,
+                    grade_rad=np.zeros(speed.size - 1))
+        maps = step_maps(veh, cyc)
+        cap = veh.battery.energy_capacity_j
+        kw = dict(initial_energy_j=e0 * cap, target_energy_j=(e0 + de) * cap,
+                  min_energy_j=0.25 * cap, max_energy_j=0.75 * cap, initial_engine_on=engine_on)
+        hb = HighsBackend(mip_rel_gap=1e-9, warm_start=False)
+        split, one = milp(maps, **kw), milp(maps, split_engine_states=False, **kw)
+        a, b = hb.solve(split), hb.solve(one)
+        assert a.status is b.status
+        solved.append(a.ok)
+        if a.ok:
+            assert a.objective == pytest.approx(b.objective, rel=1e-6, abs=1e-3)
+            assert _relaxation_j(one) <= _relaxation_j(split) + 1e-6 * abs(a.objective) + 1e-3
+
+    check()
+    assert sum(solved) >= 5, f'only {sum(solved)} of {len(solved)} random cases were feasible'
