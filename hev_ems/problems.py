@@ -27,6 +27,11 @@ battery_energy_j      E_b         battery energy, N+1 values (Eqs. 24-25)
 terminal_slack_j      eps_T       shortfall of the final energy, 1 value (0 in the MILP)
 ====================  ==========  ==============================================
 
+The MILP in the hull form also has ``engine_start`` (s_k, with a start cost or an on-time) and,
+with ``split_engine_states`` (default), the engine-off parts ``off_<name>`` of the motor,
+battery and final-drive variables (:data:`ENGINE_OFF_PARTS`): the same MILP with a tighter LP
+relaxation (see :class:`EnergyProblem`).
+
 The objective is sum_k (P_f[k] + k_eps eps[k]) Ts + k_T eps_T - delta E_b[N] (Eqs. 23 and 36),
 k_T = k_eps / 10 (:data:`TERMINAL_SLACK_WEIGHT`), delta = :data:`TIE_BREAK_PRICE`.
 
