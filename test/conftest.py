@@ -14,6 +14,14 @@ os.environ.setdefault('MPLBACKEND', 'Agg')
 # a failure raises PlantCheckError instead of being flagged (issue 9).
 os.environ['HEV_EMS_STRICT_PLANT_CHECK'] = '1'
 
+# Hypothesis: `make test` and CI draw the same examples every run (a fixed seed per test), so
+# that a clean clone passes or fails the same way; HYPOTHESIS_PROFILE=explore draws new ones.
+from hypothesis import settings  # noqa: E402
+
+settings.register_profile('ci', derandomize=True)
+settings.register_profile('explore', derandomize=False)
+settings.load_profile(os.environ.get('HYPOTHESIS_PROFILE', 'ci'))
+
 from hev_ems.powertrain.config import VehicleParams, load_vehicle  # noqa: E402
 from hev_ems.powertrain.cycles import ece15, eudc, nedc  # noqa: E402
 from hev_ems.powertrain.model import StepMaps, step_maps  # noqa: E402

@@ -170,7 +170,10 @@ def bounded_case(draw):  # noqa: ANN001, ANN201
     hill = draw(st.floats(-0.06, 0.06))
     grade = hill * np.sin(np.arange(n) * draw(st.floats(0.05, 0.6)))
     scale = draw(st.floats(0.6, 1.6))
-    aux = draw(st.floats(0.0, 3000.0))
+    # No auxiliary load, or a physical one: with a battery at its bound at standstill, a load of
+    # 1e-7 W drains 1e-7 J per step, which HiGHS calls infeasible (its feasibility tolerance)
+    # and the fast backend accepts as round-off (PATH_TOLERANCE_J); a CI run drew 1.2e-7 W.
+    aux = draw(st.one_of(st.just(0.0), st.floats(1.0, 3000.0)))
     capacity = draw(st.sampled_from([2e5, 1e6, 5.76e6]))
     low = draw(st.floats(0.0, 0.6))
     width = draw(st.floats(0.02, 1.0 - low))

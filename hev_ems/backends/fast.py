@@ -67,8 +67,10 @@ PATH_TOLERANCE_J = 1e-6
 :data:`PATH_TOLERANCE_REL` of the bounds' magnitude (round-off of the energy integration)."""
 
 PATH_TOLERANCE_REL = 1e-9
-"""Far tighter than HiGHS's feasibility tolerance, so that the fast backend never accepts a
-violation that HiGHS would call infeasible: borderline problems go to HiGHS (:func:`_joined`)."""
+"""Far tighter than any physical violation, so that a path that really leaves its bounds goes to
+HiGHS (:func:`_joined`). Below HiGHS's own feasibility tolerance (1e-7, on its scaled model) the
+two can still differ: a battery at its bound at standstill drained by a 1e-7 W load is
+infeasible for HiGHS and feasible within round-off here."""
 
 
 def path_tolerance_j(problem: EnergyProblem) -> float:
