@@ -15,11 +15,12 @@ os.environ.setdefault('MPLBACKEND', 'Agg')
 os.environ['HEV_EMS_STRICT_PLANT_CHECK'] = '1'
 
 # Hypothesis: `make test` and CI draw the same examples every run (a fixed seed per test), so
-# that a clean clone passes or fails the same way; HYPOTHESIS_PROFILE=explore draws new ones.
+# that a clean clone passes or fails the same way; HYPOTHESIS_PROFILE=explore draws new ones
+# and prints each failure's @reproduce_failure blob, so a rare example is never lost.
 from hypothesis import settings  # noqa: E402
 
 settings.register_profile('ci', derandomize=True)
-settings.register_profile('explore', derandomize=False)
+settings.register_profile('explore', derandomize=False, print_blob=True)
 settings.load_profile(os.environ.get('HYPOTHESIS_PROFILE', 'ci'))
 
 from hev_ems.powertrain.config import VehicleParams, load_vehicle  # noqa: E402
