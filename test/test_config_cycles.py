@@ -136,7 +136,7 @@ def test_csv_resample_and_dt(tmp_path: Path) -> None:
         ('time_s,speed_m_s\n0,1\n1,nan\n', "holds 'nan'"),
         ('time_s,speed_m_s\n0,1\n1,-2\n', 'negative speed'),
         ('time_s,speed_m_s\n0,1\n0,2\n', 'time does not increase'),
-        ('time_s,speed_m_s,gear\n0,1,1.5\n1,2,1\n', 'not an integer'),
+        ('time_s,speed_m_s,gear\n0,1,1.5\n1,2,1\n', "column 'gear' holds 1.5, not a gear"),
     ],
 )
 def test_csv_errors(tmp_path: Path, text: str, message: str) -> None:

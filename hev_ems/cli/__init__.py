@@ -61,6 +61,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as err:  # a file or folder the user named cannot be read or written
         where = f' {err.filename}' if err.filename else ''
         return _error(f'cannot access{where}: {err.strerror or err}')
+    except MemoryError:
+        return _error('out of memory; a cycle needs about 8.4 kB per step for a TB-LP solve '
+                      '(more for the MILP): use a longer time step (--dt) or a shorter cycle')
     except KeyboardInterrupt:
         print('hev-ems: interrupted', file=sys.stderr)
         return 130

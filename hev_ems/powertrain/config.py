@@ -20,6 +20,9 @@ from hev_ems.errors import ConfigError
 
 DEFAULT_VEHICLE_FILE = 'vehicle.yaml'
 
+MIN_CAPACITY_J = 3.6e4
+"""Smallest usable battery capacity [J] (10 Wh)."""
+
 
 def _check_range(
     field: str,
@@ -176,6 +179,13 @@ class GearboxParams:
             raise ConfigError(f'gearbox.ratios has {len(self.ratios)} gears; allowed 1 to 12')
         for i, r in enumerate(self.ratios):
             _check_range(f'gearbox.ratios[{i}]', r, 0.1, 20.0)
+        for i in range(1, len(self.ratios)):
+            # Gear 1 is the lowest gear: the gear rule and every gear schedule (NEDC's) count up.
+            if not self.ratios[i] < self.ratios[i - 1]:
+                raise ConfigError(
+                    f'gearbox.ratios[{i}] = {self.ratios[i]} must be below '
+                    f'gearbox.ratios[{i - 1}] = {self.ratios[i - 1]}: list the ratios from '
+                    'gear 1 (the largest) to the top gear (the smallest)')
         _check_range('gearbox.efficiency', self.efficiency, 0.0, 1.0, low_open=True)
         _check_range('gearbox.final_drive_ratio', self.final_drive_ratio, 0.5, 20.0)
         _check_range(
@@ -313,7 +323,9 @@ class BatteryParams:
     internal_segments: tuple[BatterySegment, ...] = ()
 
     def __post_init__(self) -> None:
-        _check_range('battery.energy_capacity_j', self.energy_capacity_j, 0.0, 1e10, low_open=True)
+        # 10 Wh: below any traction battery (a mild hybrid's holds 0.2-1 kWh); 1e-6 J was
+        # accepted and every cycle then failed as an unreachable target.
+        _check_range('battery.energy_capacity_j', self.energy_capacity_j, MIN_CAPACITY_J, 1e10)
         _check_range('battery.charge_efficiency', self.charge_efficiency, 0.0, 1.0, low_open=True)
         _check_range(
             'battery.discharge_efficiency', self.discharge_efficiency, 0.0, 1.0, low_open=True
@@ -377,8 +389,12 @@ def _number(field: str, value: Any) -> float:
     if isinstance(value, bool):
         raise ConfigError(f'{field} = {value!r} must be a number')
     if isinstance(value, (int, float)):
-        return float(value)
-    if isinstance(value, str):
+        try:
+            return float(value)
+        except OverflowError:
+            raise ConfigError(f'{field} is an integer of over 300 digits, too large for a '
+                              'number') from None
+    if isinstance(value, str) and '_' not in value:  # float() reads '1_0' as 10
         try:
             return float(value)
         except ValueError:
@@ -386,9 +402,18 @@ def _number(field: str, value: Any) -> float:
     raise ConfigError(f'{field} = {value!r} must be a number')
 
 
+def _string_keys(name: str, data: Mapping[Any, Any]) -> None:
+    """Raise ConfigError unless every key of ``data`` is a string (YAML also allows 1: 2)."""
+    bad = [key for key in data if not isinstance(key, str)]
+    if bad:
+        raise ConfigError(f'{name} has key {bad[0]!r} ({type(bad[0]).__name__}); field names '
+                          'are text')
+
+
 def _build_section(name: str, cls: type, data: Any) -> Any:
     if not isinstance(data, Mapping):
         raise ConfigError(f'{name} must be a mapping of fields, got {type(data).__name__}')
+    _string_keys(name, data)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
     if unknown:
@@ -451,6 +476,7 @@ def vehicle_from_dict(data: Mapping[str, Any]) -> VehicleParams:
     """
     if not isinstance(data, Mapping):
         raise ConfigError(f'a vehicle file must hold a mapping, got {type(data).__name__}')
+    _string_keys('vehicle', data)
     unknown = sorted(set(data) - set(_SECTIONS) - {'name'})
     if unknown:
         raise ConfigError(f'vehicle has unknown section(s) {unknown}; known: {sorted(_SECTIONS)}')
@@ -486,8 +512,37 @@ def default_config_path(filename: str = DEFAULT_VEHICLE_FILE) -> Path:
     raise ConfigError(f'cannot find config/{filename}; searched {searched}')
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, except that a key given twice in one mapping is an error.
+
+    Plain YAML keeps the last value of a repeated key without a word, so a file that sets
+    ``mass_kg`` twice would silently drive the second one.
+    """
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: dict[Any, yaml.Mark] = {}
+        for key_node, _ in node.value:
+            if key_node.tag == 'tag:yaml.org,2002:merge':  # '<<: *base' may be overridden
+                continue
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                first = seen.get(key)
+            except TypeError:  # an unhashable key: the base class reports it
+                continue
+            if first is not None:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f'key {key!r} is given twice (first on line {first.line + 1})',
+                    key_node.start_mark)
+            seen[key] = key_node.start_mark
+        return super().construct_mapping(node, deep=deep)
+
+
+_UniqueKeyLoader.add_constructor(
+    yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _UniqueKeyLoader.construct_mapping)
+
+
 def read_yaml(path: Path) -> Any:
-    """Read a YAML file; errors name the file and what is wrong with it."""
+    """Read a YAML file; errors name the file and what is wrong with it (a repeated key too)."""
     try:
         text = Path(path).read_text(encoding='utf-8')
     except OSError as err:
@@ -498,7 +553,12 @@ def read_yaml(path: Path) -> Any:
             f'{path} is not UTF-8 text (byte {err.start} is {bad!r}); a YAML file must be UTF-8'
         ) from err
     try:
-        return yaml.safe_load(text)
+        loader = _UniqueKeyLoader(text)
+        loader.name = str(path)  # the errors' marks name the file, not '<unicode string>'
+        try:
+            return loader.get_single_data()
+        finally:
+            loader.dispose()
     except yaml.YAMLError as err:
         raise ConfigError(f'{path} is not valid YAML: {err}') from err
 

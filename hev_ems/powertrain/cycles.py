@@ -38,8 +38,16 @@ MAX_SPEED_M_S = 100.0
 TIME_STEP_RANGE_S = (1e-3, 60.0)
 """Allowed sampling times [s]."""
 
-MAX_STEPS = 10_000_000
-"""Most intervals a cycle may have (about 1 GB of arrays for the model; a unit mistake)."""
+MAX_STEPS = 1_000_000
+"""Most intervals a cycle may have: 11.6 days at 1 Hz, or a unit mistake. A TB-LP solve holds
+about 8.4 kB per step (measured: NEDC at 0.01 s, 118,000 steps, 0.99 GB resident), so this many
+steps need about 8 GB."""
+
+MAX_GRADE_RAD = 0.5
+"""Steepest road grade a cycle may have [rad] (55 %, steeper than any road)."""
+
+MAX_GEAR = 12
+"""Highest gear number a cycle may name (the most gears a gearbox may have)."""
 
 
 def check_time_step(time_step_s: float) -> None:
@@ -104,11 +112,11 @@ class Cycle:
         grade = np.asarray(self.grade_rad, dtype=float)
         if grade.shape != (n,):
             raise CycleError(f'cycle {self.name!r}: grade has {grade.size} values, expected {n}')
-        bad = np.flatnonzero(~np.isfinite(grade) | (np.abs(grade) > 0.5))
+        bad = np.flatnonzero(~np.isfinite(grade) | (np.abs(grade) > MAX_GRADE_RAD))
         if bad.size:
             raise CycleError(
                 f'cycle {self.name!r}: grade {grade[bad[0]]} rad at interval {bad[0]} is '
-                'outside [-0.5, 0.5] rad'
+                f'outside [-{MAX_GRADE_RAD}, {MAX_GRADE_RAD}] rad'
             )
         object.__setattr__(self, 'speed_m_s', speed)
         object.__setattr__(self, 'grade_rad', grade)
@@ -116,8 +124,9 @@ class Cycle:
             gear = np.asarray(self.gear)
             if gear.shape != (n,):
                 raise CycleError(f'cycle {self.name!r}: gear has {gear.size} values, expected {n}')
-            if not np.all(np.isfinite(gear)) or np.any(gear != np.round(gear)) or np.any(gear < 0):
-                raise CycleError(f'cycle {self.name!r}: gears must be integers >= 0')
+            if not np.all(np.isfinite(gear)) or np.any(gear != np.round(gear)) or np.any(
+                    (gear < 0) | (gear > MAX_GEAR)):
+                raise CycleError(f'cycle {self.name!r}: gears must be integers in [0, {MAX_GEAR}]')
             object.__setattr__(self, 'gear', gear.astype(np.int64))
 
     @property
@@ -369,6 +378,8 @@ def read_csv(path: str | Path, time_step_s: float | None = None) -> Cycle:
         for i, row in enumerate(data):
             cell = row[idx].strip() if idx < len(row) else ''
             try:
+                if '_' in cell:  # float() would read '1_0' as 10
+                    raise ValueError(cell)
                 values[i] = float(cell)
             except ValueError as err:
                 raise CycleError(
@@ -389,9 +400,12 @@ def read_csv(path: str | Path, time_step_s: float | None = None) -> Cycle:
         raise CycleError(f'{file} line {bad + 3}: time does not increase ({time[bad + 1]} s)')
     gear_col = _pick(header, GEAR_COLUMNS)
     gear = column(gear_col) if gear_col else None
-    if gear is not None and (np.any(gear != np.round(gear)) or np.any(gear < 0)):
-        bad = int(np.flatnonzero((gear != np.round(gear)) | (gear < 0))[0])
-        raise CycleError(f'{file} line {bad + 2}: gear {gear[bad]} is not an integer >= 0')
+    if gear is not None:
+        wrong = (gear != np.round(gear)) | (gear < 0) | (gear > MAX_GEAR)
+        if wrong.any():
+            bad = int(np.flatnonzero(wrong)[0])
+            raise CycleError(f'{file} line {bad + 2}: column {gear_col!r} holds {gear[bad]:g}, '
+                             f'not a gear (an integer in [0, {MAX_GEAR}], 0 = disengaged)')
     grade_col = _pick(header, GRADE_COLUMNS)
     pct_col = _pick(header, GRADE_PERCENT_COLUMNS)
     rise_col = _pick(header, GRADE_RISE_COLUMNS)
@@ -403,6 +417,15 @@ def read_csv(path: str | Path, time_step_s: float | None = None) -> Cycle:
         grade = np.arctan(column(pct_col) / 100.0)
     else:
         grade = np.zeros(len(data))
+    steep = np.flatnonzero(np.abs(grade[:-1]) > MAX_GRADE_RAD)  # the last row's is unused
+    if steep.size:
+        bad = int(steep[0])
+        name = rise_col or grade_col or pct_col or 'grade'
+        written = data[bad][header.index(name)].strip()
+        raise CycleError(
+            f'{file} line {bad + 2}: column {name!r} holds {written}, a grade of '
+            f'{math.degrees(grade[bad]):.1f} degrees, steeper than '
+            f'{math.degrees(MAX_GRADE_RAD):.1f} degrees ({math.tan(MAX_GRADE_RAD) * 100:.0f} %)')
 
     if time_step_s is None:
         dt = float(np.median(steps))
@@ -412,6 +435,12 @@ def read_csv(path: str | Path, time_step_s: float | None = None) -> Cycle:
                 f'{file}: time steps are not equal ({steps[bad]:g} s at line {bad + 3}, '
                 f'{dt:g} s elsewhere); pass a time step to resample'
             )
+        low, high = TIME_STEP_RANGE_S
+        if not low <= dt <= high:
+            hint = ' (milliseconds? the time column is in seconds)' if dt > high else ''
+            raise CycleError(
+                f'{file}: column {time_col!r} steps by {dt:g} s{hint}, outside '
+                f'[{low:g}, {high:g}] s; pass a time step (--dt) to resample')
         return Cycle(
             name=file.stem,
             time_step_s=dt,
@@ -436,6 +465,11 @@ def resample_samples(
         raise CycleError(
             f'{name} lasts {time_s[-1]:g} s, shorter than one step of {time_step_s} s'
         )
+    if abs(time_s[-1] - steps * time_step_s) > 1e-6 * time_step_s:
+        # The built-in cycles refuse the same; dropping the end would shorten the drive.
+        raise CycleError(
+            f'{name} lasts {time_s[-1]:g} s, not a whole number of time steps of '
+            f'{time_step_s:g} s; pick a time step that divides it')
     t = np.arange(steps + 1) * time_step_s
     speed = np.interp(t, time_s, speed_m_s)
     idx = np.clip(np.searchsorted(time_s, t[:-1] + 1e-9 * time_step_s, side='right') - 1, 0, None)

@@ -1,0 +1,112 @@
+"""Vehicle files and cycle CSVs that used to pass with a wrong number or end in a traceback.
+
+Found by an adversarial review (2026-12-15). Each case ends in one line ``hev-ems: error: ...``
+naming the field, the line or the option and the value, with exit status 2.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from hev_ems.cli import common
+from hev_ems.errors import ConfigError
+from hev_ems.powertrain.config import default_config_path, load_vehicle, read_yaml
+from test_bad_input import one_error_line, run
+
+DEFAULT_YAML = default_config_path().read_text()
+RATIOS = 'ratios: [3.60, 2.05, 1.37, 1.03, 0.83]'
+
+
+def vehicle_file(tmp_path: Path, old: str, new: str) -> str:
+    assert old in DEFAULT_YAML
+    path = tmp_path / 'vehicle.yaml'
+    path.write_text(DEFAULT_YAML.replace(old, new, 1))
+    return str(path)
+
+
+def csv_file(tmp_path: Path, text: str, name: str = 'c.csv') -> str:
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize('ratios', ['[0.83, 1.03, 1.37, 2.05, 3.6]', '[3.6, 2.05, 2.05, 1.03]'])
+def test_gear_ratios_must_fall_from_gear_1(capsys, tmp_path: Path, ratios: str) -> None:  # noqa: ANN001
+    # Reversed ratios solved synthetic-1 at +16 % fuel, exit 0: the gear rule counts up.
+    path = vehicle_file(tmp_path, RATIOS, f'ratios: {ratios}')
+    code, _, err = run(capsys, 'solve', '--no-files', '--cycle', 'ece15', '--vehicle', path)
+    one_error_line(code, err, 'gearbox.ratios[')
+    assert 'must be below' in err
+
+
+def test_a_key_given_twice_is_an_error(capsys, tmp_path: Path) -> None:  # noqa: ANN001
+    # Plain YAML keeps the last value: the file drove at 2000 kg without a word.
+    path = vehicle_file(tmp_path, '  mass_kg: 1600.0', '  mass_kg: 1600.0\n  mass_kg: 2000.0')
+    code, _, err = run(capsys, 'solve', '--no-files', '--cycle', 'ece15', '--vehicle', path)
+    one_error_line(code, err, "key 'mass_kg' is given twice")
+    assert path in err.splitlines()[-1].split('is not valid YAML')[1]  # the mark names the file
+
+
+def test_yaml_merge_keys_may_still_be_overridden(tmp_path: Path) -> None:
+    path = tmp_path / 'm.yaml'
+    path.write_text('base: &b {x: 1, y: 2}\nother:\n  <<: *b\n  x: 3\n')
+    assert read_yaml(path) == {'base': {'x': 1, 'y': 2}, 'other': {'x': 3, 'y': 2}}
+
+
+@pytest.mark.parametrize(('old', 'new', 'message'), [
+    ('  mass_kg: 1600.0', '  mass_kg: 1' + '0' * 400, 'chassis.mass_kg is an integer of over'),
+    ('  mass_kg: 1600.0', '  mass_kg: 1600.0\n  7: 1', 'chassis has key 7 (int)'),
+    ('chassis:', '1: 2\nchassis:', 'vehicle has key 1 (int)'),
+])
+def test_vehicle_values_that_raised_a_traceback(capsys, tmp_path: Path, old: str, new: str,  # noqa: ANN001
+                                                message: str) -> None:
+    path = vehicle_file(tmp_path, old, new)
+    code, _, err = run(capsys, 'solve', '--no-files', '--cycle', 'ece15', '--vehicle', path)
+    one_error_line(code, err, message)
+
+
+def test_a_battery_of_a_microjoule_is_rejected(tmp_path: Path) -> None:
+    # It used to be accepted, and every cycle then failed as an unreachable target.
+    text = DEFAULT_YAML.splitlines()
+    line = next(i for i, t in enumerate(text) if t.strip().startswith('energy_capacity_j:'))
+    text[line] = '  energy_capacity_j: 1.0e-6'
+    path = tmp_path / 'v.yaml'
+    path.write_text('\n'.join(text) + '\n')
+    with pytest.raises(ConfigError, match=r'battery.energy_capacity_j = 1e-06 is outside'):
+        load_vehicle(path)
+
+
+@pytest.mark.parametrize(('text', 'message'), [
+    # time in milliseconds: the step is 1000 s
+    ('time_s,speed_m_s\n0,0\n1000,1\n2000,1\n', "column 'time_s' steps by 1000 s (milliseconds?"),
+    ('time_s,speed_m_s,grade_pct\n0,0,60\n1,1,0\n2,1,0\n',
+     "line 2: column 'grade_pct' holds 60, a grade of 31.0 degrees"),
+    ('time_s,speed_m_s,gear\n0,0,1e30\n1,1,1\n2,1,1\n', "line 2: column 'gear' holds 1e+30"),
+    ('time_s,speed_m_s\n0,0\n1,1_0\n2,1\n', "line 3: column 'speed_m_s' holds '1_0'"),
+])
+def test_csv_values_named_by_line_and_column(capsys, tmp_path: Path, text: str,  # noqa: ANN001
+                                             message: str) -> None:
+    code, _, err = run(capsys, 'solve', '--no-files', '--cycle', csv_file(tmp_path, text))
+    one_error_line(code, err, message)
+    assert 'RuntimeWarning' not in err
+
+
+def test_dt_that_does_not_divide_a_csv_is_an_error(capsys, tmp_path: Path) -> None:  # noqa: ANN001
+    # --dt 7 on a 60 s file silently dropped its last 4 s, as the built-in cycles never do.
+    rows = ''.join(f'{t},{min(t, 60 - t) / 3:g}\n' for t in range(61))
+    path = csv_file(tmp_path, 'time_s,speed_m_s\n' + rows)
+    code, _, err = run(capsys, 'solve', '--no-files', '--cycle', path, '--dt', '7')
+    one_error_line(code, err, 'lasts 60 s, not a whole number of time steps of 7 s')
+    code, _, err = run(capsys, 'solve', '--no-files', '--cycle', path, '--dt', '2')
+    assert code == 0, err
+
+
+def test_out_of_memory_is_one_error_line(capsys, monkeypatch) -> None:  # noqa: ANN001
+    def exhausted(*_args: object, **_kwargs: object) -> None:
+        raise MemoryError
+
+    monkeypatch.setattr(common, 'load_cycle', exhausted)
+    code, _, err = run(capsys, 'solve', '--no-files', '--cycle', 'nedc')
+    one_error_line(code, err, 'out of memory')
