@@ -15,7 +15,7 @@ from pathlib import Path
 import highspy
 import numpy as np
 
-from hev_ems.errors import SolverError
+from hev_ems.errors import ConfigError, SolverError
 from hev_ems.problems import EnergyProblem, Kind, LinearProgram
 from hev_ems.solution import LpSolution, SolveStatus
 
@@ -44,6 +44,26 @@ STATUS_MAP: dict[object, SolveStatus] = {
 """Every HiGHS model status, mapped once onto :class:`SolveStatus`."""
 
 WRITE_SUFFIXES = ('.mps', '.lp')
+
+
+def _real(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def check_time_limit(field_name: str, value: float | None) -> None:
+    """Raise ConfigError unless a time limit is None (no limit) or a finite number > 0 [s].
+
+    HiGHS ignores a negative or NaN ``time_limit`` without a word, so it is checked here.
+    """
+    if value is not None and not (_real(value) and math.isfinite(value) and value > 0.0):
+        raise ConfigError(f'{field_name} = {value!r} must be a finite number > 0 [s]')
+
+
+def check_gap(field_name: str, value: float) -> None:
+    """Raise ConfigError unless a relative MIP gap is a finite number in [0, 1)."""
+    if not (_real(value) and math.isfinite(value) and 0.0 <= value < 1.0):
+        raise ConfigError(f'{field_name} = {value!r} is outside the allowed range [0, 1) (a '
+                          'relative MIP gap)')
 
 
 def _structure_key(problem: EnergyProblem) -> tuple[object, ...]:
@@ -82,8 +102,8 @@ class HighsBackend:
     Attributes:
         threads: HiGHS threads; None leaves HiGHS's default. HiGHS fixes its thread pool when the
             first solve of the process starts, so a later change is refused (the solve errors).
-        mip_rel_gap: relative MIP gap at which the MILP stops (1e-4 = 0.01 %).
-        time_limit_s: default time limit of a solve [s].
+        mip_rel_gap: relative MIP gap at which the MILP stops (1e-4 = 0.01 %), in [0, 1).
+        time_limit_s: default time limit of a solve [s], finite and > 0; None: no limit.
         warm_start: reuse the loaded model between schedule changes.
         lp_simplex_strategy: HiGHS ``simplex_strategy`` for LPs; 4 (primal) measured about 3x
             faster than the default dual simplex on these LPs, cold and warm.
@@ -93,11 +113,15 @@ class HighsBackend:
     name = 'highs'
     threads: int | None = None
     mip_rel_gap: float = 1e-4
-    time_limit_s: float = math.inf
+    time_limit_s: float | None = None
     warm_start: bool = True
     lp_simplex_strategy: int = 4
     log: bool = False
     _loaded: _Loaded | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        check_time_limit('time_limit_s', self.time_limit_s)
+        check_gap('mip_rel_gap', self.mip_rel_gap)
 
     def _new_highs(self) -> highspy.Highs:
         h = _create_highs()
@@ -147,7 +171,8 @@ class HighsBackend:
         loaded = self._load(problem)
         h = loaded.highs
         limit = self.time_limit_s if time_limit_s is None else time_limit_s
-        h.setOptionValue('time_limit', float(limit) if math.isfinite(limit) else math.inf)
+        h.setOptionValue('time_limit', math.inf if limit is None or not math.isfinite(limit)
+                         else float(limit))
         h.run()
         elapsed = time.perf_counter() - started
         status = STATUS_MAP.get(h.getModelStatus(), SolveStatus.ERROR)

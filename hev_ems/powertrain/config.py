@@ -384,7 +384,7 @@ _SECTIONS: dict[str, type] = {
 }
 
 
-def _number(field: str, value: Any) -> float:
+def parse_number(field: str, value: Any) -> float:
     """A YAML scalar as float; also '42.7e6', which YAML 1.1 reads as a string."""
     if isinstance(value, bool):
         raise ConfigError(f'{field} = {value!r} must be a number')
@@ -434,14 +434,14 @@ def _build_section(name: str, cls: type, data: Any) -> Any:
             continue
         table = str(fields[key].type).startswith('tuple')  # a per-speed table or the gear ratios
         if table and isinstance(value, list):
-            kwargs[key] = tuple(_number(f'{field}[{i}]', v) for i, v in enumerate(value))
+            kwargs[key] = tuple(parse_number(f'{field}[{i}]', v) for i, v in enumerate(value))
         elif table:
             raise ConfigError(f'{field} = {value!r} must be a list of numbers')
         elif isinstance(value, (list, Mapping)):
             raise ConfigError(f'{field} = {value!r} must be a number, not a '
                               f'{"list" if isinstance(value, list) else "mapping"}')
         else:
-            kwargs[key] = _number(field, value)
+            kwargs[key] = parse_number(field, value)
     return cls(**kwargs)
 
 
@@ -461,9 +461,9 @@ def _segments(field: str, value: Any, cls: type) -> tuple[Any, ...]:
             if cls is SpeedSegment:
                 if not isinstance(raw, list):
                     raise ConfigError(f'{sub} = {raw!r} must be a list of numbers')
-                kwargs[key] = tuple(_number(f'{sub}[{i}]', v) for i, v in enumerate(raw))
+                kwargs[key] = tuple(parse_number(f'{sub}[{i}]', v) for i, v in enumerate(raw))
             else:
-                kwargs[key] = _number(sub, raw)
+                kwargs[key] = parse_number(sub, raw)
         out.append(cls(**kwargs))
     return tuple(out)
 

@@ -51,9 +51,10 @@ COLUMNS: dict[str, str] = {
     'setup_time_s': 'float',
     'worker': 'str', 'hev_ems_version': 'str',
 }
-"""Every result column and its type ('int', 'float', 'str', 'floats'), besides one 'float'
-column per varied vehicle key ('vehicle.<key>') and one per varied supervisor parameter
-('supervisor.<name>', typed by its values)."""
+"""Every result column and its type ('int', 'float', 'str', 'floats'), besides one column per
+varied vehicle key ('vehicle.<key>': 'float' for a number, else 'str', JSON text for a list
+such as the gear ratios) and one per varied supervisor parameter ('supervisor.<name>', typed
+by its values); see :func:`hev_ems.study.runner.columns`."""
 
 TIMING_COLUMNS = ('solve_time_s', 'wall_time_s', 'cpu_time_s', 'setup_time_s', 'worker',
                   'step_time_p50_s', 'step_time_p99_s')
@@ -185,9 +186,13 @@ def check_options(method: str, options: Mapping[str, Any]) -> None:
 def _solver(method: str, options: Mapping[str, Any]) -> Any:
     from hev_ems.algorithms.tblp import TblpOptions, ThresholdRule
     from hev_ems.backends import BackendName, make_backend
-    from hev_ems.problems import DEFAULT_SLACK_PENALTY
+    from hev_ems.problems import DEFAULT_SLACK_PENALTY, MAX_SLACK_PENALTY, MIN_SLACK_PENALTY
 
     k_eps = float(options.get('k_eps', DEFAULT_SLACK_PENALTY))
+    if not (math.isfinite(k_eps) and MIN_SLACK_PENALTY <= k_eps <= MAX_SLACK_PENALTY):
+        # TB-LP's options check the same range; the relaxed LP and the MILP take it bare.
+        raise ConfigError(f'k_eps = {k_eps!r} is outside [{MIN_SLACK_PENALTY:g}, '
+                          f'{MAX_SLACK_PENALTY:g}]')
     try:
         if method == 'tblp':
             return (make_backend(BackendName(options.get('backend', 'fast'))),
@@ -197,9 +202,14 @@ def _solver(method: str, options: Mapping[str, Any]) -> Any:
         if method == 'relaxed':
             return make_backend(BackendName(options.get('backend', 'fast'))), k_eps
         if method == 'milp':
-            return make_backend(BackendName.HIGHS,
-                                time_limit_s=float(options.get('time_limit_s', 600.0)),
-                                mip_rel_gap=float(options.get('gap', 1e-4))), k_eps
+            from hev_ems.backends.highs import check_gap, check_time_limit
+
+            time_limit_s = float(options.get('time_limit_s', 600.0))
+            gap = float(options.get('gap', 1e-4))
+            check_time_limit('time_limit_s', time_limit_s)  # named as the spec names them
+            check_gap('gap', gap)
+            return make_backend(BackendName.HIGHS, time_limit_s=time_limit_s,
+                                mip_rel_gap=gap), k_eps
         if method == 'dp':
             from hev_ems.algorithms.dp import DEFAULT_GRID_POINTS, DpOptions
 

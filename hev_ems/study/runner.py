@@ -13,7 +13,7 @@ from typing import Any
 from hev_ems import __version__
 from hev_ems.errors import ConfigError
 from hev_ems.progress import Progress
-from hev_ems.study.cases import COLUMNS, make_batches, run_batch
+from hev_ems.study.cases import COLUMNS, _dotted, make_batches, run_batch
 from hev_ems.study.engine import Engine, EngineOptions
 from hev_ems.study.spec import Case, Study
 from hev_ems.study.store import ResultStore
@@ -58,16 +58,31 @@ class StudyRun:
 
 
 def columns(study: Study) -> dict[str, str]:
-    """The result columns of a study (the fixed ones plus its varied keys)."""
+    """The result columns of a study (the fixed ones plus its varied keys).
+
+    A varied vehicle key is a 'float' column when the vehicle YAML holds a number there, else
+    a 'str' one: text as it is, lists and mappings (the gear ratios) as JSON text. A varied
+    supervisor parameter's column is typed by its values the same way.
+    """
     cols = dict(COLUMNS)
+    vehicle = next(iter(study.vehicles.values()), None)
     for key in study.vary_keys:
-        cols[f'vehicle.{key}'] = 'float'
+        number = vehicle is not None and _kind([_dotted(vehicle, key)]) in ('int', 'float')
+        cols[f'vehicle.{key}'] = 'float' if number else 'str'
     for key in study.supervisor_keys:
         values = [dict(c.supervisor).get(key) for c in study.cases if c.kind == 'online']
-        kind = 'str' if any(isinstance(v, str) for v in values) else (
-            'int' if all(isinstance(v, int) for v in values if v is not None) else 'float')
-        cols[f'supervisor.{key}'] = kind
+        cols[f'supervisor.{key}'] = _kind(values)
     return cols
+
+
+def _kind(values: Sequence[Any]) -> str:
+    """The column type that holds every value: 'bool', 'int', 'float', else 'str' (JSON)."""
+    given = [v for v in values if v is not None]
+    if given and all(isinstance(v, bool) for v in given):
+        return 'bool'
+    if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in given):
+        return 'str'
+    return 'int' if all(isinstance(v, int) for v in given) else 'float'
 
 
 def cases_hash(study: Study) -> str:

@@ -16,8 +16,10 @@ A spec is either a grid (the product of its axes) or an explicit list of cases::
       vary: {horizon_steps: [60, 120], target_mode: [fixed, reference]}
 
 Every value is checked here, before any case runs: a bad one raises :class:`ConfigError`
-naming the key and the reason. Cycles and vehicles are loaded once here and identified by a
-hash of their content, so every case row says exactly what it solved.
+naming the key and the reason. So is a repetition, by value: a cycle listed twice (``ECE15``
+is ``ece15``, a CSV by two paths), an axis value twice (2880000 is 2.88e6), or two cases that
+solve the same thing (they would share one result row). Cycles and vehicles are loaded once
+here and identified by a hash of their content, so every case row says exactly what it solved.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import copy
 import hashlib
 import itertools
 import json
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -35,7 +38,12 @@ import numpy as np
 
 from hev_ems.errors import ConfigError, HevEmsError
 from hev_ems.online.supervisor import SupervisorParams
-from hev_ems.powertrain.config import load_vehicle, read_yaml, vehicle_from_dict
+from hev_ems.powertrain.config import (
+    load_vehicle,
+    parse_number,  # the vehicle keys' parser
+    read_yaml,
+    vehicle_from_dict,
+)
 from hev_ems.powertrain.cycles import BUILTIN_CYCLES, Cycle, load_cycle
 from hev_ems.powertrain.scenario import BatteryWindow
 
@@ -170,6 +178,12 @@ def build_study(data: Any, base_dir: Path = Path()) -> Study:
         builder.online(_mapping(data['online'], 'online'), vehicle)
     if not builder.cases:
         raise ConfigError('the spec expands to no case')
+    used = sorted({c.method for c in builder.cases if c.kind == 'offline'})
+    for method in options:
+        if method not in used:
+            raise ConfigError(f'method_options.{method}: the spec runs no {method} case '
+                              f'(its methods: {used}); add {method!r} to methods or drop '
+                              'its options')
     return Study(cases=tuple(builder.cases), cycles=builder.cycles, vehicles=builder.vehicles,
                  bags=builder.bags, vehicle_base=builder.base_label,
                  vary_keys=tuple(builder.vary_keys), supervisor_keys=tuple(builder.sup_keys))
@@ -190,6 +204,7 @@ class _Builder:
         self.vary_keys: list[str] = []
         self.sup_keys: list[str] = []
         self._cycle_labels: dict[str, list[CycleData]] = {}
+        self._seen: dict[str, str] = {}
 
     # --- vehicles ---------------------------------------------------------------------
     def base(self, vehicle: Mapping[str, Any]) -> None:
@@ -205,19 +220,26 @@ class _Builder:
             raise ConfigError(f'vehicle.base = {base!r}: {err}') from err
         self.base_label = base
         self.base_data = params.to_dict()
-        self.fixed = {k: _scalar(v) for k, v in
+        self.fixed = {k: _scalar(v, f'vehicle.set.{k}') for k, v in
                       _mapping(vehicle.get('set', {}), 'vehicle.set').items()}
         for key in self.fixed:
             _check_dotted(self.base_data, key, 'vehicle.set')
 
     def vehicle(self, overrides: Mapping[str, Any], where: str) -> str:
-        """Validate a vehicle (base + fixed + overrides) and return its digest."""
+        """Validate a vehicle (base + fixed + overrides) and return its digest.
+
+        An error is put on ``vehicle.set`` when there are no overrides, or when it names a
+        fixed key that the overrides leave alone; else on ``where``.
+        """
         data = copy.deepcopy(self.base_data)
         for key, value in {**self.fixed, **overrides}.items():
             _set_dotted(data, key, value, where)
         try:
             plain = vehicle_from_dict(data).to_dict()
         except HevEmsError as err:
+            fixed = [k for k in self.fixed if k not in overrides]
+            if not overrides or any(str(err).startswith((f'{k} ', f'{k}[')) for k in fixed):
+                where = 'vehicle.set'
             raise ConfigError(f'{where}: {err}') from err
         digest = _digest(json.dumps(plain, sort_keys=True).encode())
         self.vehicles.setdefault(digest, plain)
@@ -261,7 +283,7 @@ class _Builder:
                 raise ConfigError(f'{where} = {label!r}: {err}') from err
             data = CycleData(label=label, cycle=cycle, digest=cycle_digest(cycle))
             self.cycles.setdefault(data.digest, data)
-            found.append(self.cycles[data.digest])
+            found.append(data)  # its own label (for messages); the study keeps the first
         self._cycle_labels[entry] = found
         return found
 
@@ -272,7 +294,9 @@ class _Builder:
         entries = [entries] if isinstance(entries, str) else entries
         if not isinstance(entries, list) or not entries:
             raise ConfigError(f'cycles = {entries!r} must be a non-empty list')
-        cycles = [c for i, e in enumerate(entries) for c in self.cycle_entries(e, f'cycles[{i}]')]
+        found = [(f'cycles[{i}] = {e!r}', e, self.cycle_entries(e, f'cycles[{i}]'))
+                 for i, e in enumerate(entries)]
+        cycles = _unique_cycles(found)
         methods = _methods(data.get('methods', ['tblp']), 'methods')
         windows = _windows(_mapping(data.get('battery', {}), 'battery'))
         for combo in self.vary(vehicle):
@@ -282,7 +306,9 @@ class _Builder:
                     for window in windows:
                         self.add(Case(index=len(self.cases), kind='offline', cycle=cyc.digest,
                                       vehicle=digest, overrides=_pairs(combo), window=window,
-                                      method=method, options=options.get(method, ())))
+                                      method=method, options=options.get(method, ())),
+                                 f'the grid case {cyc.label!r}, {method}, {_show(combo)}, '
+                                 f'battery {window}')
 
     def explicit(self, entries: Any, options: dict[str, tuple[tuple[str, Any], ...]]) -> None:
         if not isinstance(entries, list) or not entries:
@@ -296,7 +322,7 @@ class _Builder:
                                   'vehicle, battery')
             if 'cycle' not in entry:
                 raise ConfigError(f'{where}.cycle: missing')
-            overrides = {k: _scalar(v) for k, v in
+            overrides = {k: _scalar(v, f'{where}.vehicle.{k}') for k, v in
                          _mapping(entry.get('vehicle', {}), f'{where}.vehicle').items()}
             for key in overrides:
                 _check_dotted(self.base_data, key, f'{where}.vehicle')
@@ -309,7 +335,8 @@ class _Builder:
             for cyc in self.cycle_entries(entry['cycle'], f'{where}.cycle'):
                 self.add(Case(index=len(self.cases), kind='offline', cycle=cyc.digest,
                               vehicle=digest, overrides=_pairs(overrides), window=windows[0],
-                              method=method, options=options.get(method, ())))
+                              method=method, options=options.get(method, ())),
+                         where if cyc.label == entry['cycle'] else f'{where} ({cyc.label})')
 
     # --- online cases -------------------------------------------------------------------
     def online(self, online: Mapping[str, Any], vehicle: Mapping[str, Any]) -> None:
@@ -321,7 +348,8 @@ class _Builder:
         if 'bag' in online and set(online) & {'start', 'preview_steps', 'preview_noise', 'seed'}:
             raise ConfigError('online: start and the preview come from the bag; give them only '
                               'with online.cycle')
-        fixed = {k: _scalar(v) for k, v in _mapping(online.get('set', {}), 'online.set').items()}
+        fixed = {k: _scalar(v, f'online.set.{k}')
+                 for k, v in _mapping(online.get('set', {}), 'online.set').items()}
         vary = _mapping(online.get('vary', {}), 'online.vary')
         axes = {k: _axis(v, f'online.vary.{k}') for k, v in vary.items()}
         for key in list(fixed) + list(axes):
@@ -343,10 +371,10 @@ class _Builder:
             cycle = cyc.digest
             drive = tuple(sorted({
                 'start': _number(online.get('start', 0.5), 'online.start'),
-                'preview_steps': int(_number(online.get('preview_steps', 300),
-                                             'online.preview_steps')),
+                'preview_steps': _integer(online.get('preview_steps', 300),
+                                          'online.preview_steps'),
                 'preview_noise': _number(online.get('preview_noise', 0.0), 'online.preview_noise'),
-                'seed': int(_number(online.get('seed', 0), 'online.seed')),
+                'seed': _integer(online.get('seed', 0), 'online.seed'),
             }.items()))
             base = SupervisorParams()
             vehicles = [(self.vehicle(c, 'vehicle.vary ' + _show(c)), c)
@@ -363,7 +391,8 @@ class _Builder:
                           params.min_energy_frac, params.max_energy_frac)
                 self.add(Case(index=len(self.cases), kind='online', cycle=cycle, vehicle=digest,
                               overrides=_pairs(overrides), window=window, method='online',
-                              supervisor=_pairs(changes), drive=drive))
+                              supervisor=_pairs(changes), drive=drive),
+                         f'online {_show({**overrides, **changes})}')
 
     def _bag(self, label: Any) -> dict[str, str]:
         if not isinstance(label, str):
@@ -382,7 +411,21 @@ class _Builder:
             self.bags[label] = dict(meta)
         return self.bags[label]
 
-    def add(self, case: Case) -> None:
+    def add(self, case: Case, where: str) -> None:
+        """Append a case; one that solves what an earlier one solves is an error.
+
+        Two cases are the same when they solve the same cycle samples with the same vehicle
+        (its content: overrides that give the same vehicle are the same), battery window,
+        method and settings; they would share a result row.
+        """
+        plain = _plain_case(case)
+        key = json.dumps({k: v for k, v in plain.items() if k not in ('index', 'overrides')},
+                         sort_keys=True)
+        if key in self._seen:
+            raise ConfigError(f'{where} is the same case as {self._seen[key]} (same cycle '
+                              'samples, vehicle, battery window, method and settings); list '
+                              'each case once')
+        self._seen[key] = where
         self.cases.append(case)
 
     def _path(self, entry: str) -> Path:
@@ -417,29 +460,104 @@ def _mapping(value: Any, where: str) -> Mapping[str, Any]:
     return value
 
 
-def _scalar(value: Any) -> Any:
-    """YAML 1.1 reads '2.88e6' as a string: numbers written that way become floats."""
+def _scalar(value: Any, where: str) -> Any:
+    """A value of a dotted key: numbers checked, numeric text made a number, the rest kept.
+
+    YAML 1.1 reads '2.88e6' as a string: text that is a finite number becomes a float (as
+    the vehicle keys read it); '1e400' (no finite float) and an integer too large for a float
+    are errors. Lists and mappings (the gear ratios) are read element by element.
+
+    Raises:
+        ConfigError: a number that is no finite float, naming ``where`` and the value.
+    """
+    if isinstance(value, list):
+        return [_scalar(v, f'{where}[{i}]') for i, v in enumerate(value)]
+    if isinstance(value, Mapping):
+        return {k: _scalar(v, f'{where}.{k}') for k, v in value.items()}
+    if isinstance(value, int) and not isinstance(value, bool):
+        parse_number(where, value)  # an integer beyond a float is an error
+        return value
     if isinstance(value, str):
         try:
-            return float(value)
-        except ValueError:
-            return value
-    return value
+            number = parse_number(where, value)
+        except ConfigError:
+            return value  # text: a name, a mode
+        if math.isfinite(number):
+            return number
+        if any(c.isdigit() for c in value):
+            raise ConfigError(f'{where} = {value!r} is not a finite number')
+    return value  # also 'nan' or 'inf' as text: the vehicle or supervisor check names them
 
 
 def _axis(values: Any, where: str) -> list[Any]:
-    values = [_scalar(v) for v in (values if isinstance(values, list) else [values])]
+    values = values if isinstance(values, list) else [values]
+    values = [_scalar(v, f'{where}[{i}]') for i, v in enumerate(values)]
     if not values:
         raise ConfigError(f'{where} = [] must list at least one value')
-    if len({json.dumps(v, sort_keys=True) for v in values}) != len(values):
-        raise ConfigError(f'{where} = {values!r} lists a value twice')
+    seen: dict[str, int] = {}
+    for i, v in enumerate(values):
+        key = json.dumps(_by_value(v), sort_keys=True)
+        if key in seen:
+            j = seen[key]
+            raise ConfigError(f'{where}[{i}] = {v!r} is the same value as {where}[{j}] = '
+                              f'{values[j]!r}; list each value once')
+        seen[key] = i
     return values
 
 
+def _by_value(value: Any) -> Any:
+    """A value with every number a float, so that 2880000 and 2.88e6 compare equal."""
+    if isinstance(value, list):
+        return [_by_value(v) for v in value]
+    if isinstance(value, Mapping):
+        return {k: _by_value(v) for k, v in value.items()}
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
 def _number(value: Any, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f'{where} = {value!r} must be a number')
-    return float(value)
+    """A finite number; numeric text ('1e-3', a string to YAML 1.1) read as the vehicle keys.
+
+    Raises:
+        ConfigError: not a number, or not finite, naming ``where`` and the value.
+    """
+    number = parse_number(where, value)
+    if not math.isfinite(number):
+        raise ConfigError(f'{where} = {value!r} must be a finite number')
+    return number
+
+
+def _integer(value: Any, where: str) -> int:
+    """A whole number (10, 10.0 or '1e3'); 10.7 is an error, not 10.
+
+    Raises:
+        ConfigError: not a finite whole number, naming ``where`` and the value.
+    """
+    number = _number(value, where)
+    if not number.is_integer():
+        raise ConfigError(f'{where} = {value!r} must be an integer')
+    return value if isinstance(value, int) else int(number)
+
+
+def _unique_cycles(entries: list[tuple[str, str, list[CycleData]]]) -> list[CycleData]:
+    """The cycles of the entries, each once.
+
+    Raises:
+        ConfigError: an entry repeats a cycle (the same samples, by another name, path or
+            folder), naming both entries.
+    """
+    cycles: list[CycleData] = []
+    seen: dict[str, str] = {}
+    for where, entry, found in entries:
+        for cyc in found:
+            name = where if cyc.label == entry else f'{where} ({cyc.label})'
+            if cyc.digest in seen:
+                raise ConfigError(f'{name} is the same cycle as {seen[cyc.digest]} (the same '
+                                  'samples); list each cycle once')
+            seen[cyc.digest] = name
+            cycles.append(cyc)
+    return cycles
 
 
 def _check_dotted(data: Mapping[str, Any], key: str, where: str) -> None:
@@ -480,18 +598,19 @@ def _method_options(value: Any) -> dict[str, tuple[tuple[str, Any], ...]]:
             raise ConfigError(f'method_options: {method!r} is not one of {list(METHODS)}')
         opts = _mapping(opts, f'method_options.{method}')
         allowed = METHOD_OPTIONS[method]
+        values: dict[str, Any] = {}
         for name, v in opts.items():
             if name not in allowed:
                 raise ConfigError(f'method_options.{method}: unknown option {name!r}; known: '
                                   f'{sorted(allowed)}')
-            kind = allowed[name]
-            ok = isinstance(v, str) if kind is str else (
-                isinstance(v, (int, float)) and not isinstance(v, bool)
-                and (kind is float or float(v).is_integer()))
-            if not ok:
-                raise ConfigError(f'method_options.{method}.{name} = {v!r} must be a '
-                                  f'{kind.__name__}')
-        options[method] = _pairs({k: allowed[k](v) for k, v in opts.items()})
+            where = f'method_options.{method}.{name}'
+            if allowed[name] is str:
+                if not isinstance(v, str):
+                    raise ConfigError(f'{where} = {v!r} must be a string')
+                values[name] = v
+            else:
+                values[name] = (_integer if allowed[name] is int else _number)(v, where)
+        options[method] = _pairs(values)
         from hev_ems.study.cases import check_options
 
         try:

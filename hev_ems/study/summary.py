@@ -84,8 +84,9 @@ def pareto(rows: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
     """Fuel summed over the cycles against component size, one point per vehicle.
 
     A vehicle is on the front when no other vehicle needs as little fuel with components no
-    larger (every varied vehicle key counts as a size to minimise). Uses the first method and
-    only vehicles solved on every cycle.
+    larger (every varied numeric vehicle key counts as a size to minimise; gear ratios or a
+    name, JSON text in the results, do not). Uses the first method and only vehicles solved on
+    every cycle.
 
     Returns:
         {'keys': the size keys, 'points': [{'vehicle_hash', sizes..., 'fuel_g', 'front'}]}.
@@ -94,7 +95,8 @@ def pareto(rows: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
     if not usable:
         return {'keys': [], 'points': []}
     method = usable[0]['method']
-    keys = sorted(k for k in usable[0] if k.startswith('vehicle.'))
+    keys = sorted(k for k in usable[0] if k.startswith('vehicle.') and all(
+        isinstance(r[k], (int, float)) and not isinstance(r[k], bool) for r in usable))
     cycles = {r['cycle_hash'] for r in usable if r['method'] == method}
     per: dict[str, dict[str, float]] = defaultdict(dict)
     sizes: dict[str, dict[str, float]] = {}
