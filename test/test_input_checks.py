@@ -9,11 +9,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from test_bad_input import one_error_line, run
 
 from hev_ems.cli import common
 from hev_ems.errors import ConfigError
 from hev_ems.powertrain.config import default_config_path, load_vehicle, read_yaml
-from test_bad_input import one_error_line, run
 
 DEFAULT_YAML = default_config_path().read_text()
 RATIOS = 'ratios: [3.60, 2.05, 1.37, 1.03, 0.83]'
@@ -110,3 +110,27 @@ def test_out_of_memory_is_one_error_line(capsys, monkeypatch) -> None:  # noqa: 
     monkeypatch.setattr(common, 'load_cycle', exhausted)
     code, _, err = run(capsys, 'solve', '--no-files', '--cycle', 'nedc')
     one_error_line(code, err, 'out of memory')
+
+
+def test_study_spec_that_is_a_folder_or_empty(capsys, tmp_path: Path) -> None:  # noqa: ANN001
+    # Both used to say 'no such file' (the empty path is the folder '.').
+    code, _, err = run(capsys, 'study', str(tmp_path), '--out', str(tmp_path / 'o'))
+    one_error_line(code, err, 'is a folder, expected a study spec YAML')
+    code, _, err = run(capsys, 'study', '', '--out', str(tmp_path / 'o'))
+    one_error_line(code, err, "'' is an empty path, expected a study spec YAML")
+    assert not (tmp_path / 'o').exists()
+
+
+def test_workers_with_an_inline_scheduler_is_an_error() -> None:
+    from hev_ems.study.engine import EngineOptions
+
+    with pytest.raises(ConfigError, match='--workers 3 applies to a local cluster; --scheduler '
+                       'inline runs every case in this process'):
+        EngineOptions(scheduler='inline', workers=3)
+
+
+@pytest.mark.parametrize('gap', ['1', '2.5'])
+def test_milp_gap_of_one_or_more_names_the_flag(capsys, gap: str) -> None:  # noqa: ANN001
+    # HiGHS stops at once at such a gap; it used to fail inside HiGHS naming mip_rel_gap.
+    code, _, err = run(capsys, 'solve', '--no-files', '--method', 'milp', '--milp-gap', gap)
+    one_error_line(code, err, f'argument --milp-gap: {gap} is outside (0, 1)')

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import sys
 import tempfile
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,12 +21,13 @@ from hev_ems.backends import Backend, BackendName, make_backend
 from hev_ems.errors import ConfigError, OutputError
 from hev_ems.online.supervisor import RANGES
 from hev_ems.powertrain.config import VehicleParams, load_vehicle
-from hev_ems.powertrain.cycles import TIME_STEP_RANGE_S, Cycle, load_cycle
+from hev_ems.powertrain.cycles import BUILTIN_CYCLES, TIME_STEP_RANGE_S, Cycle, load_cycle
 from hev_ems.powertrain.model import StepMaps, check_drivable, step_maps
 from hev_ems.powertrain.scenario import BatteryWindow, EnergyBounds
 from hev_ems.problems import DEFAULT_SLACK_PENALTY, Formulation
 
 DEFAULT_OUT = Path('hev-ems-output')
+FASTSIM_PREFIX = 'fastsim:'
 
 
 def fraction(text: str) -> float:
@@ -43,6 +46,14 @@ def positive(text: str) -> float:
     value = fraction(text)
     if value <= 0.0:
         raise argparse.ArgumentTypeError(f'{text!r} must be positive')
+    return value
+
+
+def mip_gap(text: str) -> float:
+    """Argparse type: a relative MIP gap in (0, 1) (HiGHS stops at once at 1 or more)."""
+    value = positive(text)
+    if value >= 1.0:
+        raise argparse.ArgumentTypeError(f'{text} is outside (0, 1)')
     return value
 
 
@@ -94,17 +105,43 @@ def float_list(text: str) -> list[float]:
     return values
 
 
+def vehicle_file(text: str) -> Path:
+    """Argparse type: the path of a vehicle file, not empty and not a folder."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f'{text!r} is an empty path, expected a vehicle file')
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f'{text} is a folder, expected a vehicle file')
+    return path
+
+
+def cycle_spec(text: str) -> str:
+    """Argparse type: a cycle name or a CSV path, not empty and not a folder.
+
+    A built-in name wins over a folder of that name, as in :func:`resolve_cycle`.
+    """
+    key = text.strip().lower()
+    if not key:
+        raise argparse.ArgumentTypeError(
+            f'{text!r} is empty, expected a built-in cycle, fastsim:NAME or a CSV file'
+        )
+    if key not in BUILTIN_CYCLES and not key.startswith(FASTSIM_PREFIX) and Path(text).is_dir():
+        raise argparse.ArgumentTypeError(f'{text} is a folder, expected a CSV file')
+    return text
+
+
 def add_vehicle_args(p: argparse.ArgumentParser, cycle: bool = True) -> None:
     """--vehicle, --cycle and --dt."""
     p.add_argument(
         '--vehicle',
-        type=Path,
+        type=vehicle_file,
         default=None,
         help='vehicle parameter file (default: the package config/vehicle.yaml)',
     )
     if cycle:
         p.add_argument(
             '--cycle',
+            type=cycle_spec,
             default='nedc',
             help='built-in cycle (nedc, ece15, eudc, nedc-hilly, synthetic-1, '
             'synthetic-2), fastsim:udds or fastsim:hwfet, or a CSV file (default: nedc)',
@@ -117,15 +154,24 @@ def add_vehicle_args(p: argparse.ArgumentParser, cycle: bool = True) -> None:
         )
 
 
-def add_battery_args(p: argparse.ArgumentParser, start: float = 0.5) -> None:
-    """Battery fractions of the usable capacity."""
+def add_battery_args(p: argparse.ArgumentParser, start: float = 0.5, target: bool = True) -> None:
+    """Battery fractions of the usable capacity.
+
+    Args:
+        p: the parser.
+        start: the default of --eb-start.
+        target: whether --eb-target applies; if not, it is hidden and the command rejects it
+            (a parse error would not say why).
+    """
     g = p.add_argument_group('battery (fractions of the usable capacity)')
     g.add_argument('--eb-start', type=fraction, default=start, help=f'E_b,0 (default {start})')
     g.add_argument(
         '--eb-target',
         type=fraction,
         default=None,
-        help='E_b,target (default: = --eb-start, charge-sustaining)',
+        help='E_b,target (default: = --eb-start, charge-sustaining)'
+        if target
+        else argparse.SUPPRESS,
     )
     g.add_argument('--eb-min', type=fraction, default=0.0, help='E_b,min (default 0)')
     g.add_argument('--eb-max', type=fraction, default=1.0, help='E_b,max (default 1)')
@@ -176,7 +222,7 @@ def add_solver_args(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         '--milp-gap',
-        type=positive,
+        type=mip_gap,
         default=1e-4,
         help='relative MIP gap at which the MILP stops (default 1e-4 = 0.01 %%)',
     )
@@ -215,9 +261,6 @@ def load_inputs(args: argparse.Namespace, window: BatteryWindow | None = None) -
             max_frac=args.eb_max,
         )
     return Inputs(vehicle=vehicle, cycle=cycle, maps=maps, window=window)
-
-
-FASTSIM_PREFIX = 'fastsim:'
 
 
 def resolve_cycle(spec: str, time_step_s: float | None = None) -> Cycle:
@@ -316,6 +359,20 @@ def prepare_folder(folder: Path, option: str = '--out', named: Path | None = Non
     return folder
 
 
+def check_names(folder: Path, names: Iterable[str], option: str = '--out') -> None:
+    """Check that no output file of a run would replace a folder, before computing.
+
+    Raises:
+        OutputError: a folder has the name of one of the files.
+    """
+    for name in names:
+        if (folder / name).is_dir():
+            raise OutputError(
+                f'{option} {folder}: {folder / name} is a folder, expected a file name '
+                '(the output file would replace it)'
+            )
+
+
 def prepare_file(path: Path, option: str, suffix: str | None = None) -> Path:
     """Check an output file's name and that its folder can be written, before computing.
 
@@ -338,22 +395,81 @@ class OutputSet:
     same names. Use as a context manager: on an exception the temporary files are removed.
     """
 
-    def __init__(self, folder: Path) -> None:
+    def __init__(self, folder: Path, option: str = '--out') -> None:
         self.folder = folder
+        self.option = option
         self._pending: list[tuple[Path, Path]] = []
 
     def path(self, name: str) -> Path:
         """A temporary path for the file ``name`` in the folder (same suffix, hidden)."""
         final = self.folder / name
-        temp = self.folder / f'.{final.stem}.{os.getpid()}.partial{final.suffix}'
-        self._pending.append((temp, final))
-        return temp
+        self._pending.append((self._hidden(final, 'partial'), final))
+        return self._pending[-1][0]
+
+    def _hidden(self, final: Path, kind: str) -> Path:
+        return self.folder / f'.{final.stem}.{os.getpid()}.{kind}{final.suffix}'
 
     def commit(self) -> None:
-        """Rename every temporary file to its final name."""
-        for temp, final in self._pending:
-            os.replace(temp, final)
-        self._pending.clear()
+        """Rename every temporary file to its final name: all of them, or none.
+
+        The older files are kept under a second name (a hard link) until every rename has
+        succeeded, and put back if one fails.
+
+        Raises:
+            OutputError: a final name cannot be written (nothing is replaced, as far as the
+                file system allows: where it has no hard links an older file is not kept).
+        """
+        try:
+            check_names(self.folder, [final.name for _, final in self._pending], self.option)
+            older = self._keep_older()
+            done: list[Path] = []
+            try:
+                for temp, final in self._pending:
+                    os.replace(temp, final)
+                    done.append(final)
+            except BaseException as err:
+                lost = self._put_back(done, older)
+                if isinstance(err, OSError):
+                    left = ', '.join(map(str, lost)) + ' replaced' if lost else 'none replaced'
+                    raise OutputError(
+                        f'{self.option} {self.folder}: cannot write {final}: '
+                        f'{err.strerror or err} (files of the set: {left})'
+                    ) from err
+                raise
+            for kept in older.values():
+                kept.unlink(missing_ok=True)
+        finally:
+            self.discard()
+
+    def _keep_older(self) -> dict[Path, Path]:
+        """A second name of each older file that the set replaces (final name -> kept)."""
+        older: dict[Path, Path] = {}
+        for _, final in self._pending:
+            kept = self._hidden(final, 'previous')
+            with contextlib.suppress(OSError):  # no such file, or no hard links here
+                kept.unlink(missing_ok=True)
+                os.link(final, kept, follow_symlinks=False)
+                older[final] = kept
+        return older
+
+    def _put_back(self, done: list[Path], older: dict[Path, Path]) -> list[Path]:
+        """Undo the renames in ``done``: the older file back, or no file where none was.
+
+        Returns:
+            The files that stay replaced (an older file that could not be kept or put back).
+        """
+        lost = []
+        for final in done:
+            try:
+                if final in older:
+                    os.replace(older.pop(final), final)
+                else:
+                    final.unlink()
+            except OSError:
+                lost.append(final)
+        for kept in older.values():
+            kept.unlink(missing_ok=True)
+        return lost
 
     def discard(self) -> None:
         """Remove the temporary files."""

@@ -12,16 +12,23 @@ import yaml
 
 from hev_ems.cli.common import (
     DEFAULT_OUT,
+    FASTSIM_PREFIX,
     Inputs,
+    OutputSet,
     add_solver_args,
+    cycle_spec,
     info,
+    prepare_file,
+    prepare_folder,
     print_json,
+    write_json,
 )
-from hev_ems.cli.offline import add_baseline_args, run_method, slug
-from hev_ems.errors import ConfigError
+from hev_ems.cli.offline import add_baseline_args, check_baseline_args, run_method, slug
+from hev_ems.errors import ConfigError, CycleError
 from hev_ems.fastsim.fits import FitRule
 from hev_ems.fastsim.vehicle import DEFAULT_SEGMENTS, MAX_FIT_SEGMENTS, default_segments
 from hev_ems.powertrain.config import load_vehicle
+from hev_ems.powertrain.cycles import BUILTIN_CYCLES, Cycle
 from hev_ems.units import J_PER_KWH
 
 
@@ -48,7 +55,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         '--vehicle', required=True, help='FASTSim vehicle: prius, sonata, a name or a file'
     )
     p.add_argument(
-        '--cycle', default='udds', help="udds or hwfet (FASTSim's), or a CSV file (default udds)"
+        '--cycle',
+        type=cycle_spec,
+        default='udds',
+        help="udds or hwfet (FASTSim's, also as fastsim:NAME), a built-in cycle (nedc, ece15, "
+        '...) or a CSV file (default udds)',
     )
     p.add_argument(
         '--methods',
@@ -110,6 +121,7 @@ def cmd_import(args: argparse.Namespace) -> int:
     from hev_ems.fastsim import adapter
     from hev_ems.fastsim.vehicle import import_vehicle, report_lines
 
+    out: Path = prepare_file(args.out, '--out')
     segments = fit_segments_arg(args)
     imported = import_vehicle(
         adapter.vehicle_data(args.source),
@@ -126,10 +138,13 @@ def cmd_import(args: argparse.Namespace) -> int:
     text = '\n'.join(header) + '\n' + yaml.safe_dump(
         imported.params.to_dict(), sort_keys=False, width=99, default_flow_style=None
     )
-    out: Path = args.out
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text, encoding='utf-8')
-    load_vehicle(out)  # what was written loads with the normal loader
+    with OutputSet(out.parent) as files:
+        temp = files.path(out.name)
+        temp.write_text(text, encoding='utf-8')
+        try:
+            load_vehicle(temp)  # what is written loads with the normal loader
+        except ConfigError as err:
+            raise ConfigError(f'--out {out}: the vehicle written does not load: {err}') from err
     print('\n'.join(lines))
     print(f'wrote    {out}')
     return 0
@@ -137,14 +152,16 @@ def cmd_import(args: argparse.Namespace) -> int:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     """``hev-ems fastsim-compare``."""
-    from hev_ems.fastsim.compare import METHODS, compare, comparison_cycle
+    from hev_ems.fastsim.compare import METHODS, compare
 
     methods = [m.strip() for m in args.methods.split(',') if m.strip()]
     bad = [m for m in methods if m not in METHODS]
     if bad or not methods:
         raise ConfigError(f'--methods {args.methods!r}: choose from {", ".join(METHODS)}')
-
-    cycle = comparison_cycle(args.cycle)
+    check_baseline_args(args, 'fastsim-compare', methods)
+    if not args.no_files:
+        prepare_folder(args.out)
+    cycle = compare_cycle(args.cycle)
     result = compare(args.vehicle, cycle, runner(args), methods, FitRule(args.fit),
                      fit_segments_arg(args), args.min_on_time)
     data = as_dict(result)
@@ -152,23 +169,45 @@ def cmd_compare(args: argparse.Namespace) -> int:
         from hev_ems.plotting import plot_fastsim_compare
 
         stem = f'fastsim-{slug(result.vehicle.params.name.split(" (")[0])}-{slug(cycle.name)}'
-        png = plot_fastsim_compare(
-            args.out / f'{stem}.png',
-            [r.label for r in result.rows],
-            [r.fuel_l_per_100km for r in result.rows],
-            [r.recost_l_per_100km for r in result.rows],
-            (result.fastsim_tractive_j_per_km, result.tractive_j_per_km),
-            f'{data["vehicle"]} on {cycle.name} ({args.fit} fit, K = {data["segments"]})',
-        )
-        import json
-
-        (args.out / f'{stem}.json').write_text(json.dumps(data, indent=2) + '\n', 'utf-8')
-        data['files'] = {'png': str(png), 'json': str(args.out / f'{stem}.json')}
+        png, path = args.out / f'{stem}.png', args.out / f'{stem}.json'
+        with OutputSet(args.out) as files:
+            plot_fastsim_compare(
+                files.path(png.name),
+                [r.label for r in result.rows],
+                [r.fuel_l_per_100km for r in result.rows],
+                [r.recost_l_per_100km for r in result.rows],
+                (result.fastsim_tractive_j_per_km, result.tractive_j_per_km),
+                f'{data["vehicle"]} on {cycle.name} ({args.fit} fit, K = {data["segments"]})',
+            )
+            write_json(files.path(path.name), data)
+        data['files'] = {'png': str(png), 'json': str(path)}
     if args.json:
         print_json(data)
     else:
         print('\n'.join(summary_lines(data)))
     return 0
+
+
+def compare_cycle(spec: str) -> Cycle:
+    """The cycle of ``fastsim-compare --cycle``.
+
+    Raises:
+        CycleError: it is none of the cycles fastsim-compare takes, or is invalid.
+    """
+    from hev_ems.fastsim import adapter
+    from hev_ems.fastsim.compare import comparison_cycle
+
+    key = spec.strip().lower()
+    fastsim_names = adapter.cycle_names()
+    path = Path(spec)
+    known = key.removeprefix(FASTSIM_PREFIX) in fastsim_names or key in BUILTIN_CYCLES
+    if not known and path.suffix.lower() != '.csv' and not path.exists():
+        raise CycleError(
+            f"--cycle {spec!r}: unknown cycle: give one of FASTSim's "
+            f'{", ".join(fastsim_names)} (also as {FASTSIM_PREFIX}NAME), a built-in cycle '
+            f'({", ".join(BUILTIN_CYCLES)}) or a CSV file path'
+        )
+    return comparison_cycle(spec)
 
 
 def runner(args: argparse.Namespace) -> Callable[..., Any]:

@@ -4,10 +4,19 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Collection
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from hev_ems.algorithms.dp import DEFAULT_GRID_POINTS, MAX_GRID_POINTS, DpOptions, dp
+from hev_ems.algorithms.ecms import (
+    DEFAULT_FACTOR,
+    EcmsMode,
+    EcmsOptions,
+    best_constant_factor,
+    ecms,
+)
 from hev_ems.algorithms.reference import bounded_problem, solve_milp, solve_relaxed
 from hev_ems.algorithms.tblp import tblp
 from hev_ems.backends import BackendName, make_backend
@@ -19,6 +28,8 @@ from hev_ems.cli.common import (
     add_battery_args,
     add_solver_args,
     add_vehicle_args,
+    check_names,
+    fraction,
     load_inputs,
     lp_backend,
     milp_backend,
@@ -80,26 +91,102 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 METHODS = ('tblp', 'milp', 'relaxed', 'dp', 'ecms')
 
+MAX_THRESHOLDS_SHOWN = 8
+"""Thresholds the text report lists (a run split into 187 parts printed them all)."""
+
+
+def dp_grid(text: str) -> int:
+    """Argparse type: DP grid points, in the range DP accepts."""
+    try:
+        value = int(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f'{text!r} is not an integer') from err
+    if not 3 <= value <= MAX_GRID_POINTS:
+        raise argparse.ArgumentTypeError(f'{text} is outside [3, {MAX_GRID_POINTS}]')
+    return value
+
+
+def ecms_factor(text: str) -> float:
+    """Argparse type: an ECMS equivalence factor, in the range ECMS accepts."""
+    value = fraction(text)
+    limits = EcmsOptions()
+    if not limits.min_factor <= value <= limits.max_factor:
+        raise argparse.ArgumentTypeError(
+            f'{text} is outside [{limits.min_factor:g}, {limits.max_factor:g}]'
+        )
+    return value
+
 
 def add_baseline_args(p: argparse.ArgumentParser) -> None:
-    """Options of the DP and ECMS baselines."""
+    """Options of the DP and ECMS baselines (None where not given, see check_baseline_args)."""
     g = p.add_argument_group('baselines')
     g.add_argument(
-        '--dp-grid', type=int, default=1601, help='DP battery-energy grid points (default 1601)'
+        '--dp-grid',
+        type=dp_grid,
+        default=None,
+        help=f'DP battery-energy grid points, 3 to {MAX_GRID_POINTS} '
+        f'(default {DEFAULT_GRID_POINTS})',
     )
     g.add_argument(
         '--ecms-mode',
         choices=['best', 'constant', 'adaptive'],
-        default='best',
+        default=None,
         help='ECMS equivalence factor: best constant (found by bisection, '
         'non-causal tuning; default), constant (--ecms-factor) or adaptive (PI)',
     )
     g.add_argument(
         '--ecms-factor',
-        type=float,
-        default=3.0,
-        help="ECMS constant factor or the PI law's s0 (default 3.0)",
+        type=ecms_factor,
+        default=None,
+        help="ECMS constant factor (--ecms-mode constant) or the PI law's s0 (adaptive) "
+        f'(default {DEFAULT_FACTOR:g})',
     )
+
+
+def check_baseline_args(
+    args: argparse.Namespace,
+    command: str,
+    methods: Collection[str],
+    ecms_modes: Collection[str] | None = None,
+) -> None:
+    """Reject a baseline option that no method of the run reads (it would be ignored).
+
+    Args:
+        args: the arguments.
+        command: the command, for the message.
+        methods: the methods the command runs.
+        ecms_modes: the ECMS modes it runs whatever --ecms-mode says (None: that of
+            --ecms-mode).
+
+    Raises:
+        ConfigError: an option does not apply.
+    """
+    for flag, value, method in (
+        ('--dp-grid', args.dp_grid, 'dp'),
+        ('--ecms-mode', args.ecms_mode, 'ecms'),
+        ('--ecms-factor', args.ecms_factor, 'ecms'),
+    ):
+        if value is not None and method not in methods:
+            raise ConfigError(
+                f'{flag} {value} does not apply: {command} runs {", ".join(methods)}, not {method}'
+            )
+    if ecms_modes is not None and args.ecms_mode is not None:
+        raise ConfigError(
+            f'--ecms-mode {args.ecms_mode} does not apply: {command} runs ECMS in the modes '
+            f'{" and ".join(ecms_modes)}'
+        )
+    modes = ecms_modes or [ecms_mode(args)]
+    if args.ecms_factor is not None and 'ecms' in methods and set(modes) == {'best'}:
+        raise ConfigError(
+            f'--ecms-factor {args.ecms_factor:g} does not apply to --ecms-mode best (the '
+            'default), which finds the constant factor by bisection; give --ecms-mode '
+            "constant (the factor) or adaptive (the PI law's s0)"
+        )
+
+
+def ecms_mode(args: argparse.Namespace) -> str:
+    """The ECMS mode of --ecms-mode, or its default."""
+    return args.ecms_mode or 'best'
 
 
 def run_method(method: str, inputs: Inputs, args: argparse.Namespace) -> StrategyResult:
@@ -132,16 +219,15 @@ def run_method(method: str, inputs: Inputs, args: argparse.Namespace) -> Strateg
 
 def run_baseline(method: str, inputs: Inputs, args: argparse.Namespace) -> StrategyResult:
     """DP or ECMS on the exact model."""
-    from hev_ems.algorithms.dp import DpOptions, dp
-    from hev_ems.algorithms.ecms import EcmsMode, EcmsOptions, best_constant_factor, ecms
-
     if method == 'dp':
-        return dp(inputs.maps, options=DpOptions(grid_points=args.dp_grid), **inputs.bounds)
+        grid = DEFAULT_GRID_POINTS if args.dp_grid is None else args.dp_grid
+        return dp(inputs.maps, options=DpOptions(grid_points=grid), **inputs.bounds)
     cap = inputs.vehicle.battery.energy_capacity_j
-    if args.ecms_mode == 'adaptive':
-        opts = EcmsOptions(mode=EcmsMode.ADAPTIVE, factor=args.ecms_factor)
-    elif args.ecms_mode == 'constant':
-        opts = EcmsOptions(mode=EcmsMode.CONSTANT, factor=args.ecms_factor)
+    factor = DEFAULT_FACTOR if args.ecms_factor is None else args.ecms_factor
+    if ecms_mode(args) == 'adaptive':
+        opts = EcmsOptions(mode=EcmsMode.ADAPTIVE, factor=factor)
+    elif ecms_mode(args) == 'constant':
+        opts = EcmsOptions(mode=EcmsMode.CONSTANT, factor=factor)
     else:
         started = time.perf_counter()
         factor = best_constant_factor(inputs.maps, **inputs.bounds)
@@ -187,12 +273,16 @@ def cmd_solve(args: argparse.Namespace) -> int:
             f'--write-model {args.write_model}: the file name must end in '
             f'{" or ".join(WRITE_SUFFIXES)}'
         )
+    check_baseline_args(args, 'solve --method ' + args.method, [args.method])
     if args.write_model is not None:
         prepare_file(args.write_model, '--write-model')
     out: Path = args.out
     if not args.no_files:
         prepare_folder(out)
     inputs = load_inputs(args)
+    stem = f'{slug(inputs.cycle.name)}-{args.method}'
+    if not args.no_files:
+        check_names(out, [f'{stem}.csv', f'{stem}.png', f'{stem}.json'])
     result = run_method(args.method, inputs, args)
     data = summary(result, inputs.vehicle, inputs.cycle)
     if not result.has_solution:
@@ -204,7 +294,6 @@ def cmd_solve(args: argparse.Namespace) -> int:
         )
         files['model'] = str(args.write_model)
     if not args.no_files:
-        stem = f'{slug(inputs.cycle.name)}-{args.method}'
         files.update(
             csv=str(out / f'{stem}.csv'),
             png=str(out / f'{stem}.png'),
@@ -295,9 +384,11 @@ def _print_summary(d: dict[str, Any]) -> None:
             f'MILP gap        {fmt(None if d["mip_gap"] is None else 100 * d["mip_gap"], ".4f")} %'
         )
     if d['method'] == 'tblp':
+        shown = [fmt(t, '.4g') for t in d['thresholds'][:MAX_THRESHOLDS_SHOWN]]
+        more = len(d['thresholds']) - len(shown)
         lines.append(
-            f'MPBVP parts     {len(d["segments"])}, thresholds '
-            + ', '.join(fmt(t, '.4g') for t in d['thresholds'])
+            f'MPBVP parts     {len(d["segments"])}, thresholds ' + ', '.join(shown)
+            + (f', ... ({more} more in --json)' if more > 0 else '')
         )
     for name, path in d.get('files', {}).items():
         lines.append(f'{name:<15} {path}')

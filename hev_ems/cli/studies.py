@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,7 @@ from hev_ems.cli.common import (
     add_battery_args,
     add_solver_args,
     add_vehicle_args,
+    check_names,
     float_list,
     fraction,
     load_inputs,
@@ -29,7 +31,13 @@ from hev_ems.cli.common import (
     tblp_options,
     write_json,
 )
-from hev_ems.cli.offline import _no_solution, add_baseline_args, run_method, slug
+from hev_ems.cli.offline import (
+    _no_solution,
+    add_baseline_args,
+    check_baseline_args,
+    run_method,
+    slug,
+)
 from hev_ems.cli.study import add_engine_args, engine_options
 from hev_ems.errors import ConfigError, InfeasibleError
 from hev_ems.powertrain.scenario import BatteryWindow
@@ -53,6 +61,9 @@ PAPER_SCAN_TIME_S = 297.0
 MAX_POINTS = 10001
 """Most thresholds (and prices) ``jcurve`` evaluates; each is one LP."""
 
+EB_MIN_ACTIVE = 0.4
+"""E_b,min of ``compare``'s active case (the paper's Table 2)."""
+
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add the study sub-commands."""
@@ -65,7 +76,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument(
         '--eb-min-active',
         type=fraction,
-        default=0.4, help='E_b,min of the active case (default 0.4)'
+        default=None,
+        help=f'E_b,min of the active case, not with --all (default {EB_MIN_ACTIVE:g})',
     )
     p.add_argument(
         '--all',
@@ -73,7 +85,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help='MILP, TB-LP, DP, ECMS and the relaxed-LP lower bound on one battery '
         'window (--eb-start, --eb-min), one table and one PNG',
     )
-    p.add_argument('--eb-min', type=fraction, default=0.0, help='E_b,min for --all (default 0)')
+    p.add_argument(
+        '--eb-min', type=fraction, default=None, help='E_b,min, only with --all (default 0)'
+    )
     add_baseline_args(p)
     p.add_argument('--json', action='store_true')
     p.add_argument('--out', type=Path, default=DEFAULT_OUT)
@@ -82,7 +96,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
     p = sub.add_parser('scan', help="fuel against the battery target (the paper's Fig. 12)")
     add_vehicle_args(p)
-    add_battery_args(p)
+    add_battery_args(p, target=False)
     add_solver_args(p)
     p.add_argument(
         '--targets',
@@ -116,7 +130,14 @@ def cmd_compare(args: argparse.Namespace) -> int:
     """``hev-ems compare``: the paper's Tables 1-2 on our vehicle (``--all``: every method)."""
     if args.all:
         return cmd_compare_all(args)
-    minimum = {'inactive': 0.0, 'active': args.eb_min_active}
+    if args.eb_min is not None:
+        raise ConfigError(
+            f"--eb-min {args.eb_min:g} applies only with --all: compare runs the paper's "
+            'inactive case (E_b,min = 0) and active case (--eb-min-active)'
+        )
+    check_baseline_args(args, 'compare (without --all)', ['milp', 'tblp'])
+    active = EB_MIN_ACTIVE if args.eb_min_active is None else args.eb_min_active
+    minimum = {'inactive': 0.0, 'active': active}
     cases: dict[str, BatteryWindow] = {}
     for case, eb_min in minimum.items():  # both windows are checked before anything runs
         try:
@@ -125,6 +146,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
             raise ConfigError(f'the {case} case (E_b,min = {eb_min:g}): {err}') from err
     if not args.no_files:
         prepare_folder(args.out)
+        check_names(args.out, ['compare.json'])
     report: dict[str, Any] = {'cycle': args.cycle, 'cases': {}}
     progress = Progress(len(cases) * 3, 'compare', enabled=not args.json)
     for case, window in cases.items():
@@ -187,10 +209,21 @@ ALL_METHODS: tuple[tuple[str, str, dict[str, str]], ...] = (
 
 def cmd_compare_all(args: argparse.Namespace) -> int:
     """``hev-ems compare --all``: every strategy on one cycle and battery window."""
-    window = BatteryWindow(start_frac=args.eb_start, min_frac=args.eb_min, max_frac=1.0)
+    if args.eb_min_active is not None:
+        raise ConfigError(
+            f'--eb-min-active {args.eb_min_active:g} does not apply with --all, which runs one '
+            'battery window: give its E_b,min with --eb-min'
+        )
+    methods = list(dict.fromkeys(method for _, method, _ in ALL_METHODS))
+    check_baseline_args(args, 'compare --all', methods, ecms_modes=('best', 'adaptive'))
+    eb_min = 0.0 if args.eb_min is None else args.eb_min
+    window = BatteryWindow(start_frac=args.eb_start, min_frac=eb_min, max_frac=1.0)
     if not args.no_files:
         prepare_folder(args.out)
     inputs = load_inputs(args, window)
+    stem = slug(inputs.cycle.name)
+    if not args.no_files:
+        check_names(args.out, [f'{stem}-compare-all.png', f'{stem}-compare-all.json'])
     cap = inputs.vehicle.battery.energy_capacity_j
     progress = Progress(len(ALL_METHODS), 'compare --all', enabled=not args.json)
     runs: dict[str, StrategyResult] = {}
@@ -222,7 +255,7 @@ def cmd_compare_all(args: argparse.Namespace) -> int:
     report = {
         'cycle': inputs.cycle.name,
         'eb_start_frac': args.eb_start,
-        'eb_min_frac': args.eb_min,
+        'eb_min_frac': eb_min,
         'rows': rows,
         'machine': _machine(),
     }
@@ -233,10 +266,7 @@ def cmd_compare_all(args: argparse.Namespace) -> int:
             f'{"method":<30}{"fuel [g]":>10}{"vs MILP":>10}{"at E_tgt":>10}{"starts":>8}'
             f'{"E_end":>8}{"time [s]":>10}  status'
         )
-        print(
-            f'{inputs.cycle.name}, E_b,0 = E_b,target = {args.eb_start:g}, E_b,min = '
-            f'{args.eb_min:g}'
-        )
+        print(f'{inputs.cycle.name}, E_b,0 = E_b,target = {args.eb_start:g}, E_b,min = {eb_min:g}')
         print(head)
         print('-' * len(head))
         for r in rows:
@@ -262,7 +292,6 @@ def cmd_compare_all(args: argparse.Namespace) -> int:
             for label, res in runs.items()
             if res.has_solution
         }
-        stem = slug(inputs.cycle.name)
         png, path = args.out / f'{stem}-compare-all.png', args.out / f'{stem}-compare-all.json'
         with OutputSet(args.out) as files:
             plot_battery_traces(
@@ -354,11 +383,26 @@ def _machine() -> str:
 
 
 def cmd_scan(args: argparse.Namespace) -> int:
-    """``hev-ems scan``: fuel against Delta E_b (Fig. 12)."""
+    """``hev-ems scan``: fuel against Delta E_b (Fig. 12).
+
+    Raises:
+        InfeasibleError: no target can be met (after the table and the files).
+    """
+    if args.eb_target is not None:
+        raise ConfigError(
+            f'--eb-target {args.eb_target:g} does not apply to scan: its targets are '
+            '--eb-start + each Delta E_b of --targets'
+        )
+    if args.workers is not None and args.scheduler == 'inline':
+        raise ConfigError(
+            f'--workers {args.workers} does not apply to --scheduler inline (the default of '
+            'scan), which runs in this process; give --scheduler local for a local cluster'
+        )
+    engine = engine_options(args)
     if not args.no_files:
         prepare_folder(args.out)
+        check_names(args.out, ['scan.png', 'scan.json'])
     base = load_inputs(args)
-    engine = engine_options(args)
     rows: list[dict[str, Any]] = []
     progress = Progress(len(args.targets), 'scan', enabled=not args.json)
     total_tblp = 0.0
@@ -440,6 +484,22 @@ def cmd_scan(args: argparse.Namespace) -> int:
             write_json(files.path('scan.json'), report)
         if not args.json:
             print(f'written: {png}, {args.out / "scan.json"}')
+    missed = [
+        f'{row["delta_eb_frac"]:+g} ({row["tblp"]["status"]})'
+        for row in rows
+        if row['tblp']['status'] != SolveStatus.OPTIMAL.value
+    ]
+    if len(missed) == len(rows):
+        raise InfeasibleError(
+            f'scan: no target can be met without slack, Delta E_b = {", ".join(missed)}; '
+            'the targets or bounds cannot be met'
+        )
+    if missed:
+        print(
+            f'warning: scan: {len(missed)} of {len(rows)} targets cannot be met without slack '
+            f'(their fuel misses the target), Delta E_b = {", ".join(missed)}',
+            file=sys.stderr,
+        )
     return 0
 
 

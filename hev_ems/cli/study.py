@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from hev_ems.cli.common import print_json
+from hev_ems.errors import ConfigError
 from hev_ems.study.engine import EngineOptions
 
 
@@ -15,7 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add the ``study`` sub-command."""
     p = sub.add_parser('study', help='a grid or list of cases (vehicles x cycles x battery x '
                                      'methods, online drives) on Dask, results in Parquet')
-    p.add_argument('spec', type=Path, help='the study spec (YAML; see README)')
+    p.add_argument('spec', type=spec_file, help='the study spec (YAML; see README)')
     p.add_argument('--out', type=Path, required=True,
                    help='results folder: results.parquet, summary.json, PNGs')
     add_engine_args(p, default='local')
@@ -47,6 +48,13 @@ def engine_options(args: argparse.Namespace) -> EngineOptions:
     return EngineOptions(scheduler=args.scheduler, workers=args.workers)
 
 
+def spec_file(text: str) -> Path:
+    """Argparse type: the path of a study spec, not empty (Path('') would be the folder '.')."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f'{text!r} is an empty path, expected a study spec YAML')
+    return Path(text)
+
+
 def cmd_study(args: argparse.Namespace) -> int:
     """``hev-ems study``: every check before any work, then the run, then the summary."""
     from hev_ems.study import summary
@@ -54,6 +62,8 @@ def cmd_study(args: argparse.Namespace) -> int:
     from hev_ems.study.spec import load_spec
 
     engine = engine_options(args)
+    if args.spec.is_dir():
+        raise ConfigError(f'{args.spec} is a folder, expected a study spec YAML')
     if not args.spec.is_file():
         raise FileNotFoundError(2, 'no such file', str(args.spec))
     study = load_spec(args.spec)

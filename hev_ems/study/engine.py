@@ -53,6 +53,9 @@ class EngineOptions:
         if self.workers is not None and s.startswith('tcp://'):
             raise ConfigError('--workers applies to a local cluster; a scheduler at '
                               f'{s} has the workers that were started for it')
+        if self.workers is not None and s == 'inline':
+            raise ConfigError(f'--workers {self.workers} applies to a local cluster; '
+                              '--scheduler inline runs every case in this process')
 
     def local_workers(self) -> int:
         """Worker processes of a local cluster."""

@@ -1,0 +1,255 @@
+"""Bad input to the hev-ems command line, second review: one test per case.
+
+As in test_bad_input.py: each case ends in one line ``hev-ems: error: ...`` and exit status 2,
+naming the option or path and the value, and leaves older output files as they were.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import os
+from pathlib import Path
+
+import pytest
+
+from hev_ems.cli import main
+
+needs_fastsim = pytest.mark.skipif(
+    importlib.util.find_spec('fastsim') is None, reason='the fastsim extra (make venv installs it)'
+)
+
+
+def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def one_error_line(code: int, err: str, message: str) -> None:
+    """Exit 2 and exactly one error line (progress notes may precede it), holding ``message``."""
+    assert code == 2, err
+    errors = [line for line in err.splitlines() if line.startswith('hev-ems: error: ')]
+    assert len(errors) == 1 and err.strip().splitlines()[-1] == errors[0], err
+    assert message in errors[0], errors[0]
+    assert 'Traceback' not in err and 'usage:' not in err
+
+
+def old_files(folder: Path, stem: str, suffixes: tuple[str, ...]) -> None:
+    folder.mkdir(exist_ok=True)
+    for suffix in suffixes:
+        (folder / f'{stem}.{suffix}').write_text('old')
+
+
+def as_before(folder: Path, stem: str, suffixes: tuple[str, ...]) -> None:
+    """The older files unchanged, and no hidden temporary or kept file left."""
+    for suffix in suffixes:
+        assert (folder / f'{stem}.{suffix}').read_text() == 'old', suffix
+    assert not [p.name for p in folder.iterdir() if p.name.startswith('.')]
+
+
+def computing(*args: object, **kwargs: object) -> None:
+    raise AssertionError('computed before checking the output names')
+
+
+# --- 1. an output name taken by a folder ----------------------------------------------------
+@pytest.mark.parametrize(('argv', 'module', 'name', 'taken'), [
+    (['solve'], 'offline', 'run_method', 'ece-15-tblp.json'),
+    (['scan', '--targets=0'], 'studies', 'tblp', 'scan.json'),
+    (['compare'], 'studies', 'solve_milp', 'compare.json'),
+], ids=['solve', 'scan', 'compare'])
+def test_output_name_taken_by_a_folder_is_checked_before_computing(
+        capsys, monkeypatch, tmp_path: Path, argv: list[str], module: str, name: str,  # noqa: ANN001
+        taken: str) -> None:
+    monkeypatch.setattr(importlib.import_module(f'hev_ems.cli.{module}'), name, computing)
+    out = tmp_path / 'o'
+    old_files(out, 'ece-15-tblp', ('csv', 'png'))
+    (out / taken).mkdir()
+    code, _, err = run(capsys, *argv, '--cycle', 'ece15', '--out', str(out))
+    one_error_line(code, err, f'--out {out}: {out / taken} is a folder, expected a file name')
+    as_before(out, 'ece-15-tblp', ('csv', 'png'))
+
+
+def test_output_name_taken_while_computing_replaces_none(capsys, monkeypatch,  # noqa: ANN001
+                                                         tmp_path: Path) -> None:
+    import hev_ems.plotting
+
+    real = hev_ems.plotting.plot_solution
+
+    def plot_and_take(path: Path, *args: object) -> Path:
+        (path.parent / 'ece-15-tblp.json').mkdir()
+        return real(path, *args)
+
+    monkeypatch.setattr(hev_ems.plotting, 'plot_solution', plot_and_take)
+    old_files(tmp_path, 'ece-15-tblp', ('csv', 'png'))
+    code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--out', str(tmp_path))
+    one_error_line(code, err, f'{tmp_path / "ece-15-tblp.json"} is a folder')
+    as_before(tmp_path, 'ece-15-tblp', ('csv', 'png'))
+
+
+def test_a_rename_failing_at_commit_puts_the_older_files_back(capsys, monkeypatch,  # noqa: ANN001
+                                                              tmp_path: Path) -> None:
+    real = os.replace
+
+    def failing(src: str | Path, dst: str | Path) -> None:
+        if 'partial' in str(src) and str(dst).endswith('.json'):
+            raise PermissionError(13, 'Permission denied', str(dst))
+        real(src, dst)
+
+    monkeypatch.setattr(os, 'replace', failing)
+    suffixes = ('csv', 'png', 'json')
+    old_files(tmp_path, 'ece-15-tblp', suffixes)
+    code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--out', str(tmp_path))
+    one_error_line(code, err, f'cannot write {tmp_path / "ece-15-tblp.json"}: Permission denied'
+                              ' (files of the set: none replaced)')
+    assert 'partial' not in err
+    as_before(tmp_path, 'ece-15-tblp', suffixes)
+    monkeypatch.setattr(os, 'replace', real)
+    code, _, _ = run(capsys, 'solve', '--cycle', 'ece15', '--out', str(tmp_path))
+    assert code == 0 and (tmp_path / 'ece-15-tblp.json').read_text() != 'old'
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith('.')]
+
+
+# --- 2. scan with unreachable targets; --eb-target --------------------------------------------
+def test_scan_without_a_feasible_target_is_an_error_after_the_table(capsys,  # noqa: ANN001
+                                                                   tmp_path: Path) -> None:
+    code, out, err = run(capsys, 'scan', '--cycle', 'ece15', '--targets=0.45,0.4', '--out',
+                         str(tmp_path))
+    one_error_line(code, err, 'scan: no target can be met without slack, Delta E_b = '
+                              '+0.45 (infeasible), +0.4 (infeasible)')
+    assert out.count('infeasible') == 2 and 'TB-LP total' in out
+    assert (tmp_path / 'scan.json').exists()  # written before the error, as solve does
+
+
+def test_scan_with_some_infeasible_targets_warns(capsys) -> None:  # noqa: ANN001
+    code, out, err = run(capsys, 'scan', '--cycle', 'ece15', '--no-files', '--targets=0,0.45')
+    assert code == 0 and 'hev-ems: error' not in err
+    assert 'optimal' in out and 'infeasible' in out
+    warning = [line for line in err.splitlines() if line.startswith('warning: scan: ')]
+    assert len(warning) == 1 and 'Delta E_b = +0.45 (infeasible)' in warning[0]
+
+
+def test_scan_rejects_eb_target(capsys) -> None:  # noqa: ANN001
+    code, _, err = run(capsys, 'scan', '--cycle', 'ece15', '--no-files', '--eb-target', '0.9')
+    one_error_line(code, err, '--eb-target 0.9 does not apply to scan')
+    code, out, _ = run(capsys, 'scan', '--help')
+    assert code == 0 and '--eb-target' not in out
+
+
+# --- 3. options that would be ignored --------------------------------------------------------
+@pytest.mark.parametrize(('argv', 'message'), [
+    (['compare', '--eb-min', '0.3'], '--eb-min 0.3 applies only with --all'),
+    (['compare', '--all', '--eb-min-active', '0.3'],
+     '--eb-min-active 0.3 does not apply with --all'),
+    (['compare', '--dp-grid', '101'], '--dp-grid 101 does not apply: compare (without --all)'),
+    (['compare', '--all', '--ecms-mode', 'constant'],
+     '--ecms-mode constant does not apply: compare --all runs ECMS in the modes best and '
+     'adaptive'),
+    (['solve', '--method', 'ecms', '--ecms-factor', '2'],
+     '--ecms-factor 2 does not apply to --ecms-mode best (the default)'),
+    (['solve', '--method', 'ecms', '--ecms-mode', 'best', '--ecms-factor', '2'],
+     '--ecms-factor 2 does not apply to --ecms-mode best'),
+    (['solve', '--method', 'tblp', '--dp-grid', '101'],
+     '--dp-grid 101 does not apply: solve --method tblp runs tblp, not dp'),
+    (['scan', '--workers', '5'], '--workers 5 does not apply to --scheduler inline'),
+    (['scan', '--workers', '5', '--scheduler', 'inline'],
+     '--workers 5 does not apply to --scheduler inline'),
+], ids=['compare-eb-min', 'all-eb-min-active', 'compare-dp-grid', 'all-ecms-mode',
+        'ecms-factor-default-best', 'ecms-factor-best', 'tblp-dp-grid', 'scan-workers',
+        'scan-workers-inline'])
+def test_an_option_that_does_not_apply_is_an_error(capsys, monkeypatch, tmp_path: Path,  # noqa: ANN001
+                                                   argv: list[str], message: str) -> None:
+    from hev_ems.cli import offline, studies
+
+    for module in (offline, studies):
+        monkeypatch.setattr(module, 'load_inputs', computing)
+    out = tmp_path / 'out'
+    code, _, err = run(capsys, *argv, '--cycle', 'ece15', '--out', str(out))
+    one_error_line(code, err, message)
+    assert not out.exists()
+
+
+def test_ecms_factor_is_honoured_where_it_applies(capsys) -> None:  # noqa: ANN001
+    fuel = {}
+    for factor in ('2', '3'):
+        code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--no-files', '--method',
+                           'ecms', '--ecms-mode', 'constant', '--ecms-factor', factor)
+        assert code == 0
+        fuel[factor] = next(line for line in out.splitlines() if line.startswith('fuel'))
+    assert fuel['2'] != fuel['3']
+
+
+# --- 4. --dp-grid and --ecms-factor out of range ------------------------------------------
+@pytest.mark.parametrize(('argv', 'message'), [
+    (['--method', 'dp', '--dp-grid', '0'], 'argument --dp-grid: 0 is outside [3, 20001]'),
+    (['--method', 'dp', '--dp-grid', 'x'], "argument --dp-grid: 'x' is not an integer"),
+    (['--method', 'ecms', '--ecms-mode', 'constant', '--ecms-factor', '-1'],
+     'argument --ecms-factor: -1 is outside [0, 10]'),
+    (['--method', 'ecms', '--ecms-mode', 'adaptive', '--ecms-factor', 'nan'],
+     "argument --ecms-factor: 'nan' is not a finite number"),
+])
+def test_baseline_option_out_of_range_names_the_flag(capsys, argv: list[str],  # noqa: ANN001
+                                                     message: str) -> None:
+    code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--no-files', *argv)
+    one_error_line(code, err, message)
+
+
+# --- 5. an empty path, or a folder where a file belongs -------------------------------------
+@pytest.mark.parametrize(('argv', 'message'), [
+    (['--cycle', ''], "argument --cycle: '' is empty, expected a built-in cycle"),
+    (['--cycle', ' '], "argument --cycle: ' ' is empty"),
+    (['--cycle', '{tmp}'], 'argument --cycle: {tmp} is a folder, expected a CSV file'),
+    (['--vehicle', ''], "argument --vehicle: '' is an empty path, expected a vehicle file"),
+    (['--vehicle', '{tmp}'], 'argument --vehicle: {tmp} is a folder, expected a vehicle file'),
+], ids=['cycle-empty', 'cycle-blank', 'cycle-folder', 'vehicle-empty', 'vehicle-folder'])
+def test_empty_path_or_folder_for_an_input_file(capsys, tmp_path: Path, argv: list[str],  # noqa: ANN001
+                                                message: str) -> None:
+    argv = [a.format(tmp=tmp_path) for a in argv]
+    for command in (['solve', '--no-files'], ['record', '--transport', 'none', '--out',
+                                              str(tmp_path / 'b.mcap')]):
+        code, _, err = run(capsys, *command, *argv)
+        one_error_line(code, err, message.format(tmp=tmp_path))
+
+
+def test_a_builtin_cycle_name_wins_over_a_folder_of_that_name(capsys, monkeypatch,  # noqa: ANN001
+                                                              tmp_path: Path) -> None:
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / 'ece15').mkdir()
+    code, _, _ = run(capsys, 'solve', '--cycle', 'ece15', '--no-files')
+    assert code == 0
+
+
+# --- 6. import-fastsim under a file; fastsim-compare's cycles --------------------------------
+def test_import_fastsim_out_under_a_file(capsys, tmp_path: Path) -> None:  # noqa: ANN001
+    file = tmp_path / 'afile'
+    file.write_text('')
+    out = file / 'x.yaml'
+    code, _, err = run(capsys, 'vehicle', 'import-fastsim', 'prius', '--out', str(out))
+    one_error_line(code, err, f'--out {out}: {file} is a file, not a folder')
+
+
+@needs_fastsim
+def test_import_fastsim_failure_keeps_the_older_file(capsys, monkeypatch,  # noqa: ANN001
+                                                     tmp_path: Path) -> None:
+    from hev_ems.cli import fastsim
+    from hev_ems.errors import ConfigError
+
+    def broken(path: Path) -> None:
+        raise ConfigError(f'{path}: broken')
+
+    monkeypatch.setattr(fastsim, 'load_vehicle', broken)
+    old_files(tmp_path, 'v', ('yaml',))
+    code, _, err = run(capsys, 'vehicle', 'import-fastsim', 'prius', '--out',
+                       str(tmp_path / 'v.yaml'))
+    one_error_line(code, err, f'--out {tmp_path / "v.yaml"}: the vehicle written does not load')
+    as_before(tmp_path, 'v', ('yaml',))
+
+
+@needs_fastsim
+@pytest.mark.parametrize('cycle', ['nosuch', 'fastsim:nosuch'])
+def test_fastsim_compare_lists_the_cycles_it_takes(capsys, cycle: str) -> None:  # noqa: ANN001
+    code, _, err = run(capsys, 'fastsim-compare', '--vehicle', 'prius', '--cycle', cycle,
+                       '--no-files')
+    one_error_line(code, err, f"--cycle {cycle!r}: unknown cycle: give one of FASTSim's hwfet, "
+                              'udds (also as fastsim:NAME), a built-in cycle (nedc, ece15')
+    assert 'CSV file' in err
