@@ -7,6 +7,7 @@ naming the field, the line or the option and the value, with exit status 2.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 from test_bad_input import one_error_line, run
@@ -134,3 +135,83 @@ def test_milp_gap_of_one_or_more_names_the_flag(capsys, gap: str) -> None:  # no
     # HiGHS stops at once at such a gap; it used to fail inside HiGHS naming mip_rel_gap.
     code, _, err = run(capsys, 'solve', '--no-files', '--method', 'milp', '--milp-gap', gap)
     one_error_line(code, err, f'argument --milp-gap: {gap} is outside (0, 1)')
+
+
+# --- the online layer --------------------------------------------------------------------------
+BAG = Path(__file__).resolve().parent.parent / 'bags' / 'nedc-charge-sustaining.mcap'
+
+
+def bag_setup_and_steps(steps: int = 20) -> tuple[Any, list[tuple[str, Any, int]]]:
+    from hev_ems.bag import BagReader
+    from hev_ems.bag.recorder import METADATA_NAME
+    from hev_ems.cli.bags import recorded
+    from hev_ems.online.closed_loop import DriveSetup
+
+    reader = BagReader(BAG)
+    setup = DriveSetup.from_metadata(reader.metadata()[METADATA_NAME])
+    return setup, [m for m in recorded(reader) if m[2] < steps * 1_000_000_000]
+
+
+def test_a_supervisor_step_other_than_the_cycles_is_an_error() -> None:
+    # Replayed with time_step_s = 2, a 195 s cycle gave '390 s of driving' and a plausible fuel.
+    from hev_ems.online.closed_loop import DriveSetup
+    from hev_ems.online.supervisor import SupervisorParams
+    from hev_ems.powertrain.cycles import load_cycle
+
+    cycle = load_cycle('ece15')
+    with pytest.raises(ConfigError, match=r"time_step_s = 2 s does not match the time step of "
+                                          r"the cycle 'ECE-15', 1 s"):
+        DriveSetup(vehicle=load_vehicle(), cycle=cycle,
+                   params=SupervisorParams(time_step_s=2.0))
+    from hev_ems.bag import BagReader
+    from hev_ems.bag.recorder import METADATA_NAME
+
+    with pytest.raises(ConfigError, match='does not match the time step of the cycle'):
+        DriveSetup.from_metadata(BagReader(BAG).metadata()[METADATA_NAME], {'time_step_s': 0.5})
+
+
+@pytest.mark.parametrize(('dropped', 'message'), [
+    ('/motor_power', 'the bag holds 20 engine_on and 0 motor_power messages'),
+    ('/horizon/velocity', 'the bag holds no horizon/velocity messages'),
+])
+def test_replay_of_a_bag_without_a_topic_is_an_error(dropped: str, message: str) -> None:
+    # Without /motor_power the replay compared nothing and reported MATCH, even with another
+    # strategy; without a horizon topic it said MISMATCH with 0 steps and no reason.
+    from hev_ems.online.closed_loop import replay
+
+    setup, messages = bag_setup_and_steps()
+    kept = [m for m in messages if '/' + m[0].lstrip('/') != dropped]
+    assert len(kept) < len(messages)
+    with pytest.raises(ConfigError, match=message):
+        replay(setup, kept)
+    assert replay(setup, messages).ok  # the whole recording still matches
+
+
+@pytest.mark.parametrize(('header', 'message'), [
+    ('time_s,speed_m_s,speed_kmh', "columns 'speed_m_s' and 'speed_kmh' both give the speed"),
+    ('time_s,speed_m_s,Speed_M_S', "column 'speed_m_s' is given twice (columns 2 and 3"),
+    ('time_s,t_s,speed_m_s', "columns 'time_s' and 't_s' both give the time"),
+    ('time_s,speed_m_s,grade,grade_pct', "columns 'grade' and 'grade_pct' both give the grade"),
+])
+def test_csv_columns_that_conflict(capsys, tmp_path: Path, header: str,  # noqa: ANN001
+                                   message: str) -> None:
+    # The first column used to win without a word.
+    width = header.count(',') + 1
+    rows = ''.join(','.join([str(t)] + ['1'] * (width - 1)) + '\n' for t in range(3))
+    code, _, err = run(capsys, 'solve', '--no-files', '--cycle',
+                       csv_file(tmp_path, f'{header}\n{rows}'))
+    one_error_line(code, err, message)
+
+
+@pytest.mark.parametrize(('changes', 'message'), [
+    ({'horizon_steps': '10'}, "horizon_steps = '10' is not an integer"),
+    ({'horizon_steps': True}, 'horizon_steps = True is not an integer'),
+    ({'horizon_steps': 10.0}, 'horizon_steps = 10.0 is not an integer'),
+    ({'threshold_tol': True}, 'threshold_tol = True is not a number'),
+])
+def test_supervisor_parameters_of_the_wrong_type(changes: dict[str, Any], message: str) -> None:
+    # A bool was accepted as 1, and a string reported as out of range.
+    from hev_ems.online.supervisor import SupervisorParams
+
+    with pytest.raises(ConfigError, match=message):
+        SupervisorParams(**changes)

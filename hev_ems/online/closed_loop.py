@@ -56,6 +56,15 @@ class DriveSetup:
     preview: PreviewParams = field(default_factory=PreviewParams)
     max_input_age_s: float = 2.0
 
+    def __post_init__(self) -> None:
+        # The supervisor plans with its own Ts while the bus drives the cycle's: a mismatch
+        # gave a plausible but wrong drive (a 195 s cycle replayed as 390 s of driving).
+        if not math.isclose(self.params.time_step_s, self.cycle.time_step_s, rel_tol=1e-9):
+            raise ConfigError(
+                f'time_step_s = {self.params.time_step_s:g} s does not match the time step of '
+                f'the cycle {self.cycle.name!r}, {self.cycle.time_step_s:g} s; the step is the '
+                "cycle's (resample the cycle instead, e.g. with --dt)")
+
     def metadata(self, *, transport: str, timing: str) -> dict[str, str]:
         """The MCAP metadata record 'hev_ems' (all strings)."""
         return {
@@ -306,6 +315,7 @@ def replay(
     out_engine: list[bool] = []
     out_motor: list[float] = []
     out_fallbacks = 0
+    inputs: set[str] = set()
     for topic, message, t_ns in recorded:
         name = topic.lstrip('/') if topic.lstrip('/') in msgs.TOPIC_TYPES else topic
         if name == 'engine_on':
@@ -316,6 +326,7 @@ def replay(
             d = msgs.diagnostic_values(message)
             rec_fallbacks += d.get('fallback', 'none') != 'none'
         elif name in msgs.TOPIC_TYPES and name != '/clock':
+            inputs.add(name)
             now = t_ns * 1e-9
             runtime.offer(name, message, now)
             job, _ = runtime.ready(now)
@@ -328,6 +339,14 @@ def replay(
                     elif out_topic == '/diagnostics':
                         d = msgs.diagnostic_values(plain)
                         out_fallbacks += d.get('fallback', 'none') != 'none'
+    missing = [t for t in msgs.INPUT_TOPICS if t != '/clock' and t not in inputs]
+    if missing and rec_engine:  # (a bag without steps at all: the caller says so)
+        raise ConfigError(f'the bag holds no {", ".join(missing)} messages: the supervisor '
+                          'plans only with every input topic, so there is nothing to replay')
+    if len(rec_motor) != len(rec_engine):
+        # An output topic missing from the bag would compare nothing and report a match.
+        raise ConfigError(f'the bag holds {len(rec_engine)} engine_on and {len(rec_motor)} '
+                          'motor_power messages; a replay compares one of each per step')
     m = Mismatch(steps_recorded=len(rec_engine), steps_replayed=len(out_engine),
                  fallbacks_recorded=rec_fallbacks, fallbacks_replayed=out_fallbacks)
     for k, (a, b) in enumerate(zip(rec_engine, out_engine, strict=False)):

@@ -198,8 +198,12 @@ class SupervisorParams:
     def __post_init__(self) -> None:
         for name, (low, high) in RANGES.items():
             value = getattr(self, name)
-            kind_ok = isinstance(value, int) if isinstance(low, int) else is_real(value)
-            if not (kind_ok and math.isfinite(value) and low <= value <= high):
+            integer = isinstance(low, int)
+            if isinstance(value, bool) or not (
+                    isinstance(value, int) if integer else is_real(value)):
+                raise ConfigError(f'{name} = {value!r} is not '
+                                  f'{"an integer" if integer else "a number"}')
+            if not (math.isfinite(value) and low <= value <= high):
                 raise ConfigError(f'{name} = {value} is outside [{low:g}, {high:g}]')
         for name, choices in CHOICES.items():
             if getattr(self, name) not in choices:

@@ -331,6 +331,23 @@ def _pick(header: list[str], names: Sequence[str]) -> str | None:
     return None
 
 
+def _check_header(file: Path, header: list[str]) -> None:
+    """Refuse a column named twice, or two columns for one quantity (the first used to win)."""
+    for i, name in enumerate(header):
+        if name and name in header[:i]:
+            raise CycleError(f'{file}: column {name!r} is given twice (columns '
+                             f'{header.index(name) + 1} and {i + 1}; names are case-insensitive)')
+    for quantity, names in (
+        ('time', TIME_COLUMNS),
+        ('speed', SPEED_COLUMNS_M_S + SPEED_COLUMNS_KMH),
+        ('grade', GRADE_COLUMNS + GRADE_PERCENT_COLUMNS + GRADE_RISE_COLUMNS),
+    ):
+        given = [name for name in header if name in names]
+        if len(given) > 1:
+            raise CycleError(f'{file}: columns {given[0]!r} and {given[1]!r} both give the '
+                             f'{quantity}; keep one')
+
+
 def read_csv(path: str | Path, time_step_s: float | None = None) -> Cycle:
     """Read a cycle from CSV.
 
@@ -360,6 +377,7 @@ def read_csv(path: str | Path, time_step_s: float | None = None) -> Cycle:
         raise CycleError(f'{file} is empty; expected a header row and at least 2 data rows')
     header = [h.strip().lower() for h in rows[0]]
     data = rows[1:]
+    _check_header(file, header)
     time_col = _pick(header, TIME_COLUMNS)
     speed_col = _pick(header, SPEED_COLUMNS_M_S)
     kmh_col = _pick(header, SPEED_COLUMNS_KMH)

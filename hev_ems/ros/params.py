@@ -9,6 +9,7 @@ The QoS defaults equal the profiles the bags record as ``offered_qos_profiles``
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import fields
 from typing import Any
 
@@ -93,6 +94,17 @@ def descriptor(name: str) -> ParameterDescriptor:
         d.floating_point_range = [FloatingPointRange(
             from_value=float(span[0]), to_value=float(span[1]), step=0.0)]
     return d
+
+
+def unknown_overrides(names: Iterable[str], declared: Iterable[str]) -> list[str]:
+    """Overrides (e.g. of a ``--params-file``) that name no parameter of the node, sorted.
+
+    ROS ignores an override of an undeclared parameter, so a misspelt ``horizon_step: 60``
+    would leave the default in force without a word. ``use_sim_time`` and rclpy's
+    ``qos_overrides.*`` are parameters of every node.
+    """
+    known = set(declared) | {'use_sim_time'}
+    return sorted(n for n in set(names) - known if not n.startswith('qos_overrides.'))
 
 
 def params_of(values: dict[str, Any]) -> SupervisorParams:

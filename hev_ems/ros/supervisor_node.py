@@ -64,8 +64,16 @@ class SupervisorNode(LifecycleNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        for name, value in rp.defaults().items():
+        defaults = rp.defaults()
+        for name, value in defaults.items():
             self.declare_parameter(name, value, rp.descriptor(name))
+        #: Overrides that name no parameter of this node (warned once, then ignored by ROS).
+        self.unknown_parameters = rp.unknown_overrides(
+            getattr(self, '_parameter_overrides', {}), defaults)
+        if self.unknown_parameters:
+            self.get_logger().warning(
+                f'ignoring {self.unknown_parameters}: not parameters of {NODE_NAME} (misspelt?); '
+                f'its parameters: {sorted(defaults)}')
         self._lock = threading.Lock()
         self._cv = threading.Condition(self._lock)
         self._pending: dict[str, Any] = {}

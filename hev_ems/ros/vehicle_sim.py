@@ -51,6 +51,7 @@ from hev_ems.powertrain.config import load_vehicle  # noqa: E402
 from hev_ems.powertrain.cycles import load_cycle  # noqa: E402
 from hev_ems.ros.convert import message_class, to_plain, to_ros  # noqa: E402
 from hev_ems.ros.entry import StopRequested, close, create_node, spin_in_background  # noqa: E402
+from hev_ems.ros.params import unknown_overrides  # noqa: E402
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -95,6 +96,12 @@ class VehicleSimNode(Node):
         }
         for name, value in p.items():
             self.declare_parameter(name, value)
+        #: Overrides that name no parameter of the bus (warned, then ignored by ROS).
+        self.unknown_parameters = unknown_overrides(getattr(self, '_parameter_overrides', {}), p)
+        if self.unknown_parameters:
+            self.get_logger().warning(f'ignoring {self.unknown_parameters}: not parameters of '
+                                      f'hev_ems_vehicle_sim (misspelt?); its parameters: '
+                                      f'{sorted(p)}')
         v = {name: self.get_parameter(name).value for name in p}
         vehicle = load_vehicle(str(v['vehicle_config']) or None)
         self.bus = BusSimulator(

@@ -104,6 +104,21 @@ def test_lifecycle_services_deactivate_and_activate(vehicle, nedc_maps) -> None:
         peer.destroy_node()
 
 
+def test_a_misspelt_parameter_is_reported_not_silently_dropped() -> None:
+    # ROS ignores an override of an undeclared parameter: `horizon_step: 60` in a params file
+    # would have left the default 120 in force without a word.
+    sup = SupervisorNode(parameter_overrides=[Parameter('horizon_step', value=60),
+                                              Parameter('use_sim_time', value=False),
+                                              Parameter('horizon_steps', value=60)])
+    try:
+        assert sup.unknown_parameters == ['horizon_step']
+        assert sup.get_parameter('horizon_steps').value == 60
+    finally:
+        sup.destroy_node()
+    assert rp.unknown_overrides(['qos_overrides./clock.subscription.depth', 'autostart'],
+                                rp.defaults()) == []
+
+
 def test_autostart_false_waits_unconfigured() -> None:
     sup = SupervisorNode(parameter_overrides=[Parameter('autostart', value=False)])
     try:
