@@ -12,27 +12,11 @@ import os
 from pathlib import Path
 
 import pytest
-
-from hev_ems.cli import main
+from test_bad_input import one_error_line, run
 
 needs_fastsim = pytest.mark.skipif(
     importlib.util.find_spec('fastsim') is None, reason='the fastsim extra (make venv installs it)'
 )
-
-
-def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def one_error_line(code: int, err: str, message: str) -> None:
-    """Exit 2 and exactly one error line (progress notes may precede it), holding ``message``."""
-    assert code == 2, err
-    errors = [line for line in err.splitlines() if line.startswith('hev-ems: error: ')]
-    assert len(errors) == 1 and err.strip().splitlines()[-1] == errors[0], err
-    assert message in errors[0], errors[0]
-    assert 'Traceback' not in err and 'usage:' not in err
 
 
 def old_files(folder: Path, stem: str, suffixes: tuple[str, ...]) -> None:
