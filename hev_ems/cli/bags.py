@@ -8,13 +8,10 @@ test`` replays each of them against the current supervisor.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
-import sys
 import time
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +19,27 @@ import numpy as np
 
 from hev_ems.bag import BagError, BagReader, bag_info, format_info
 from hev_ems.bag.recorder import METADATA_NAME, Recorder
-from hev_ems.cli.common import DEFAULT_OUT, float_list, info, positive, print_json
+from hev_ems.cli.common import (
+    DEFAULT_OUT,
+    OutputSet,
+    check_names,
+    float_list,
+    info,
+    positive,
+    prepare_folder,
+    print_json,
+    write_json,
+)
+from hev_ems.cli.online import (
+    INTEGER,
+    check_time_step,
+    integer,
+    parse_set,
+    warn,
+    warn_fallbacks,
+    warn_short_preview,
+    with_set,
+)
 from hev_ems.cli.study import add_engine_args, engine_options
 from hev_ems.errors import ConfigError
 from hev_ems.online.closed_loop import DriveSetup, Mismatch, VirtualClock, drive, replay
@@ -35,6 +52,10 @@ from hev_ems.report import fuel_mass_g
 
 TRANSPORT = 'none'
 TIMING = 'virtual'
+BAG_STEP = "that of the bag's cycle"
+NEW_BAG = 'record a new bag with --dt to change it'
+DEFAULT_HORIZONS = [30, 60, 120, 300]
+DEFAULT_TOLERANCES = [1e-1, 1e-2, 1e-3]
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -294,11 +315,16 @@ def cmd_bag_info(args: argparse.Namespace) -> int:
 
 # --- replay -------------------------------------------------------------------------------
 def _setup_of(reader: BagReader, overrides: Mapping[str, object]) -> DriveSetup:
+    """The bag's drive with ``--set`` overrides (a time step only if it is the bag's)."""
     meta = reader.metadata().get(METADATA_NAME)
     if meta is None:
         raise BagError(f'bag {str(reader.path)!r} has no {METADATA_NAME!r} metadata record, so '
                        'the drive cannot be rebuilt (record it with hev-ems record)')
-    return DriveSetup.from_metadata(meta, overrides)
+    setup = DriveSetup.from_metadata(meta)
+    if 'time_step_s' in overrides:
+        check_time_step('--set', [overrides['time_step_s']], setup.cycle.time_step_s, BAG_STEP,
+                        NEW_BAG)
+    return replace(setup, params=with_set(setup.params, overrides)) if overrides else setup
 
 
 def recorded(reader: BagReader) -> Iterator[tuple[str, Any, int]]:
@@ -332,11 +358,11 @@ def _replayable(path: Path, m: Mismatch) -> Mismatch:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """``hev-ems replay FILE``: 0 on a match, 1 on a difference."""
-    from hev_ems.cli.online import parse_set
-
     overrides = parse_set(args.set)
     reader = BagReader(args.file)
     setup = _setup_of(reader, overrides)
+    warn_short_preview(setup.params.horizon_steps, setup.preview.steps,
+                       f"the bag's preview ({setup.preview.steps} steps)")
     started = time.perf_counter()
     m = _replayable(args.file, replay(setup, recorded(reader)))
     wall = time.perf_counter() - started
@@ -350,6 +376,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         print(m.table())
         speed = driven_s / wall if wall > 0 else math.inf
         print(f'{wall:.2f} s wall for {driven_s:g} s of driving ({speed:.0f}x real time)')
+    # On the virtual clock of a replay no deadline is measured.
+    warn_fallbacks(m.steps_replayed, m.fallbacks_replayed, None, setup.params.time_budget_s)
     return 0 if m.ok else 1
 
 
@@ -374,33 +402,98 @@ def cmd_play(args: argparse.Namespace) -> int:
 
 
 def int_list(text: str) -> list[int]:
-    """Argparse type: comma-separated integers."""
-    values = float_list(text)
-    if not all(v == int(v) for v in values):
-        raise argparse.ArgumentTypeError(f'{text!r} must list integers')
-    return [int(v) for v in values]
+    """Argparse type: comma-separated integers (not 1e2 or 1.0, as for ``--set``)."""
+    parts = [part for part in text.split(',') if part.strip()]
+    if not parts or not all(INTEGER.fullmatch(part) for part in parts):
+        raise argparse.ArgumentTypeError(f'{text!r} is not a comma-separated list of integers')
+    return [int(part) for part in parts]
+
+
+def loop_count(text: str) -> int:
+    """Argparse type: passes of ``play --loop``, an integer >= 0 (0: until interrupted)."""
+    value = integer(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f'{text} must be >= 0 (0: until interrupted)')
+    return value
+
+
+def folder(text: str) -> Path:
+    """Argparse type: an output folder, not empty (Path('') would be the current folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f'{text!r} is an empty path, expected a folder')
+    return Path(text)
+
+
+def tune_axes(args: argparse.Namespace,
+              parse_axis: Any) -> tuple[dict[str, list[Any]], dict[str, str]]:
+    """The sweep's axes: --horizon, --threshold-tol, then each --axis, in that order.
+
+    Returns:
+        (parameter -> values, parameter -> the option that gave them, ready for a value:
+        '--horizon ' or '--axis target_mode=').
+
+    Raises:
+        ConfigError: a parameter given twice (two --axis, or a flag and an --axis).
+    """
+    flags: dict[str, tuple[str, list[Any] | None, list[Any]]] = {
+        'horizon_steps': ('--horizon', args.horizon, DEFAULT_HORIZONS),
+        'threshold_tol': ('--threshold-tol', args.threshold_tol, DEFAULT_TOLERANCES)}
+    axes = {name: list(default if given is None else given)
+            for name, (_, given, default) in flags.items()}
+    options = {name: f'{option} ' for name, (option, _, _) in flags.items()}
+    seen: set[str] = set()
+    for text in args.axis:
+        name, values = parse_axis(text)
+        if name in seen:
+            raise ConfigError(f'--axis {name} is given twice: give each parameter once, with '
+                              'all its values (NAME=V1,V2,...)')
+        if name in flags and flags[name][1] is not None:
+            raise ConfigError(f'{flags[name][0]} and --axis {name} both give {name}: give one')
+        seen.add(name)
+        axes[name] = values
+        options[name] = f'--axis {name}='
+    return axes, options
+
+
+def check_axes(meta: Mapping[str, str], axes: Mapping[str, Sequence[Any]],
+               options: Mapping[str, str]) -> None:
+    """Each value of the sweep on the bag's drive, the error naming the option that gave it.
+
+    Raises:
+        ConfigError: a value the supervisor does not accept.
+    """
+    for name, values in axes.items():
+        for value in values:
+            try:
+                DriveSetup.from_metadata(meta, {name: value})
+            except ConfigError as err:
+                raise ConfigError(f'{options[name]}{value}: {err}') from err
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
-    """``hev-ems tune FILE``: the closed-loop sweep against the offline optimum."""
+    """``hev-ems tune FILE``: the closed-loop sweep against the offline optimum.
+
+    Every check comes first (the bag, the grid, the output folder and the final names), then
+    the MILP and the drives; the PNG and the JSON are written as one set.
+    """
     from hev_ems.online import tuning
     from hev_ems.plotting import plot_lines
 
     engine = engine_options(args)
-    axes: dict[str, list[Any]] = {'horizon_steps': args.horizon,
-                                  'threshold_tol': args.threshold_tol}
-    for text in args.axis:
-        name, values = tuning.parse_axis(text)
-        axes[name] = values
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)  # before any work: a bad --out fails now
-    if not os.access(out, os.W_OK):
-        raise ConfigError(f'--out {out} is not writable')
+    axes, options = tune_axes(args, tuning.parse_axis)
     reader = BagReader(args.file)
     setup = _setup_of(reader, {})
     meta = reader.metadata()[METADATA_NAME]
-    for warning in tuning.check_grid(meta, axes):
-        print(f'hev-ems: warning: {warning}', file=sys.stderr)
+    check_time_step('--axis', axes.get('time_step_s', ()), setup.cycle.time_step_s, BAG_STEP,
+                    NEW_BAG)
+    check_axes(meta, axes, options)
+    warnings = tuning.check_grid(meta, axes)
+    out = prepare_folder(args.out)
+    stem = f'tune-{Path(args.file).stem}'
+    names = {'png': f'{stem}.png', 'json': f'{stem}.json'}
+    check_names(out, names.values())
+    for warning in warnings:
+        warn(warning)
     combos = len(tuning.combinations(axes))
     started = time.perf_counter()
     info(f'offline optimum of {setup.cycle.name}: MILP (HiGHS, time limit '
@@ -411,28 +504,30 @@ def cmd_tune(args: argparse.Namespace) -> int:
     def done(case: tuning.CaseResult) -> None:
         progress.update(note=', '.join(f'{k}={v}' for k, v in case.params))
 
-    cases = tuning.sweep(meta, axes, engine=engine, on_done=done)
-    progress.close()
+    try:
+        cases = tuning.sweep(meta, axes, engine=engine, on_done=done)
+    finally:
+        progress.close()
     wall = time.perf_counter() - started
-    stem = f'tune-{Path(args.file).stem}'
     x, series = tuning.gap_series(cases, offline)
-    files = {}
-    if series:
-        files['png'] = str(plot_lines(
-            out / f'{stem}.png', series, x, 'fuel above the offline optimum, final battery '
-            'priced [%]', f'{setup.cycle.name} closed loop from {setup.initial_energy_frac:g}: '
-            f'gap to the offline {offline.method.upper()}', logx=x == 'threshold_tol'))
+    plot = {'png': str(out / names['png'])} if series else {}
     data = {'file': str(args.file), 'cycle': setup.cycle.name, 'axes': axes,
             'scheduler': engine.scheduler, **tuning.report(cases, offline),
-            'wall_time_s': wall, **files}
-    json_path = out / f'{stem}.json'
-    json_path.write_text(json.dumps(data, indent=2) + '\n', encoding='utf-8')
+            'wall_time_s': wall, **plot}
+    with OutputSet(out) as written:
+        if series:
+            plot_lines(
+                written.path(names['png']), series, x, 'fuel above the offline optimum, final '
+                'battery priced [%]', f'{setup.cycle.name} closed loop from '
+                f'{setup.initial_energy_frac:g}: gap to the offline {offline.method.upper()}',
+                logx=x == 'threshold_tol')
+        write_json(written.path(names['json']), data)
     if args.json:
         print_json(data)
     else:
         print(tuning.table(cases, offline))
         print(f'{combos} drives ({engine.scheduler}) in {wall:.1f} s wall; wrote '
-              f'{", ".join([*files.values(), str(json_path)])}')
+              f'{", ".join([*plot.values(), str(out / names["json"])])}')
     return 0
 
 
@@ -460,7 +555,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                                       'compare its outputs (exit 1 on a difference)')
     p.add_argument('file', type=Path)
     p.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
-                   help='change a supervisor parameter from the recorded one, repeatable')
+                   help='change a supervisor parameter from the recorded one, repeatable '
+                        "(time_step_s is the bag's)")
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.set_defaults(handler=cmd_replay)
 
@@ -475,7 +571,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument('--clock', choices=('recorded', 'generated', 'none'), default='recorded',
                    help="/clock: the bag's (default), one made from the log times (as ros2 "
                         'bag play --clock), or none (the four inputs only)')
-    p.add_argument('--loop', type=int, nargs='?', const=0, default=1, metavar='N',
+    p.add_argument('--loop', type=loop_count, nargs='?', const=0, default=1, metavar='N',
                    help='play N passes (no N: until Ctrl-C, as ros2 bag play --loop); the '
                         'clock jumps back at each pass')
     p.set_defaults(handler=cmd_play)
@@ -484,19 +580,19 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                                     "tolerance x ...) over a bag's drive, against the offline "
                                     'optimum')
     p.add_argument('file', type=Path)
-    p.add_argument('--horizon', type=int_list, default=[30, 60, 120, 300],
+    p.add_argument('--horizon', type=int_list, default=None,
                    help='horizons [steps], comma-separated (default 30,60,120,300)')
-    p.add_argument('--threshold-tol', type=float_list, default=[1e-1, 1e-2, 1e-3],
+    p.add_argument('--threshold-tol', type=float_list, default=None,
                    help='TB-LP tolerances, comma-separated (default 1e-1,1e-2,1e-3)')
     p.add_argument('--axis', action='append', default=[], metavar='NAME=V1,V2',
                    help='one more axis: any supervisor parameter, e.g. target_mode=fixed,'
-                        'reference (repeatable; horizon_steps/threshold_tol replace the two '
-                        'above)')
+                        'reference (repeatable, each parameter once; horizon_steps/'
+                        'threshold_tol instead of the two above)')
     add_engine_args(p, default='local')
     p.add_argument('--milp-time-limit', type=positive, default=120.0,
                    help='time limit of the offline MILP [s]; beyond it offline TB-LP is the '
                         'reference (default 120)')
-    p.add_argument('--out', type=Path, default=DEFAULT_OUT,
+    p.add_argument('--out', type=folder, default=DEFAULT_OUT,
                    help=f'folder for the PNG and the JSON (default {DEFAULT_OUT})')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.set_defaults(handler=cmd_tune)

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
+import sys
 import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +27,7 @@ from hev_ems.cli.common import (
 from hev_ems.errors import ConfigError
 from hev_ems.messages import diagnostic_values
 from hev_ems.online.closed_loop import DriveSetup, VirtualClock, drive, summarize_outputs
-from hev_ems.online.simulation import PreviewParams
+from hev_ems.online.simulation import PREVIEW_RANGES, PreviewParams
 from hev_ems.online.supervisor import SupervisorParams
 from hev_ems.powertrain.config import load_vehicle
 from hev_ems.powertrain.cycles import load_cycle
@@ -35,10 +38,42 @@ from hev_ems.results import energy_price, fuel_at_target_j
 DEFAULT_DEMO_OUT = Path('demo-output')
 
 
-def parse_set(items: list[str]) -> dict[str, object]:
-    """--set name=value pairs for the supervisor parameters, typed like the defaults."""
+INTEGER = re.compile(r'\s*[+-]?[0-9]+\s*')
+"""An integer as written on a command line: digits and a sign, not 1e2, 1.0 or 1_0."""
+
+
+def integer(text: str) -> int:
+    """Argparse type: an integer (not 1e2 or 1.0, which ``int`` refuses and ``float`` takes)."""
+    if not INTEGER.fullmatch(text):
+        raise argparse.ArgumentTypeError(f'{text!r} is not an integer')
+    return int(text)
+
+
+def preview_value(name: str) -> Callable[[str], float]:
+    """Argparse type of a preview parameter, in its range (:data:`PREVIEW_RANGES`)."""
+    low, high = PREVIEW_RANGES[name]
+    parse: Callable[[str], float] = integer if isinstance(low, int) else fraction
+
+    def check(text: str) -> float:
+        value = parse(text)
+        if not low <= value <= high:
+            shown = f'[{low}, {high}]' if isinstance(low, int) else f'[{low:g}, {high:g}]'
+            raise argparse.ArgumentTypeError(f'{text} is outside {shown}')
+        return value
+
+    return check
+
+
+def parse_set(items: Sequence[str]) -> dict[str, object]:
+    """--set name=value pairs for the supervisor parameters, typed like the defaults.
+
+    Raises:
+        ConfigError: not name=value, an unknown parameter, a value not of its type, or a
+            parameter given twice.
+    """
     defaults = SupervisorParams()
     out: dict[str, object] = {}
+    texts: dict[str, str] = {}
     for item in items:
         name, sep, text = item.partition('=')
         if not sep or not name:
@@ -46,14 +81,100 @@ def parse_set(items: list[str]) -> dict[str, object]:
         if not hasattr(defaults, name):
             raise ConfigError(f'--set {item!r}: unknown supervisor parameter {name!r}; known: '
                               f'{sorted(SupervisorParams.__dataclass_fields__)}')
-        kind = type(getattr(defaults, name))
-        try:
-            out[name] = kind(text) if kind is not bool else text.lower() in ('1', 'true', 'yes')
-        except ValueError as err:
-            raise ConfigError(f'--set {item!r}: {text!r} is not a {kind.__name__}') from err
-        if isinstance(out[name], float) and not math.isfinite(out[name]):  # type: ignore[arg-type]
-            raise ConfigError(f'--set {item!r}: {text!r} is not a finite number')
+        if name in texts:
+            raise ConfigError(f'--set {name} is given twice ({texts[name]} and {text}): give '
+                              'each parameter once')
+        texts[name] = text
+        out[name] = _typed(item, type(getattr(defaults, name)), text)
     return out
+
+
+def _typed(item: str, kind: type, text: str) -> object:
+    """The value of ``--set item`` as the parameter's type."""
+    if kind is int:
+        if not INTEGER.fullmatch(text):
+            raise ConfigError(f'--set {item!r}: {text!r} is not an integer')
+        return int(text)
+    if kind is float:
+        try:
+            value = float(text)
+        except ValueError as err:
+            raise ConfigError(f'--set {item!r}: {text!r} is not a number') from err
+        if not math.isfinite(value):
+            raise ConfigError(f'--set {item!r}: {text!r} is not a finite number')
+        return value
+    if kind is bool:
+        if text.lower() not in ('true', 'false'):
+            raise ConfigError(f'--set {item!r}: {text!r} is not true or false')
+        return text.lower() == 'true'
+    return text
+
+
+def with_set(params: SupervisorParams, overrides: Mapping[str, object]) -> SupervisorParams:
+    """``params`` with the ``--set`` overrides; an error names them.
+
+    Raises:
+        ConfigError: a value outside its range, or values that do not fit together.
+    """
+    try:
+        return params.with_changes(**overrides)
+    except ConfigError as err:
+        shown = ' '.join(f'{name}={value}' for name, value in overrides.items())
+        raise ConfigError(f'--set {shown}: {err}') from err
+
+
+def check_time_step(option: str, values: Iterable[object], time_step_s: float,
+                    owner: str, how: str) -> None:
+    """Refuse a supervisor time step other than the one of the cycle the bus drives.
+
+    The supervisor plans in steps of the cycle it is fed; another ``time_step_s`` gave a
+    plausible but wrong drive.
+
+    Args:
+        option: the option that gave the values ('--set', '--axis').
+        values: the time steps it gave [s].
+        time_step_s: the cycle's time step [s].
+        owner: whose step it is, for the message ('that of the cycle').
+        how: how to change the step instead, for the message.
+
+    Raises:
+        ConfigError: a value differs from the cycle's step.
+    """
+    for value in values:
+        if not math.isclose(float(value), time_step_s, rel_tol=1e-9):  # type: ignore[arg-type]
+            raise ConfigError(f'{option} time_step_s={value:g}: the time step is {owner} '
+                              f'({time_step_s:g} s); {how}')
+
+
+def warn(message: str) -> None:
+    """One ``hev-ems: warning: ...`` line on stderr (the exit status stays as it is)."""
+    print(f'hev-ems: warning: {message}', file=sys.stderr)
+
+
+def warn_short_preview(horizon_steps: int, preview_steps: int, preview: str) -> None:
+    """Warn when the horizon is longer than the preview: the supervisor never sees more."""
+    if horizon_steps > preview_steps:
+        warn(f'horizon_steps = {horizon_steps} is longer than {preview}: the supervisor '
+             f'sees at most {preview_steps} steps, so it plans at most {preview_steps} steps '
+             'ahead')
+
+
+def warn_fallbacks(steps: int, fallbacks: int, deadline_misses: int | None,
+                   time_budget_s: float) -> None:
+    """Warn when a step of a drive fell back or missed its deadline.
+
+    Args:
+        steps: steps of the drive [-].
+        fallbacks: steps whose setpoints came from a fallback [-].
+        deadline_misses: steps that missed the time budget [-] (None: not measured, as on
+            the virtual clock of a replay).
+        time_budget_s: the budget [s].
+    """
+    if not (fallbacks or deadline_misses):
+        return
+    missed = ('' if deadline_misses is None else f' and {deadline_misses} missed the deadline '
+              f'(time_budget_s = {time_budget_s:g} s)')
+    warn(f'{fallbacks} of {steps} steps fell back (setpoints not from the plan){missed}')
 
 
 def add_drive_args(p: argparse.ArgumentParser) -> None:
@@ -61,13 +182,16 @@ def add_drive_args(p: argparse.ArgumentParser) -> None:
     add_vehicle_args(p)
     p.add_argument('--initial-frac', type=fraction, default=0.5,
                    help='battery energy at the start, fraction of the capacity (default 0.5)')
-    p.add_argument('--preview-steps', type=int, default=300,
-                   help='length of the horizons the bus publishes (default 300)')
-    p.add_argument('--preview-noise', type=fraction, default=0.0,
-                   help='relative preview noise at the far end of the horizon (default 0)')
-    p.add_argument('--seed', type=int, default=0, help='seed of the preview noise')
+    p.add_argument('--preview-steps', type=preview_value('steps'), default=300,
+                   help='length of the horizons the bus publishes, in [1, 3600] (default 300)')
+    p.add_argument('--preview-noise', type=preview_value('noise'), default=0.0,
+                   help='relative preview noise at the far end of the horizon, in [0, 1] '
+                        '(default 0)')
+    p.add_argument('--seed', type=preview_value('seed'), default=0,
+                   help='seed of the preview noise, an integer >= 0 (default 0)')
     p.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
-                   help='supervisor parameter (see config/supervisor.yaml), repeatable')
+                   help='supervisor parameter (see config/supervisor.yaml), repeatable; '
+                        "time_step_s is the cycle's (--dt)")
     p.add_argument('--max-input-age', type=positive, default=2.0,
                    help='staleness limit of the inputs [s] (default 2)')
 
@@ -79,10 +203,13 @@ def setup_from(args: argparse.Namespace) -> DriveSetup:
         HevEmsError: an argument is invalid, or the vehicle cannot drive the cycle (as
             ``solve`` checks it: a drive would only count fallbacks).
     """
-    params = SupervisorParams().with_changes(**parse_set(args.set))
+    overrides = parse_set(args.set)
+    step = overrides.pop('time_step_s', None)
+    params = with_set(SupervisorParams(), overrides)
     cycle = load_cycle(args.cycle, args.dt)
-    if abs(cycle.time_step_s - params.time_step_s) > 1e-9:
-        params = params.with_changes(time_step_s=cycle.time_step_s)
+    check_time_step('--set', [] if step is None else [step], cycle.time_step_s,
+                    'that of the cycle', 'use --dt to resample the cycle')
+    params = params.with_changes(time_step_s=cycle.time_step_s)
     if not 0.0 <= args.initial_frac <= 1.0:
         raise ConfigError(f'--initial-frac = {args.initial_frac} is outside [0, 1]')
     vehicle = load_vehicle(args.vehicle)
@@ -190,9 +317,11 @@ def cmd_record(args: argparse.Namespace) -> int:
     """``hev-ems record``."""
     setup = setup_from(args)
     prepare_file(args.out, '--out', suffix='.mcap')
+    _warn_preview(setup)
     total, collector, wall = run_drive(args, setup, args.transport, args.out,
                                        args.virtual_clock, args.out.parent, quiet=args.json)
     s = summarize_outputs(collector.diagnostics)
+    misses = s['deadline_misses'] + total.missed_deadlines
     if args.json:
         from hev_ems.report import fuel_mass_g
 
@@ -204,18 +333,24 @@ def cmd_record(args: argparse.Namespace) -> int:
             'fuel_g': fuel_mass_g(total.fuel_j, setup.vehicle),
             'final_energy_frac': total.final_energy_frac, 'steps': s['steps'],
             'fallbacks': s['fallbacks'],
-            'deadline_misses': s['deadline_misses'] + total.missed_deadlines,
+            'deadline_misses': misses,
             'solve_time_p50_s': s['solve_time_p50_s'], 'solve_time_p99_s': s['solve_time_p99_s'],
             'unmet_energy_j': total.unmet_energy_j, 'messages': collector.recorder.count,
             'wall_time_s': wall,
         })
-        return 0
-    print(f'recorded {args.out} ({args.out.stat().st_size / 1e6:.2f} MB, '
-          f'{collector.recorder.count} messages) in {wall:.1f} s')
-    print(f'fuel {total.fuel_j / 1e6:.4f} MJ, final battery {total.final_energy_frac:.4f}, '
-          f'solve time p50 {1e3 * s["solve_time_p50_s"]:.2f} ms / p99 '
-          f'{1e3 * s["solve_time_p99_s"]:.2f} ms, fallbacks {s["fallbacks"]}')
+    else:
+        print(f'recorded {args.out} ({args.out.stat().st_size / 1e6:.2f} MB, '
+              f'{collector.recorder.count} messages) in {wall:.1f} s')
+        print(f'fuel {total.fuel_j / 1e6:.4f} MJ, final battery {total.final_energy_frac:.4f}, '
+              f'solve time p50 {1e3 * s["solve_time_p50_s"]:.2f} ms / p99 '
+              f'{1e3 * s["solve_time_p99_s"]:.2f} ms, fallbacks {s["fallbacks"]}')
+    warn_fallbacks(total.steps, s['fallbacks'], misses, setup.params.time_budget_s)
     return 0
+
+
+def _warn_preview(setup: DriveSetup) -> None:
+    warn_short_preview(setup.params.horizon_steps, setup.preview.steps,
+                       f'the preview (--preview-steps {setup.preview.steps})')
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -231,6 +366,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out: Path = prepare_folder(args.out)
     if args.bag is not None:
         prepare_file(args.bag, '--bag', suffix='.mcap')
+    _warn_preview(setup)
     started = time.perf_counter()
     info(f'starting hev_ems_supervisor and hev_ems_vehicle_sim over DDS (log: '
          f'{out / "supervisor.log"})', args.json)
@@ -286,6 +422,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print_json(report)
     else:
         print(_table(report))
+    warn_fallbacks(total.steps, report['fallbacks'], report['deadline_misses'], p.time_budget_s)
     return 0
 
 

@@ -27,6 +27,14 @@ from hev_ems.powertrain.config import VehicleParams
 from hev_ems.powertrain.cycles import Cycle
 from hev_ems.powertrain.model import StepMaps, simulate, step_maps
 
+PREVIEW_RANGES: dict[str, tuple[float, float]] = {
+    'steps': (1, 3600),
+    'noise': (0.0, 1.0),
+    'seed': (0, 2**63 - 1),
+}
+"""Allowed range of each preview parameter (integer bounds: an integer parameter); the CLI
+checks its --preview-* and --seed flags against this table."""
+
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class PreviewParams:
@@ -43,12 +51,16 @@ class PreviewParams:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.steps, int) and 1 <= self.steps <= 3600):
-            raise ConfigError(f'preview steps = {self.steps} is outside [1, 3600]')
-        if not (math.isfinite(self.noise) and 0.0 <= self.noise <= 1.0):
-            raise ConfigError(f'preview noise = {self.noise} is outside [0, 1]')
-        if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
-            raise ConfigError(f'preview seed = {self.seed} must be an integer >= 0')
+        for name, (low, high) in PREVIEW_RANGES.items():
+            value = getattr(self, name)
+            if isinstance(low, int):
+                if not (isinstance(value, int) and not isinstance(value, bool)
+                        and low <= value <= high):
+                    raise ConfigError(f'preview.{name} = {value} must be an integer in '
+                                      f'[{low}, {high}]')
+            elif not (isinstance(value, (int, float)) and math.isfinite(value)
+                      and low <= value <= high):
+                raise ConfigError(f'preview.{name} = {value} is outside [{low:g}, {high:g}]')
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
