@@ -6,6 +6,7 @@ starts DDS.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 from typing import Any
@@ -284,3 +285,15 @@ def test_demo_warns_about_a_short_preview_and_fallbacks(capsys, monkeypatch,  # 
         'the supervisor sees at most 60 steps, so it plans at most 60 steps ahead',
         'hev-ems: warning: 195 of 195 steps fell back (setpoints not from the plan) and 195 '
         'missed the deadline (time_budget_s = 0.1 s)']
+
+
+def test_record_takes_a_fastsim_cycle_and_names_a_step_too_short(capsys, tmp_path: Path) -> None:  # noqa: ANN001
+    # record and demo loaded cycles without the fastsim: prefix that solve takes; a --dt the
+    # supervisor cannot run failed without naming it.
+    code, _, err = run(capsys, 'record', '--transport', 'none', '--virtual-clock', '--cycle',
+                       'ece15', '--dt', '0.005', '--out', str(tmp_path / 'x.mcap'))
+    one_error_line(code, err, 'the cycle steps by 0.005 s (--dt), which the supervisor cannot')
+    if importlib.util.find_spec('fastsim') is not None:
+        from hev_ems.cli import online
+
+        assert online.resolve_cycle('fastsim:udds').name == 'UDDS'

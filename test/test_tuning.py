@@ -70,7 +70,7 @@ def test_axes_take_any_supervisor_parameter_with_its_type() -> None:
                                                                 ['fixed', 'reference'])
     with pytest.raises(ConfigError, match='not a supervisor parameter'):
         tuning.parse_axis('horizon=30')
-    with pytest.raises(ConfigError, match="'3.5' is not a valid int"):
+    with pytest.raises(ConfigError, match="'3.5' is not an integer"):
         tuning.parse_axis('horizon_steps=3.5')
     with pytest.raises(ConfigError, match='must be NAME=V1,V2'):
         tuning.parse_axis('horizon_steps')

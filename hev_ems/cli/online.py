@@ -22,6 +22,7 @@ from hev_ems.cli.common import (
     prepare_file,
     prepare_folder,
     print_json,
+    resolve_cycle,
     write_json,
 )
 from hev_ems.errors import ConfigError
@@ -30,7 +31,6 @@ from hev_ems.online.closed_loop import DriveSetup, VirtualClock, drive, summariz
 from hev_ems.online.simulation import PREVIEW_RANGES, PreviewParams
 from hev_ems.online.supervisor import SupervisorParams
 from hev_ems.powertrain.config import load_vehicle
-from hev_ems.powertrain.cycles import load_cycle
 from hev_ems.powertrain.model import check_drivable, step_maps
 from hev_ems.progress import Progress
 from hev_ems.results import energy_price, fuel_at_target_j
@@ -206,10 +206,14 @@ def setup_from(args: argparse.Namespace) -> DriveSetup:
     overrides = parse_set(args.set)
     step = overrides.pop('time_step_s', None)
     params = with_set(SupervisorParams(), overrides)
-    cycle = load_cycle(args.cycle, args.dt)
+    cycle = resolve_cycle(args.cycle, args.dt)
     check_time_step('--set', [] if step is None else [step], cycle.time_step_s,
                     'that of the cycle', 'use --dt to resample the cycle')
-    params = params.with_changes(time_step_s=cycle.time_step_s)
+    try:
+        params = params.with_changes(time_step_s=cycle.time_step_s)
+    except ConfigError as err:  # the supervisor's range is narrower than the cycles'
+        raise ConfigError(f'the cycle steps by {cycle.time_step_s:g} s (--dt), which the '
+                          f'supervisor cannot run: {err}') from err
     if not 0.0 <= args.initial_frac <= 1.0:
         raise ConfigError(f'--initial-frac = {args.initial_frac} is outside [0, 1]')
     vehicle = load_vehicle(args.vehicle)

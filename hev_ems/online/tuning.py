@@ -156,13 +156,17 @@ def parse_axis(text: str) -> tuple[str, list[Any]]:
 
 def _parse_value(name: str, kind: str, text: str) -> Any:
     """One value of a parameter annotated ``kind`` ('int', 'float', 'bool', 'str')."""
-    try:
-        if kind == 'int':
-            return int(text)
-        if kind == 'float':
+    if kind == 'int':
+        if not text.strip().lstrip('+-').isdigit() or not text.isascii():
+            raise ConfigError(f'--axis {name}: {text!r} is not an integer')  # 1e2, 1.0, 1_0
+        return int(text)
+    if kind == 'float':
+        try:
+            if '_' in text:  # float() reads '1_0' as 10
+                raise ValueError(text)
             return float(text)
-    except ValueError as err:
-        raise ConfigError(f'--axis {name}: {text!r} is not a valid {kind}') from err
+        except ValueError as err:
+            raise ConfigError(f'--axis {name}: {text!r} is not a number') from err
     if kind == 'bool':
         if text.lower() not in ('true', 'false'):
             raise ConfigError(f'--axis {name}: {text!r} is not true or false')
