@@ -57,4 +57,5 @@ def test_record_in_process_is_byte_identical(tmp_path: Path) -> None:
 def test_demo_reports_a_bad_parameter() -> None:
     proc = hev_ems('demo', '--cycle', 'ece15', '--set', 'horizon_steps=0')
     assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines()[-1].startswith('hev-ems: error: horizon_steps = 0')
+    assert proc.stderr.strip().splitlines()[-1].startswith(
+        'hev-ems: error: --set horizon_steps=0: horizon_steps = 0 is outside')
