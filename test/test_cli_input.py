@@ -109,7 +109,7 @@ def test_scan_with_some_infeasible_targets_warns(capsys) -> None:  # noqa: ANN00
     code, out, err = run(capsys, 'scan', '--cycle', 'ece15', '--no-files', '--targets=0,0.45')
     assert code == 0 and 'hev-ems: error' not in err
     assert 'optimal' in out and 'infeasible' in out
-    warning = [line for line in err.splitlines() if line.startswith('warning: scan: ')]
+    warning = [line for line in err.splitlines() if line.startswith('hev-ems: warning: scan: ')]
     assert len(warning) == 1 and 'Delta E_b = +0.45 (infeasible)' in warning[0]
 
 

@@ -496,8 +496,8 @@ def cmd_scan(args: argparse.Namespace) -> int:
         )
     if missed:
         print(
-            f'warning: scan: {len(missed)} of {len(rows)} targets cannot be met without slack '
-            f'(their fuel misses the target), Delta E_b = {", ".join(missed)}',
+            f'hev-ems: warning: scan: {len(missed)} of {len(rows)} targets cannot be met '
+            f'without slack (their fuel misses the target), Delta E_b = {", ".join(missed)}',
             file=sys.stderr,
         )
     return 0

@@ -93,7 +93,7 @@ def cmd_study(args: argparse.Namespace) -> int:
           f'{run.wall_time_s:.1f} s, {run.batches} tasks of {run.batch_size}; '
           f'{run.failed} failed')
     if run.unexpected:
-        print(f'warning: {run.unexpected} cases raised unexpected errors (bugs); see the '
+        print(f'hev-ems: warning: {run.unexpected} cases raised unexpected errors (bugs); see the '
               "'error' column", file=sys.stderr)
     for name, path in files.items():
         print(f'{name}: {path}')
