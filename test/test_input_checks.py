@@ -215,3 +215,16 @@ def test_supervisor_parameters_of_the_wrong_type(changes: dict[str, Any], messag
 
     with pytest.raises(ConfigError, match=message):
         SupervisorParams(**changes)
+
+
+@pytest.mark.parametrize(('option', 'message'), [
+    (['replay', 'BAG', '--set', 'price_gain_p=1_0'],
+     "--set 'price_gain_p=1_0': '1_0' is not a number"),
+    (['tune', 'BAG', '--axis', 'price_gain_p=1,nan'],
+     "--axis price_gain_p: 'nan' is not a finite number"),
+])
+def test_set_and_axis_type_their_values_alike(capsys, option: list[str], message: str) -> None:  # noqa: ANN001
+    # --set and --axis had one parser each: --set read '1_0' as 10, --axis let NaN through to
+    # the range check.
+    code, _, err = run(capsys, *[str(BAG) if a == 'BAG' else a for a in option])
+    one_error_line(code, err, message)

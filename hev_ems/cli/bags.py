@@ -28,6 +28,7 @@ from hev_ems.cli.common import (
     positive,
     prepare_folder,
     print_json,
+    warn,
     write_json,
 )
 from hev_ems.cli.online import (
@@ -35,7 +36,6 @@ from hev_ems.cli.online import (
     check_time_step,
     integer,
     parse_set,
-    warn,
     warn_fallbacks,
     warn_short_preview,
     with_set,

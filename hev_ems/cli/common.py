@@ -491,3 +491,8 @@ def info(message: str, quiet: bool = False) -> None:
     """A progress note on stderr (stdout stays clean for --json)."""
     if not quiet:
         print(message, file=sys.stderr)
+
+
+def warn(message: str) -> None:
+    """One ``hev-ems: warning: ...`` line on stderr (the exit status stays as it is)."""
+    print(f'hev-ems: warning: {message}', file=sys.stderr)

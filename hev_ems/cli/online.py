@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import re
-import sys
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -23,13 +21,14 @@ from hev_ems.cli.common import (
     prepare_folder,
     print_json,
     resolve_cycle,
+    warn,
     write_json,
 )
 from hev_ems.errors import ConfigError
 from hev_ems.messages import diagnostic_values
 from hev_ems.online.closed_loop import DriveSetup, VirtualClock, drive, summarize_outputs
 from hev_ems.online.simulation import PREVIEW_RANGES, PreviewParams
-from hev_ems.online.supervisor import SupervisorParams
+from hev_ems.online.supervisor import INTEGER_TEXT, SupervisorParams, parameter_from_text
 from hev_ems.powertrain.config import load_vehicle
 from hev_ems.powertrain.model import check_drivable, step_maps
 from hev_ems.progress import Progress
@@ -38,8 +37,7 @@ from hev_ems.results import energy_price, fuel_at_target_j
 DEFAULT_DEMO_OUT = Path('demo-output')
 
 
-INTEGER = re.compile(r'\s*[+-]?[0-9]+\s*')
-"""An integer as written on a command line: digits and a sign, not 1e2, 1.0 or 1_0."""
+INTEGER = INTEGER_TEXT
 
 
 def integer(text: str) -> int:
@@ -71,43 +69,24 @@ def parse_set(items: Sequence[str]) -> dict[str, object]:
         ConfigError: not name=value, an unknown parameter, a value not of its type, or a
             parameter given twice.
     """
-    defaults = SupervisorParams()
     out: dict[str, object] = {}
     texts: dict[str, str] = {}
     for item in items:
         name, sep, text = item.partition('=')
         if not sep or not name:
             raise ConfigError(f'--set {item!r}: expected name=value')
-        if not hasattr(defaults, name):
+        if name not in SupervisorParams.__dataclass_fields__:
             raise ConfigError(f'--set {item!r}: unknown supervisor parameter {name!r}; known: '
                               f'{sorted(SupervisorParams.__dataclass_fields__)}')
         if name in texts:
             raise ConfigError(f'--set {name} is given twice ({texts[name]} and {text}): give '
                               'each parameter once')
         texts[name] = text
-        out[name] = _typed(item, type(getattr(defaults, name)), text)
-    return out
-
-
-def _typed(item: str, kind: type, text: str) -> object:
-    """The value of ``--set item`` as the parameter's type."""
-    if kind is int:
-        if not INTEGER.fullmatch(text):
-            raise ConfigError(f'--set {item!r}: {text!r} is not an integer')
-        return int(text)
-    if kind is float:
         try:
-            value = float(text)
-        except ValueError as err:
-            raise ConfigError(f'--set {item!r}: {text!r} is not a number') from err
-        if not math.isfinite(value):
-            raise ConfigError(f'--set {item!r}: {text!r} is not a finite number')
-        return value
-    if kind is bool:
-        if text.lower() not in ('true', 'false'):
-            raise ConfigError(f'--set {item!r}: {text!r} is not true or false')
-        return text.lower() == 'true'
-    return text
+            out[name] = parameter_from_text(name, text)
+        except ConfigError as err:
+            raise ConfigError(f'--set {item!r}: {err}') from err
+    return out
 
 
 def with_set(params: SupervisorParams, overrides: Mapping[str, object]) -> SupervisorParams:
@@ -144,11 +123,6 @@ def check_time_step(option: str, values: Iterable[object], time_step_s: float,
         if not math.isclose(float(value), time_step_s, rel_tol=1e-9):  # type: ignore[arg-type]
             raise ConfigError(f'{option} time_step_s={value:g}: the time step is {owner} '
                               f'({time_step_s:g} s); {how}')
-
-
-def warn(message: str) -> None:
-    """One ``hev-ems: warning: ...`` line on stderr (the exit status stays as it is)."""
-    print(f'hev-ems: warning: {message}', file=sys.stderr)
 
 
 def warn_short_preview(horizon_steps: int, preview_steps: int, preview: str) -> None:

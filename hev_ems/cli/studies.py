@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -29,6 +28,7 @@ from hev_ems.cli.common import (
     prepare_folder,
     print_json,
     tblp_options,
+    warn,
     write_json,
 )
 from hev_ems.cli.offline import (
@@ -495,11 +495,8 @@ def cmd_scan(args: argparse.Namespace) -> int:
             'the targets or bounds cannot be met'
         )
     if missed:
-        print(
-            f'hev-ems: warning: scan: {len(missed)} of {len(rows)} targets cannot be met '
-            f'without slack (their fuel misses the target), Delta E_b = {", ".join(missed)}',
-            file=sys.stderr,
-        )
+        warn(f'scan: {len(missed)} of {len(rows)} targets cannot be met without slack (their '
+             f'fuel misses the target), Delta E_b = {", ".join(missed)}')
     return 0
 
 

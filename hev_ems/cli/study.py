@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from hev_ems.cli.common import print_json
+from hev_ems.cli.common import print_json, warn
 from hev_ems.errors import ConfigError
 from hev_ems.study.engine import EngineOptions
 
@@ -93,8 +93,7 @@ def cmd_study(args: argparse.Namespace) -> int:
           f'{run.wall_time_s:.1f} s, {run.batches} tasks of {run.batch_size}; '
           f'{run.failed} failed')
     if run.unexpected:
-        print(f'hev-ems: warning: {run.unexpected} cases raised unexpected errors (bugs); see the '
-              "'error' column", file=sys.stderr)
+        warn(f"{run.unexpected} cases raised unexpected errors (bugs); see the 'error' column")
     for name, path in files.items():
         print(f'{name}: {path}')
     return 0

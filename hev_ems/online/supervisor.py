@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import enum
 import math
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -226,6 +227,42 @@ class SupervisorParams:
         if unknown:
             raise ConfigError(f'unknown supervisor parameter(s) {unknown}')
         return replace(self, **changes)  # type: ignore[arg-type]
+
+
+INTEGER_TEXT = re.compile(r'\s*[+-]?[0-9]+\s*')
+"""An integer as written on a command line: digits and a sign, not 1e2, 1.0 or 1_0."""
+
+
+def parameter_from_text(name: str, text: str) -> object:
+    """A value of the field ``name`` written as text (``--set``, ``--axis``), typed as the field.
+
+    Integers take digits and a sign only; numbers must be finite and written without '_'
+    (``float`` reads '1_0' as 10); booleans are true or false.
+
+    Raises:
+        ConfigError: the text is not of the field's type; the message gives the reason only
+            (the caller names the option).
+    """
+    kind = str(SupervisorParams.__dataclass_fields__[name].type)  # type: ignore[attr-defined]
+    if kind == 'int':
+        if not INTEGER_TEXT.fullmatch(text):
+            raise ConfigError(f'{text!r} is not an integer')
+        return int(text)
+    if kind == 'float':
+        try:
+            if '_' in text:
+                raise ValueError(text)
+            value = float(text)
+        except ValueError as err:
+            raise ConfigError(f'{text!r} is not a number') from err
+        if not math.isfinite(value):
+            raise ConfigError(f'{text!r} is not a finite number')
+        return value
+    if kind == 'bool':
+        if text.lower() not in ('true', 'false'):
+            raise ConfigError(f'{text!r} is not true or false')
+        return text.lower() == 'true'
+    return text
 
 
 @dataclass(frozen=True, kw_only=True, slots=True, eq=False)

@@ -33,7 +33,7 @@ from hev_ems.backends.fast import FastBackend
 from hev_ems.backends.highs import HighsBackend
 from hev_ems.errors import ConfigError
 from hev_ems.online.closed_loop import DriveSetup, VirtualClock, drive
-from hev_ems.online.supervisor import SupervisorParams
+from hev_ems.online.supervisor import SupervisorParams, parameter_from_text
 from hev_ems.powertrain.model import step_maps
 from hev_ems.report import fuel_mass_g
 from hev_ems.results import energy_price, fuel_at_target_j
@@ -144,34 +144,16 @@ def parse_axis(text: str) -> tuple[str, list[Any]]:
     name = name.strip()
     if not sep or not name or not values.strip():
         raise ConfigError(f'--axis {text!r} must be NAME=V1,V2,... (e.g. horizon_steps=60,120)')
-    kinds: dict[str, str] = {f.name: str(f.type) for f in fields(SupervisorParams)}
-    if name not in kinds:
-        raise ConfigError(f'--axis {name}: not a supervisor parameter; known: {sorted(kinds)}')
-    kind = kinds[name]
+    known = sorted(f.name for f in fields(SupervisorParams))
+    if name not in known:
+        raise ConfigError(f'--axis {name}: not a supervisor parameter; known: {known}')
     out: list[Any] = []
     for part in (v.strip() for v in values.split(',')):
-        out.append(_parse_value(name, kind, part))
-    return name, out
-
-
-def _parse_value(name: str, kind: str, text: str) -> Any:
-    """One value of a parameter annotated ``kind`` ('int', 'float', 'bool', 'str')."""
-    if kind == 'int':
-        if not text.strip().lstrip('+-').isdigit() or not text.isascii():
-            raise ConfigError(f'--axis {name}: {text!r} is not an integer')  # 1e2, 1.0, 1_0
-        return int(text)
-    if kind == 'float':
         try:
-            if '_' in text:  # float() reads '1_0' as 10
-                raise ValueError(text)
-            return float(text)
-        except ValueError as err:
-            raise ConfigError(f'--axis {name}: {text!r} is not a number') from err
-    if kind == 'bool':
-        if text.lower() not in ('true', 'false'):
-            raise ConfigError(f'--axis {name}: {text!r} is not true or false')
-        return text.lower() == 'true'
-    return text
+            out.append(parameter_from_text(name, part))
+        except ConfigError as err:
+            raise ConfigError(f'--axis {name}: {err}') from err
+    return name, out
 
 
 def combinations(axes: Axes) -> list[dict[str, Any]]:
