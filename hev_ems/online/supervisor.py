@@ -55,7 +55,7 @@ from hev_ems.algorithms.tblp import THRESHOLD_TOL_RANGE, TblpOptions, ThresholdR
 from hev_ems.backends import Backend, BackendName, make_backend
 from hev_ems.errors import ConfigError, CycleError, HevEmsError
 from hev_ems.online.price import PriceEstimate, PriceEstimator
-from hev_ems.powertrain.config import VehicleParams
+from hev_ems.powertrain.config import VehicleParams, float_from_text
 from hev_ems.powertrain.model import (
     StepMaps,
     engine_run_steps,
@@ -250,9 +250,7 @@ def parameter_from_text(name: str, text: str) -> object:
         return int(text)
     if kind == 'float':
         try:
-            if '_' in text:
-                raise ValueError(text)
-            value = float(text)
+            value = float_from_text(text)
         except ValueError as err:
             raise ConfigError(f'{text!r} is not a number') from err
         if not math.isfinite(value):

@@ -384,6 +384,20 @@ _SECTIONS: dict[str, type] = {
 }
 
 
+def float_from_text(text: str) -> float:
+    """A number written as text (YAML strings, CSV cells, command-line values).
+
+    As ``float``, but without '_' between digits: ``float('1_0')`` is 10, which a user who wrote
+    '1_0' (a typo for 1.0) did not mean.
+
+    Raises:
+        ValueError: the text is not a number.
+    """
+    if '_' in text:
+        raise ValueError(f'{text!r} holds an underscore')
+    return float(text)
+
+
 def parse_number(field: str, value: Any) -> float:
     """A YAML scalar as float; also '42.7e6', which YAML 1.1 reads as a string."""
     if isinstance(value, bool):
@@ -394,9 +408,9 @@ def parse_number(field: str, value: Any) -> float:
         except OverflowError:
             raise ConfigError(f'{field} is an integer of over 300 digits, too large for a '
                               'number') from None
-    if isinstance(value, str) and '_' not in value:  # float() reads '1_0' as 10
+    if isinstance(value, str):
         try:
-            return float(value)
+            return float_from_text(value)
         except ValueError:
             pass
     raise ConfigError(f'{field} = {value!r} must be a number')

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from hev_ems.errors import CycleError
+from hev_ems.powertrain.config import float_from_text
 from hev_ems.units import KMH_PER_M_S
 
 # FASTSim's dialects: FASTSim 2 cycSecs/cycMps/cycGrade, FASTSim 3 time_seconds/
@@ -396,9 +397,7 @@ def read_csv(path: str | Path, time_step_s: float | None = None) -> Cycle:
         for i, row in enumerate(data):
             cell = row[idx].strip() if idx < len(row) else ''
             try:
-                if '_' in cell:  # float() would read '1_0' as 10
-                    raise ValueError(cell)
-                values[i] = float(cell)
+                values[i] = float_from_text(cell)
             except ValueError as err:
                 raise CycleError(
                     f'{file} line {i + 2}: column {name!r} holds {cell!r}, not a number'

@@ -27,7 +27,7 @@ from hev_ems.powertrain.cycles import Cycle
 from hev_ems.powertrain.model import StepMaps, check_drivable, step_maps
 from hev_ems.report import fuel_mass_g, summary
 from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult
-from hev_ems.study.spec import Case, Study
+from hev_ems.study.spec import Case, Study, dotted_value
 
 COLUMNS: dict[str, str] = {
     # inputs
@@ -159,18 +159,11 @@ def input_columns(case: Case, batch: Batch) -> dict[str, Any]:
     }
     overrides = dict(case.overrides)
     for key in batch.vary_keys:
-        row[f'vehicle.{key}'] = overrides.get(key, _dotted(vehicle, key) if vehicle else None)
+        row[f'vehicle.{key}'] = overrides.get(key, dotted_value(vehicle, key) if vehicle else None)
     changes = dict(case.supervisor)
     for key in batch.supervisor_keys:
         row[f'supervisor.{key}'] = changes.get(key)
     return row
-
-
-def _dotted(data: Mapping[str, Any], key: str) -> Any:
-    node: Any = data
-    for part in key.split('.'):
-        node = node[part]
-    return node
 
 
 # --- offline ------------------------------------------------------------------------------

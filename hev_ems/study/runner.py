@@ -13,9 +13,9 @@ from typing import Any
 from hev_ems import __version__
 from hev_ems.errors import ConfigError
 from hev_ems.progress import Progress
-from hev_ems.study.cases import COLUMNS, _dotted, make_batches, run_batch
+from hev_ems.study.cases import COLUMNS, make_batches, run_batch
 from hev_ems.study.engine import Engine, EngineOptions
-from hev_ems.study.spec import Case, Study
+from hev_ems.study.spec import Case, Study, dotted_value
 from hev_ems.study.store import ResultStore
 
 COST_S = {'tblp': 0.03, 'relaxed': 0.02, 'ecms': 0.1, 'dp': 0.6, 'milp': 10.0, 'online': 5.0}
@@ -67,7 +67,7 @@ def columns(study: Study) -> dict[str, str]:
     cols = dict(COLUMNS)
     vehicle = next(iter(study.vehicles.values()), None)
     for key in study.vary_keys:
-        number = vehicle is not None and _kind([_dotted(vehicle, key)]) in ('int', 'float')
+        number = vehicle is not None and _kind([dotted_value(vehicle, key)]) in ('int', 'float')
         cols[f'vehicle.{key}'] = 'float' if number else 'str'
     for key in study.supervisor_keys:
         values = [dict(c.supervisor).get(key) for c in study.cases if c.kind == 'online']

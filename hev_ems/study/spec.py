@@ -560,6 +560,14 @@ def _unique_cycles(entries: list[tuple[str, str, list[CycleData]]]) -> list[Cycl
     return cycles
 
 
+def dotted_value(data: Mapping[str, Any], key: str) -> Any:
+    """The value at a dotted key of the vehicle YAML ('battery.energy_capacity_j')."""
+    node: Any = data
+    for part in key.split('.'):
+        node = node[part]
+    return node
+
+
 def _check_dotted(data: Mapping[str, Any], key: str, where: str) -> None:
     node: Any = data
     for part in key.split('.'):
