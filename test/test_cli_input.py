@@ -14,6 +14,12 @@ from pathlib import Path
 import pytest
 from test_bad_input import one_error_line, run
 
+from hev_ems.cli import build_parser
+
+# Every CLI module is imported before a test patches a name in one of them: a module first
+# imported under the patch would bind the patched function for good ('from ... import').
+build_parser()
+
 needs_fastsim = pytest.mark.skipif(
     importlib.util.find_spec('fastsim') is None, reason='the fastsim extra (make venv installs it)'
 )
@@ -135,11 +141,20 @@ def test_scan_rejects_eb_target(capsys) -> None:  # noqa: ANN001
      '--ecms-factor 2 does not apply to --ecms-mode best'),
     (['solve', '--method', 'tblp', '--dp-grid', '101'],
      '--dp-grid 101 does not apply: solve --method tblp runs tblp, not dp'),
-    (['scan', '--workers', '5'], '--workers 5 does not apply to --scheduler inline'),
+    (['solve', '--method', 'milp', '--threshold-tol', '0.01'],
+     '--threshold-tol 0.01 does not apply: solve --method milp runs milp; only tblp read it'),
+    (['solve', '--method', 'dp', '--backend', 'highs'],
+     '--backend highs does not apply: solve --method dp runs dp; only tblp and relaxed read it'),
+    (['solve', '--method', 'tblp', '--milp-gap', '0.01'],
+     '--milp-gap 0.01 does not apply: solve --method tblp runs tblp; only milp read it'),
+    (['scan', '--milp-time-limit', '5'],
+     '--milp-time-limit 5 does not apply: scan runs tblp; only milp read it'),
+    (['scan', '--workers', '5'], '--workers 5 applies to a local cluster; --scheduler inline'),
     (['scan', '--workers', '5', '--scheduler', 'inline'],
-     '--workers 5 does not apply to --scheduler inline'),
+     '--workers 5 applies to a local cluster; --scheduler inline'),
 ], ids=['compare-eb-min', 'all-eb-min-active', 'compare-dp-grid', 'all-ecms-mode',
-        'ecms-factor-default-best', 'ecms-factor-best', 'tblp-dp-grid', 'scan-workers',
+        'ecms-factor-default-best', 'ecms-factor-best', 'tblp-dp-grid', 'milp-threshold-tol',
+        'dp-backend', 'tblp-milp-gap', 'scan-milp-time-limit', 'scan-workers',
         'scan-workers-inline'])
 def test_an_option_that_does_not_apply_is_an_error(capsys, monkeypatch, tmp_path: Path,  # noqa: ANN001
                                                    argv: list[str], message: str) -> None:
@@ -151,6 +166,22 @@ def test_an_option_that_does_not_apply_is_an_error(capsys, monkeypatch, tmp_path
     code, _, err = run(capsys, *argv, '--cycle', 'ece15', '--out', str(out))
     one_error_line(code, err, message)
     assert not out.exists()
+
+
+def test_solver_options_are_accepted_where_a_method_reads_them(capsys) -> None:  # noqa: ANN001
+    code, out, err = run(capsys, 'scan', '--cycle', 'ece15', '--no-files', '--targets=0',
+                         '--with-milp', '--milp-gap', '0.01', '--threshold-tol', '0.01')
+    assert code == 0 and 'error' not in err and 'optimal' in out
+    code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--no-files', '--method',
+                       'relaxed', '--backend', 'highs', '--k-eps', '200')
+    assert code == 0 and 'error' not in err
+
+
+@pytest.mark.parametrize('command', ['solve', 'compare', 'scan', 'fastsim-compare'])
+def test_out_with_no_files_is_an_error(capsys, tmp_path: Path, command: str) -> None:  # noqa: ANN001
+    code, _, err = run(capsys, command, '--out', str(tmp_path / 'x'), '--no-files')
+    one_error_line(code, err, 'argument --no-files: not allowed with argument --out')
+    assert not (tmp_path / 'x').exists()
 
 
 def test_ecms_factor_is_honoured_where_it_applies(capsys) -> None:  # noqa: ANN001

@@ -177,26 +177,72 @@ def add_battery_args(p: argparse.ArgumentParser, start: float = 0.5, target: boo
     g.add_argument('--eb-max', type=fraction, default=1.0, help='E_b,max (default 1)')
 
 
+SOLVER_READERS: dict[str, tuple[str, tuple[str, ...]]] = {
+    'backend': ('--backend', ('tblp', 'relaxed')),
+    'threshold_rule': ('--threshold-rule', ('tblp',)),
+    'threshold_tol': ('--threshold-tol', ('tblp',)),
+    'formulation': ('--formulation', ('tblp', 'milp', 'relaxed')),
+    'k_eps': ('--k-eps', ('tblp', 'milp', 'relaxed')),
+    'milp_time_limit': ('--milp-time-limit', ('milp',)),
+    'milp_gap': ('--milp-gap', ('milp',)),
+}
+"""Each solver option's flag and the methods that read it (DP and ECMS read none)."""
+
+SOLVER_DEFAULTS: dict[str, Any] = {
+    'backend': BackendName.FAST.value,
+    'threshold_rule': ThresholdRule.PRICE.value,
+    'threshold_tol': 1e-3,
+    'formulation': Formulation.HULL.value,
+    'k_eps': DEFAULT_SLACK_PENALTY,
+    'milp_time_limit': 600.0,
+    'milp_gap': 1e-4,
+}
+"""The solver options' defaults (``add_solver_args``)."""
+
+
+def check_solver_args(args: argparse.Namespace, command: str, methods: Iterable[str]) -> None:
+    """Reject a solver option set away from its default that no method of the run reads.
+
+    An option given at its default value cannot be told from one not given; it changes
+    nothing either way.
+
+    Args:
+        args: the arguments.
+        command: the command, for the message.
+        methods: the methods the command runs.
+
+    Raises:
+        ConfigError: an option does not apply.
+    """
+    runs = list(methods)
+    for name, (flag, readers) in SOLVER_READERS.items():
+        value = getattr(args, name, None)
+        if value != SOLVER_DEFAULTS[name] and not set(readers) & set(runs):
+            shown = f'{value:g}' if isinstance(value, float) else value
+            raise ConfigError(f'{flag} {shown} does not apply: {command} runs '
+                              f'{", ".join(runs)}; only {" and ".join(readers)} read it')
+
+
 def add_solver_args(p: argparse.ArgumentParser) -> None:
-    """TB-LP and backend options."""
+    """TB-LP and backend options (which methods read them: ``SOLVER_READERS``)."""
     g = p.add_argument_group('solver')
     g.add_argument(
         '--backend',
         choices=[b.value for b in BackendName],
-        default='fast',
+        default=SOLVER_DEFAULTS['backend'],
         help='LP solver for TB-LP: fast (exact special-purpose, default) or highs',
     )
     g.add_argument(
         '--threshold-rule',
         choices=[r.value for r in ThresholdRule],
-        default=ThresholdRule.PRICE.value,
+        default=SOLVER_DEFAULTS['threshold_rule'],
         help='price (default: threshold on the battery-energy price) or paper '
         '(Algorithm 1: largest feasible b_th)',
     )
     g.add_argument(
         '--threshold-tol',
         type=threshold_tol,
-        default=1e-3,
+        default=SOLVER_DEFAULTS['threshold_tol'],
         help='bisection tolerance: Delta b_tol (paper rule) or relative price '
         f'bracket (price rule), in [{RANGES["threshold_tol"][0]:g}, '
         f'{RANGES["threshold_tol"][1]:g}] (default 1e-3)',
@@ -204,26 +250,26 @@ def add_solver_args(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         '--formulation',
         choices=[f.value for f in Formulation],
-        default='hull',
+        default=SOLVER_DEFAULTS['formulation'],
         help="form of Eq. (1): hull (default) or bigm (the paper's Eq. 3)",
     )
     g.add_argument(
         '--k-eps',
         type=slack_penalty,
-        default=DEFAULT_SLACK_PENALTY,
+        default=SOLVER_DEFAULTS['k_eps'],
         help=f'slack penalty k_eps of Eq. (36), in [{RANGES["k_eps"][0]:g}, '
         f'{RANGES["k_eps"][1]:g}] (default {DEFAULT_SLACK_PENALTY:g})',
     )
     g.add_argument(
         '--milp-time-limit',
         type=positive,
-        default=600.0,
+        default=SOLVER_DEFAULTS['milp_time_limit'],
         help='time limit of a MILP solve [s] (default 600)',
     )
     g.add_argument(
         '--milp-gap',
         type=mip_gap,
-        default=1e-4,
+        default=SOLVER_DEFAULTS['milp_gap'],
         help='relative MIP gap at which the MILP stops (default 1e-4 = 0.01 %%)',
     )
 
@@ -330,6 +376,19 @@ def print_json(data: Any) -> None:
 def write_json(path: Path, data: Any) -> None:
     """Write ``data`` as strict JSON (see :func:`json_text`)."""
     path.write_text(json_text(data), encoding='utf-8')
+
+
+def add_output_args(p: argparse.ArgumentParser, files: str) -> None:
+    """--out FOLDER and --no-files, one or the other (--out with --no-files would be ignored).
+
+    Args:
+        p: the command's parser.
+        files: what the folder receives, for the help ('the trajectory CSV, PNG and JSON').
+    """
+    group = p.add_mutually_exclusive_group()
+    group.add_argument('--out', type=Path, default=DEFAULT_OUT,
+                       help=f'folder for {files} (default {DEFAULT_OUT})')
+    group.add_argument('--no-files', action='store_true', help=f'write none of {files}')
 
 
 def prepare_folder(folder: Path, option: str = '--out', named: Path | None = None) -> Path:

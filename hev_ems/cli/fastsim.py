@@ -11,10 +11,10 @@ from typing import Any
 import yaml
 
 from hev_ems.cli.common import (
-    DEFAULT_OUT,
     FASTSIM_PREFIX,
     Inputs,
     OutputSet,
+    add_output_args,
     add_solver_args,
     cycle_spec,
     info,
@@ -71,8 +71,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     add_solver_args(p)
     add_baseline_args(p)
     p.add_argument('--json', action='store_true', help='print one JSON object')
-    p.add_argument('--out', type=Path, default=DEFAULT_OUT, help=f'folder (default {DEFAULT_OUT})')
-    p.add_argument('--no-files', action='store_true', help='write no PNG or JSON')
+    add_output_args(p, 'the PNG and JSON')
     p.set_defaults(handler=cmd_compare)
 
 

@@ -22,13 +22,14 @@ from hev_ems.algorithms.tblp import tblp
 from hev_ems.backends import BackendName, make_backend
 from hev_ems.backends.highs import WRITE_SUFFIXES
 from hev_ems.cli.common import (
-    DEFAULT_OUT,
     Inputs,
     OutputSet,
     add_battery_args,
+    add_output_args,
     add_solver_args,
     add_vehicle_args,
     check_names,
+    check_solver_args,
     fraction,
     load_inputs,
     lp_backend,
@@ -71,13 +72,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         'an error); tblp, milp and relaxed (dp and ecms end at or above the target)',
     )
     p.add_argument('--json', action='store_true', help='print one JSON object (keys in README)')
-    p.add_argument(
-        '--out',
-        type=Path,
-        default=DEFAULT_OUT,
-        help=f'folder for the trajectory CSV, PNG and JSON (default {DEFAULT_OUT})',
-    )
-    p.add_argument('--no-files', action='store_true', help='write no CSV, PNG or JSON files')
+    add_output_args(p, 'the trajectory CSV, PNG and JSON')
     p.add_argument(
         '--write-model',
         type=Path,
@@ -159,8 +154,9 @@ def check_baseline_args(
             --ecms-mode).
 
     Raises:
-        ConfigError: an option does not apply.
+        ConfigError: an option does not apply (a solver option too: ``check_solver_args``).
     """
+    check_solver_args(args, command, methods)
     for flag, value, method in (
         ('--dp-grid', args.dp_grid, 'dp'),
         ('--ecms-mode', args.ecms_mode, 'ecms'),

@@ -17,9 +17,11 @@ from hev_ems.cli.common import (
     Inputs,
     OutputSet,
     add_battery_args,
+    add_output_args,
     add_solver_args,
     add_vehicle_args,
     check_names,
+    check_solver_args,
     float_list,
     fraction,
     load_inputs,
@@ -90,8 +92,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     add_baseline_args(p)
     p.add_argument('--json', action='store_true')
-    p.add_argument('--out', type=Path, default=DEFAULT_OUT)
-    p.add_argument('--no-files', action='store_true')
+    add_output_args(p, 'the JSON (with --all: the PNG and the JSON)')
     p.set_defaults(handler=cmd_compare)
 
     p = sub.add_parser('scan', help="fuel against the battery target (the paper's Fig. 12)")
@@ -109,8 +110,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument('--with-milp', action='store_true', help='also solve the MILP per target')
     add_engine_args(p, default='inline')
     p.add_argument('--json', action='store_true')
-    p.add_argument('--out', type=Path, default=DEFAULT_OUT)
-    p.add_argument('--no-files', action='store_true')
+    add_output_args(p, 'the scan PNG and JSON')
     p.set_defaults(handler=cmd_scan)
 
     p = sub.add_parser(
@@ -393,12 +393,8 @@ def cmd_scan(args: argparse.Namespace) -> int:
             f'--eb-target {args.eb_target:g} does not apply to scan: its targets are '
             '--eb-start + each Delta E_b of --targets'
         )
-    if args.workers is not None and args.scheduler == 'inline':
-        raise ConfigError(
-            f'--workers {args.workers} does not apply to --scheduler inline (the default of '
-            'scan), which runs in this process; give --scheduler local for a local cluster'
-        )
-    engine = engine_options(args)
+    check_solver_args(args, 'scan', ['tblp', 'milp'] if args.with_milp else ['tblp'])
+    engine = engine_options(args)  # refuses --workers with scan's default, inline
     if not args.no_files:
         prepare_folder(args.out)
         check_names(args.out, ['scan.png', 'scan.json'])

@@ -55,7 +55,8 @@ class EngineOptions:
                               f'{s} has the workers that were started for it')
         if self.workers is not None and s == 'inline':
             raise ConfigError(f'--workers {self.workers} applies to a local cluster; '
-                              '--scheduler inline runs every case in this process')
+                              '--scheduler inline runs every case in this process (give '
+                              '--scheduler local for a local cluster)')
 
     def local_workers(self) -> int:
         """Worker processes of a local cluster."""
