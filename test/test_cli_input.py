@@ -149,12 +149,17 @@ def test_scan_rejects_eb_target(capsys) -> None:  # noqa: ANN001
      '--milp-gap 0.01 does not apply: solve --method tblp runs tblp; only milp read it'),
     (['scan', '--milp-time-limit', '5'],
      '--milp-time-limit 5 does not apply: scan runs tblp; only milp read it'),
+    (['jcurve', '--milp-gap', '0.01'],
+     '--milp-gap 0.01 does not apply: jcurve runs tblp, relaxed; only milp read it'),
+    (['jcurve', '--threshold-rule', 'paper'],
+     '--threshold-rule paper does not apply: jcurve marks the plans of both rules'),
     (['scan', '--workers', '5'], '--workers 5 applies to a local cluster; --scheduler inline'),
     (['scan', '--workers', '5', '--scheduler', 'inline'],
      '--workers 5 applies to a local cluster; --scheduler inline'),
 ], ids=['compare-eb-min', 'all-eb-min-active', 'compare-dp-grid', 'all-ecms-mode',
         'ecms-factor-default-best', 'ecms-factor-best', 'tblp-dp-grid', 'milp-threshold-tol',
-        'dp-backend', 'tblp-milp-gap', 'scan-milp-time-limit', 'scan-workers',
+        'dp-backend', 'tblp-milp-gap', 'scan-milp-time-limit', 'jcurve-milp-gap',
+        'jcurve-threshold-rule', 'scan-workers',
         'scan-workers-inline'])
 def test_an_option_that_does_not_apply_is_an_error(capsys, monkeypatch, tmp_path: Path,  # noqa: ANN001
                                                    argv: list[str], message: str) -> None:

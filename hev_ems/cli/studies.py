@@ -14,6 +14,7 @@ from hev_ems.algorithms.reference import solve_milp
 from hev_ems.algorithms.tblp import ThresholdRule, engine_advantage_w, tblp
 from hev_ems.cli.common import (
     DEFAULT_OUT,
+    SOLVER_DEFAULTS,
     Inputs,
     OutputSet,
     add_battery_args,
@@ -526,6 +527,11 @@ def cmd_jcurve(args: argparse.Namespace) -> int:
     """``hev-ems jcurve``: J(b_th) and J(lambda) of the whole-cycle TPBVP."""
     if not 2 <= args.points <= MAX_POINTS:
         raise ConfigError(f'--points = {args.points} is outside [2, {MAX_POINTS}]')
+    check_solver_args(args, 'jcurve', ['tblp', 'relaxed', 'milp'] if args.with_milp
+                      else ['tblp', 'relaxed'])
+    if args.threshold_rule != SOLVER_DEFAULTS['threshold_rule']:
+        raise ConfigError(f'--threshold-rule {args.threshold_rule} does not apply: jcurve marks '
+                          'the plans of both rules')
     prepare_folder(args.out)
     inputs = load_inputs(args)
     backend = lp_backend(args)
