@@ -246,3 +246,18 @@ def test_split_engine_states_on_random_vehicles(vehicle) -> None:  # noqa: ANN00
 
     check()
     assert sum(solved) >= 5, f'only {sum(solved)} of {len(solved)} random cases were feasible'
+
+
+def test_a_reused_highs_model_is_rebuilt_when_more_than_the_schedule_changes(
+        ece_maps, capacity) -> None:  # noqa: ANN001
+    """The warm-started backend reuses its loaded LP when only b_e's bounds change; a problem on
+    the same maps with another terminal price (the online price mode) must get its own model:
+    it used to be solved as the one loaded before, at the fixed target."""
+    schedule = ece_maps.engine_available.copy()
+    common = dict(initial_energy_j=0.5 * capacity, target_energy_j=0.45 * capacity)
+    reused = HighsBackend()
+    reused.solve(scheduled(ece_maps, schedule, **common))
+    again = reused.solve(scheduled(ece_maps, schedule, **common, terminal_price=2.5))
+    fresh = HighsBackend().solve(scheduled(ece_maps, schedule, **common, terminal_price=2.5))
+    assert fresh.ok and again.ok
+    assert again.objective == pytest.approx(fresh.objective, rel=1e-9, abs=1e-6)

@@ -78,6 +78,11 @@ def _structure_key(problem: EnergyProblem) -> tuple[object, ...]:
         problem.max_energy_j,
         problem.slack_penalty,
         problem.big_m_w,
+        problem.final_energy,
+        problem.terminal_price,
+        problem.initial_engine_on,
+        problem.initial_engine_hold_steps,
+        problem.split_engine_states,
     )
 
 
