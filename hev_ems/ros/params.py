@@ -9,8 +9,10 @@ The QoS defaults equal the profiles the bags record as ``offered_qos_profiles``
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import re
+from collections.abc import Iterable, Sequence
 from dataclasses import fields
+from pathlib import Path
 from typing import Any
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -19,6 +21,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from hev_ems.errors import ConfigError
 from hev_ems.online.supervisor import CHOICES, RANGES, SupervisorParams
 from hev_ems.powertrain.config import default_config_path, load_vehicle, read_yaml
+from hev_ems.ros.entry import params_files
 
 NODE_NAME = 'hev_ems_supervisor'
 
@@ -50,10 +53,10 @@ DESCRIPTIONS = {
     'input_sync_window_s': 'inputs of one step are sent within this of each other (0: off) [s]',
     'autostart': 'configure and activate at start-up (else wait for lifecycle transitions)',
     'heartbeat_rate_hz': '/diagnostics heartbeat rate, also without inputs [Hz]',
-    'input_reliability': 'QoS reliability of the input subscriptions (read at configure)',
-    'input_depth': 'QoS keep-last depth of the input subscriptions (read at configure)',
-    'output_reliability': 'QoS reliability of the output publishers (read at configure)',
-    'output_depth': 'QoS keep-last depth of the output publishers (read at configure)',
+    'input_reliability': 'QoS reliability of the input subscriptions (from the next configure)',
+    'input_depth': 'QoS keep-last depth of the input subscriptions (from the next configure)',
+    'output_reliability': 'QoS reliability of the output publishers (from the next configure)',
+    'output_depth': 'QoS keep-last depth of the output publishers (from the next configure)',
 }
 """Parameter descriptions."""
 
@@ -68,7 +71,8 @@ NODE_CHOICES: dict[str, tuple[str, ...]] = {
     'input_reliability': ('reliable', 'best_effort'),
     'output_reliability': ('reliable', 'best_effort'),
 }
-#: Read once, at start-up (heartbeat) or at configure (QoS); a change applies from then on.
+#: Read at configure: a run-time change is accepted and takes effect at the next configure
+#: (cleanup, then configure). The heartbeat rate applies at once (the timer's period changes).
 AT_CONFIGURE = ('input_reliability', 'input_depth', 'output_reliability', 'output_depth')
 
 
@@ -107,6 +111,49 @@ def unknown_overrides(names: Iterable[str], declared: Iterable[str]) -> list[str
     return sorted(n for n in set(names) - known if not n.startswith('qos_overrides.'))
 
 
+def _node_names(data: Any, prefix: str = '') -> list[str]:
+    """The node names of a params file's mapping (namespaces may nest: ``ns: node: ...``)."""
+    if not isinstance(data, dict):
+        return []
+    if 'ros__parameters' in data:
+        return [prefix or '/']
+    names: list[str] = []
+    for key, value in data.items():
+        name = str(key) if str(key).startswith('/') else f'{prefix}/{key}'
+        names += _node_names(value, name.rstrip('/') if name != '/' else '')
+    return names
+
+
+def _matches(pattern: str, node: str) -> bool:
+    """Whether a params-file node name (``*``: one token, ``**``: any) names ``node``."""
+    pattern = pattern if pattern.startswith('/') else '/' + pattern
+    for candidate in {pattern, pattern.replace('/**/', '/')}:  # '**' may stand for no token
+        regex = ''.join('.*' if part == '**' else '[^/]*' if part == '*' else re.escape(part)
+                        for part in re.split(r'(\*\*|\*)', candidate))
+        if re.fullmatch(regex, node):
+            return True
+    return False
+
+
+def stray_params_files(args: Sequence[str], node: str) -> list[str]:
+    """Warnings for ``--params-file`` files with no entry for ``node`` (fully qualified).
+
+    rcl applies only the entries whose name matches the node, so a file written for another
+    name (``supervisor:``, or the node remapped with ``-r __node:=...``) would be ignored
+    without a word.
+    """
+    warnings = []
+    for path in params_files(args):
+        try:
+            names = _node_names(read_yaml(Path(path)))
+        except (ConfigError, OSError):
+            continue  # rcl has already read it; nothing to say that it did not
+        if not any(_matches(name, node) for name in names):
+            warnings.append(f'--params-file {path} holds no parameters for {node} (nor /**), '
+                            f'only for {sorted(names)}: the file is ignored')
+    return warnings
+
+
 def params_of(values: dict[str, Any]) -> SupervisorParams:
     """ROS parameters onto the core's dataclass (the one place this mapping lives)."""
     known = {f.name for f in fields(SupervisorParams)}
@@ -130,8 +177,23 @@ def validate(merged: dict[str, Any], changes: dict[str, Any]) -> None:
             raise ConfigError(f'{name} = {merged[name]!r}; allowed: {", ".join(choices)}')
 
 
-def qos(reliability: str, depth: int) -> QoSProfile:
-    """A keep-last, volatile QoS profile (as the bags record it: hev_ems.bag.topics)."""
+RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE,
+               'best_effort': ReliabilityPolicy.BEST_EFFORT}
+
+
+def qos(reliability: str, depth: int, name: str = 'reliability') -> QoSProfile:
+    """A keep-last, volatile QoS profile (as the bags record it: hev_ems.bag.topics).
+
+    Raises:
+        ConfigError: ``reliability`` (the parameter ``name``) is not reliable or best_effort.
+    """
+    if reliability not in RELIABILITY:
+        raise ConfigError(f'{name} = {reliability!r}; allowed: {", ".join(RELIABILITY)}')
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth),
-                      reliability=ReliabilityPolicy.RELIABLE if reliability == 'reliable'
-                      else ReliabilityPolicy.BEST_EFFORT)
+                      reliability=RELIABILITY[reliability])
+
+
+def qos_of(values: dict[str, Any], direction: str) -> QoSProfile:
+    """The QoS of the node's ``direction`` ('input' or 'output') from its parameter values."""
+    return qos(values[f'{direction}_reliability'], values[f'{direction}_depth'],
+               f'{direction}_reliability')

@@ -9,8 +9,14 @@ values), ``/diagnostics`` (DiagnosticArray: one message per step, and a heartbea
 Lifecycle (rclpy.lifecycle, the standard ``~/get_state``, ``~/change_state``, ... services):
 configure loads the vehicle and the parameters, builds and warms the solver and creates the
 topics; activate takes inputs and publishes setpoints; deactivate stops both and says so in the
-heartbeat; cleanup drops the topics and the solver; shutdown ends. ``autostart`` (default true)
-configures and activates at start-up. The heartbeat runs on the steady clock in every state.
+heartbeat; cleanup drops the topics and the solver; shutdown ends the process (exit 0). A
+transition that is not valid in the current state is refused (``success: false``, logged).
+``autostart`` (default true) configures and activates at start-up; a stop signal meanwhile stops
+the node. The heartbeat runs on the steady clock in every state.
+
+The bus states its battery capacity in ``BatteryState.location`` (:func:`hev_ems.messages.
+battery_state`); a battery state whose capacity differs from this node's vehicle is rejected
+(counted, logged once as an error): the two processes would be driving different vehicles.
 
 When a step runs is decided by :class:`hev_ems.online.inputs.InputAssembler`; resets (clock
 jumps, a restarted bus) by :class:`hev_ems.online.runtime.SupervisorRuntime`. Callbacks only
@@ -23,6 +29,8 @@ cannot grow memory.
 from __future__ import annotations
 
 import collections
+import math
+import re
 import sys
 import threading
 import time
@@ -43,13 +51,21 @@ from rclpy.parameter import Parameter  # noqa: E402
 
 from hev_ems import messages as msgs  # noqa: E402
 from hev_ems.errors import ConfigError, HevEmsError  # noqa: E402
+from hev_ems.online.inputs import Kind  # noqa: E402
 from hev_ems.online.runtime import Job, SupervisorRuntime  # noqa: E402
 from hev_ems.online.strategies import make_runtime  # noqa: E402
 from hev_ems.online.supervisor import Horizon  # noqa: E402
 from hev_ems.powertrain.config import load_vehicle  # noqa: E402
 from hev_ems.ros import params as rp  # noqa: E402
 from hev_ems.ros.convert import message_class, to_plain, to_ros  # noqa: E402
-from hev_ems.ros.entry import StopRequested, close, create_node, spin_in_background  # noqa: E402
+from hev_ems.ros.entry import (  # noqa: E402
+    StopRequested,
+    close,
+    create_node,
+    deferred_stop,
+    failure,
+    spin_in_background,
+)
 
 NODE_NAME = rp.NODE_NAME
 QOS = rp.qos('reliable', 10)
@@ -57,6 +73,10 @@ INPUTS = ('horizon/velocity', 'horizon/gear', 'horizon/power_request', 'battery_
 JOB_QUEUE_DEPTH = 3
 SETPOINTS = tuple(t for t in msgs.OUTPUT_TOPICS if t != '/diagnostics')
 params_of = rp.params_of
+#: How the bus states its capacity in BatteryState.location (hev_ems.messages.battery_state).
+CAPACITY_TEXT = re.compile(r'usable energy capacity (\S+) J')
+#: After the shutdown transition, time for the change_state answer to reach its caller [s].
+SHUTDOWN_LINGER_S = 0.2
 
 
 class SupervisorNode(LifecycleNode):
@@ -64,9 +84,16 @@ class SupervisorNode(LifecycleNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
+        # rclpy raises "Transition is not registered" (in the executor) for a transition that is
+        # not valid in the current state; refuse it instead, as the lifecycle service means to.
+        service = self._service_change_state
+        service.callback = self._guard_transition(service.callback)
         defaults = rp.defaults()
         for name, value in defaults.items():
             self.declare_parameter(name, value, rp.descriptor(name))
+        # The descriptors check ranges and types only: the choices (QoS reliability, the core's
+        # modes) are checked here, so a bad value at start-up fails instead of being replaced.
+        rp.validate(self._values(), {})
         #: Overrides that name no parameter of this node (warned once, then ignored by ROS).
         self.unknown_parameters = rp.unknown_overrides(
             getattr(self, '_parameter_overrides', {}), defaults)
@@ -87,11 +114,13 @@ class SupervisorNode(LifecycleNode):
         self._first_answer = True
         self._subs: list[Any] = []
         self._pubs: dict[str, Any] = {}
+        self._capacity_logged = False
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._after_set_parameters)
         values = self._values()
         self._diagnostics = self.create_publisher(
             message_class(msgs.TOPIC_TYPES['/diagnostics']), '/diagnostics',
-            rp.qos(values['output_reliability'], values['output_depth']))
+            rp.qos_of(values, 'output'))
         self._heartbeat = self.create_timer(1.0 / float(values['heartbeat_rate_hz']),
                                             self.publish_heartbeat,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -100,9 +129,34 @@ class SupervisorNode(LifecycleNode):
                           on_clock_change=False), post_callback=self._on_jump)
         self.configure_error = ''
         if values['autostart']:
-            if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            # rclpy turns an exception in a transition callback into ERROR: hold a Ctrl-C back
+            # (it is raised after the block) so that it stops the node instead of being lost.
+            with deferred_stop():
+                configured = self.trigger_configure() == TransitionCallbackReturn.SUCCESS
+                if configured:
+                    self.trigger_activate()
+            if not configured:
                 raise ConfigError(self.configure_error or 'configure failed')
-            self.trigger_activate()
+
+    def _guard_transition(self, handle: Any) -> Any:
+        """The change_state service callback, refusing a transition invalid in this state."""
+        def change_state(request: Any, response: Any) -> Any:
+            transition = request.transition
+            allowed = {t[0]: t[1] for t in self._state_machine.available_transitions}
+            if not transition.label and transition.id not in allowed:
+                self.get_logger().error(
+                    f'refused lifecycle transition id {transition.id}: not valid in state '
+                    f'{self._state_machine.current_state[1]!r}; valid here: '
+                    + ', '.join(f'{label} ({tid})' for tid, label in sorted(allowed.items())))
+                response.success = False
+                return response
+            return handle(request, response)
+        return change_state
+
+    @property
+    def finalized(self) -> bool:
+        """Whether the lifecycle shutdown transition has completed (the node is done)."""
+        return bool(self._state_machine.current_state[1] == 'finalized')
 
     # --- lifecycle --------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -114,8 +168,7 @@ class SupervisorNode(LifecycleNode):
             self.get_logger().error(f'configure failed: {err}')
             return TransitionCallbackReturn.FAILURE
         values = self._values()
-        out_qos = rp.qos(values['output_reliability'], values['output_depth'])
-        in_qos = rp.qos(values['input_reliability'], values['input_depth'])
+        out_qos, in_qos = rp.qos_of(values, 'output'), rp.qos_of(values, 'input')
         with self._lock:
             self.runtime = runtime
             self._pubs = {t: self.create_publisher(message_class(msgs.TOPIC_TYPES[t]), t,
@@ -126,6 +179,7 @@ class SupervisorNode(LifecycleNode):
         self._running = True
         self._worker = threading.Thread(target=self._work, name='tblp-worker', daemon=True)
         self._worker.start()
+        self._capacity_logged = False
         self.state = 'inactive'
         return TransitionCallbackReturn.SUCCESS
 
@@ -212,7 +266,9 @@ class SupervisorNode(LifecycleNode):
             if self.state != 'active' or self.runtime is None:
                 return
             now = self.now_s()
-            reason = self.runtime.offer(topic, plain, now, sent)
+            mismatch = (self._capacity_mismatch(self.runtime, plain)
+                        if topic == 'battery_state' else None)
+            reason = mismatch or self.runtime.offer(topic, plain, now, sent)
             job, notes = self.runtime.ready(now)
             first = job is not None and self._first_set
             if job is not None:
@@ -224,8 +280,32 @@ class SupervisorNode(LifecycleNode):
                 self._cv.notify_all()
         if first:
             self.get_logger().info('first complete input set received')
+        if mismatch is not None:
+            if not self._capacity_logged:
+                self._capacity_logged = True
+                self.get_logger().error(f'input rejected: {mismatch}; every such battery state '
+                                        'is rejected (counted in /diagnostics)')
+            reason = None
         for note in ([reason] if reason else []) + notes:
             self.get_logger().warning(f'input rejected: {note}', throttle_duration_sec=5.0)
+
+    @staticmethod
+    def _capacity_mismatch(runtime: SupervisorRuntime, plain: Any) -> str | None:
+        """A rejection (counted) if the bus states a battery capacity other than this vehicle's.
+
+        A BatteryState that states no capacity (another source) passes.
+        """
+        try:
+            found = CAPACITY_TEXT.fullmatch(str(msgs.field(plain, 'location')).strip())
+            stated = float(found.group(1)) if found else math.nan
+        except (KeyError, AttributeError, TypeError, ValueError):
+            return None
+        own = runtime.assembler.capacity_j
+        if math.isnan(stated) or math.isclose(stated, own, rel_tol=1e-5):
+            return None
+        return runtime.assembler.reject(
+            Kind.BATTERY, 'capacity mismatch',
+            f'location says {stated:.6g} J, this vehicle (vehicle_config) has {own:.6g} J')
 
     def _on_jump(self, jump: TimeJump) -> None:
         """The ROS clock jumped backwards: reset the runtime, count it, log it once."""
@@ -263,6 +343,15 @@ class SupervisorNode(LifecycleNode):
         with self._lock:
             self._pending.update(changes)
         return SetParametersResult(successful=True)
+
+    def _after_set_parameters(self, params: list[Parameter]) -> None:
+        """Apply the heartbeat rate now; say when a configure-time parameter takes effect."""
+        for p in params:
+            if p.name == 'heartbeat_rate_hz':
+                self._heartbeat.timer_period_ns = round(1e9 / float(p.value))
+            elif p.name in rp.AT_CONFIGURE and self.state != 'unconfigured':
+                self.get_logger().info(f'{p.name} = {p.value!r} takes effect at the next '
+                                       'configure (cleanup, then configure)')
 
     def _apply_pending(self) -> None:
         """Worker thread, before a solve (the lock is held)."""
@@ -316,24 +405,37 @@ class SupervisorNode(LifecycleNode):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Console script ``hev_ems_supervisor``: spin until SIGINT or SIGTERM, then exit 0."""
+    """Console script ``hev_ems_supervisor``.
+
+    Spins until SIGINT or SIGTERM or the lifecycle shutdown transition (exit 0); exits 1 (one
+    error line) if the executor thread died of an exception, 2 on a bad command line.
+    """
+    args = list(argv) if argv is not None else sys.argv
     try:
-        node = create_node(SupervisorNode, NODE_NAME, argv)
+        node = create_node(SupervisorNode, NODE_NAME, args)
     except (KeyboardInterrupt, StopRequested):
         return 0
     if node is None:
         return 2
     executor = None
     try:
+        for warning in rp.stray_params_files(args, node.get_fully_qualified_name()):
+            node.get_logger().warning(warning)
         executor, thread = spin_in_background(node)
-        while thread.is_alive():
+        while thread.is_alive() and not node.finalized:
             # Not thread.join(): on Python 3.11 a signal handler raising inside join() marks
             # the still-running thread as stopped, and the later join returns at once.
             time.sleep(0.1)
+        if node.finalized:
+            time.sleep(SHUTDOWN_LINGER_S)
     except (KeyboardInterrupt, StopRequested):
         pass
     finally:
         close(executor, node)
+    line = failure(executor, NODE_NAME)
+    if line is not None:
+        print(line, file=sys.stderr)
+        return 1
     return 0
 
 
