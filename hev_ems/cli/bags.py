@@ -42,7 +42,14 @@ from hev_ems.cli.online import (
 )
 from hev_ems.cli.study import add_engine_args, engine_options
 from hev_ems.errors import ConfigError
-from hev_ems.online.closed_loop import DriveSetup, Mismatch, VirtualClock, drive, replay
+from hev_ems.online.closed_loop import (
+    DriveSetup,
+    Mismatch,
+    VirtualClock,
+    defaulted_params,
+    drive,
+    replay,
+)
 from hev_ems.online.simulation import PreviewParams
 from hev_ems.online.supervisor import SupervisorParams
 from hev_ems.powertrain.config import load_vehicle
@@ -257,13 +264,31 @@ def readme(summaries: Sequence[BagSummary]) -> str:
 
 
 # --- bag info -----------------------------------------------------------------------------
-def parameters(meta: Mapping[str, str]) -> dict[str, Any]:
+def bag_setup(path: str | Path, meta: Mapping[str, str]) -> DriveSetup:
+    """The drive a bag's 'hev_ems' metadata record describes; warns of defaulted parameters.
+
+    Raises:
+        ConfigError: a field is missing or malformed (``<bag>: metadata field ...``).
+    """
+    try:
+        setup = DriveSetup.from_metadata(meta)
+    except ConfigError as err:
+        raise ConfigError(f'{path}: {err}') from err
+    defaulted = defaulted_params(meta)
+    if defaulted:
+        warn(f"{path}: the bag's supervisor_params lack {', '.join(defaulted)} (recorded "
+             "before they existed?); using today's defaults "
+             + ', '.join(f'{k} = {v!r}' for k, v in defaulted.items()))
+    return setup
+
+
+def parameters(meta: Mapping[str, str], path: str | Path = 'bag') -> dict[str, Any]:
     """The 'hev_ems' metadata record as readable data (the cycle summarised, not listed).
 
     Raises:
         ConfigError: a value does not parse.
     """
-    setup = DriveSetup.from_metadata(meta)
+    setup = bag_setup(path, meta)
     return {
         'version': meta.get('version', ''),
         'vehicle': setup.vehicle.name,
@@ -303,7 +328,7 @@ def cmd_bag_info(args: argparse.Namespace) -> int:
     """``hev-ems bag info FILE``."""
     data = bag_info(args.file)
     meta = data['metadata'].pop(METADATA_NAME, None)
-    params = parameters(meta) if meta is not None else None
+    params = parameters(meta, args.file) if meta is not None else None
     if args.json:
         print_json({**data, 'parameters': params})
         return 0
@@ -320,7 +345,7 @@ def _setup_of(reader: BagReader, overrides: Mapping[str, object]) -> DriveSetup:
     if meta is None:
         raise BagError(f'bag {str(reader.path)!r} has no {METADATA_NAME!r} metadata record, so '
                        'the drive cannot be rebuilt (record it with hev-ems record)')
-    setup = DriveSetup.from_metadata(meta)
+    setup = bag_setup(reader.path, meta)
     if 'time_step_s' in overrides:
         check_time_step('--set', [overrides['time_step_s']], setup.cycle.time_step_s, BAG_STEP,
                         NEW_BAG)

@@ -8,6 +8,7 @@ inputs to a rebuilt runtime and compares what it publishes with what was recorde
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections.abc import Callable, Iterable, Mapping
@@ -18,7 +19,7 @@ import numpy as np
 
 from hev_ems import __version__
 from hev_ems import messages as msgs
-from hev_ems.errors import ConfigError
+from hev_ems.errors import ConfigError, HevEmsError
 from hev_ems.online.runtime import SupervisorRuntime
 from hev_ems.online.simulation import BusSimulator, PreviewParams
 from hev_ems.online.strategies import make_runtime
@@ -92,32 +93,26 @@ class DriveSetup:
                       overrides: Mapping[str, object] | None = None) -> DriveSetup:
         """Rebuild a setup from a bag's 'hev_ems' metadata, with supervisor overrides.
 
+        Supervisor parameters the record lacks (a bag recorded before they existed) take
+        today's defaults; :func:`defaulted_params` lists them.
+
         Raises:
-            ConfigError: the metadata is incomplete or an override is invalid.
+            ConfigError: a field is missing or malformed (the message names it and its value),
+                or an override is invalid.
         """
-        try:
-            vehicle = vehicle_from_dict(json.loads(meta['vehicle_config']))
-            params = SupervisorParams(**json.loads(meta['supervisor_params']))
-            data = json.loads(meta['cycle_data'])
-            cycle = Cycle(name=meta['cycle'], time_step_s=float(data['time_step_s']),
-                          speed_m_s=np.array(data['speed_m_s']),
-                          gear=None if data['gear'] is None else np.array(data['gear']),
-                          grade_rad=np.array(data['grade_rad']))
-            preview = PreviewParams(steps=int(meta['preview_steps']),
-                                    noise=float(meta['preview_noise']), seed=int(meta['seed']))
-            setup = cls(vehicle=vehicle, cycle=cycle, params=params,
-                        initial_energy_frac=float(meta['initial_energy_frac']),
-                        preview=preview, max_input_age_s=float(meta['max_input_age_s']))
-        except KeyError as err:
-            raise ConfigError(f"the bag's hev_ems metadata lacks {err}") from err
-        except (TypeError, ValueError) as err:
-            raise ConfigError(f"the bag's hev_ems metadata is malformed: {err}") from err
+        params = _supervisor_params(meta)
+        preview = _preview(meta)
+        setup = cls(vehicle=_checked('vehicle_config', lambda: vehicle_from_dict(
+                        _json_object(meta, 'vehicle_config'))),
+                    cycle=_cycle(meta), params=params,
+                    initial_energy_frac=_number(meta, 'initial_energy_frac'),
+                    preview=preview, max_input_age_s=_number(meta, 'max_input_age_s'))
         if not 0.0 <= setup.initial_energy_frac <= 1.0:  # also NaN
-            raise ConfigError(f"the bag's hev_ems metadata: initial_energy_frac = "
-                              f'{setup.initial_energy_frac} is outside [0, 1]')
+            raise ConfigError(f'metadata: initial_energy_frac = {setup.initial_energy_frac} '
+                              'is outside [0, 1]')
         if not (math.isfinite(setup.max_input_age_s) and setup.max_input_age_s > 0.0):
-            raise ConfigError(f"the bag's hev_ems metadata: max_input_age_s = "
-                              f'{setup.max_input_age_s} must be a positive number')
+            raise ConfigError(f'metadata: max_input_age_s = {setup.max_input_age_s} must be a '
+                              'positive number')
         if overrides:
             setup = cls(vehicle=setup.vehicle, cycle=setup.cycle,
                         params=setup.params.with_changes(**overrides),
@@ -138,6 +133,123 @@ class DriveSetup:
             vehicle=self.vehicle, cycle=self.cycle,
             initial_energy_j=self.initial_energy_frac * self.vehicle.battery.energy_capacity_j,
             preview=self.preview)
+
+
+def defaulted_params(meta: Mapping[str, str]) -> dict[str, Any]:
+    """Supervisor parameters a bag's metadata lacks, with the defaults a rebuild gives them.
+
+    A bag recorded before a parameter existed still replays, with today's default; the caller
+    says so. Call it on metadata that :meth:`DriveSetup.from_metadata` accepts.
+    """
+    stored = _json_object(meta, 'supervisor_params')
+    defaults = asdict(SupervisorParams())
+    return {name: value for name, value in defaults.items() if name not in stored}
+
+
+# --- reading the metadata record field by field: every error names the field and its value ---
+def _text(meta: Mapping[str, str], key: str) -> str:
+    if key not in meta:
+        raise ConfigError(f'metadata field {key!r} is missing')
+    value = meta[key]
+    if not isinstance(value, str):
+        raise ConfigError(f'metadata field {key!r} = {value!r} is not text')
+    return value
+
+
+def _integer(meta: Mapping[str, str], key: str) -> int:
+    text = _text(meta, key)
+    try:
+        return int(text)
+    except ValueError:
+        raise ConfigError(f'metadata field {key!r} = {text!r} is not an integer') from None
+
+
+def _number(meta: Mapping[str, str], key: str) -> float:
+    text = _text(meta, key)
+    try:
+        return float(text)
+    except ValueError:
+        raise ConfigError(f'metadata field {key!r} = {text!r} is not a number') from None
+
+
+def _json_object(meta: Mapping[str, str], key: str) -> dict[str, Any]:
+    text = _text(meta, key)
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ConfigError(f'metadata field {key!r} is not valid JSON ({err})') from err
+    if not isinstance(value, dict):
+        raise ConfigError(f'metadata field {key!r} = {_short(text)} is not a JSON object')
+    return value
+
+
+def _short(text: str, limit: int = 60) -> str:
+    return repr(text if len(text) <= limit else text[:limit] + '...')
+
+
+def _checked(key: str, build: Callable[[], Any]) -> Any:
+    """``build()``, its validation error prefixed with the metadata field it came from."""
+    try:
+        return build()
+    except (HevEmsError, TypeError, ValueError) as err:
+        if str(err).startswith('metadata field '):
+            raise
+        raise ConfigError(f'metadata field {key!r}: {err}') from err
+
+
+PREVIEW_FIELDS = {'steps': 'preview_steps', 'noise': 'preview_noise', 'seed': 'seed'}
+"""PreviewParams field -> its metadata field."""
+
+
+def _preview(meta: Mapping[str, str]) -> PreviewParams:
+    values: dict[str, Any] = {
+        'steps': _integer(meta, 'preview_steps'), 'noise': _number(meta, 'preview_noise'),
+        'seed': _integer(meta, 'seed')}
+    for name, key in PREVIEW_FIELDS.items():  # one at a time, so the error names its field
+        _checked(key, functools.partial(PreviewParams, **{name: values[name]}))
+    return PreviewParams(**values)
+
+
+def _supervisor_params(meta: Mapping[str, str]) -> SupervisorParams:
+    stored = _json_object(meta, 'supervisor_params')
+    known = set(asdict(SupervisorParams()))
+    unknown = sorted(set(stored) - known)
+    if unknown:
+        raise ConfigError(f"metadata field 'supervisor_params' names unknown parameters "
+                          f'{unknown} (known: {sorted(known)})')
+    return _checked('supervisor_params', lambda: SupervisorParams(**stored))
+
+
+def _samples(data: Mapping[str, Any], name: str, *, integer: bool = False) -> np.ndarray:
+    """One per-sample list of the 'cycle_data' field as an array."""
+    if name not in data:
+        raise ConfigError(f"metadata field 'cycle_data' lacks {name!r}")
+    values = data[name]
+    if not isinstance(values, list):
+        raise ConfigError(f"metadata field 'cycle_data': {name} = {_short(repr(values))} is "
+                          'not a list')
+    kinds = (int,) if integer else (int, float)
+    for k, v in enumerate(values):
+        if isinstance(v, bool) or not isinstance(v, kinds):
+            raise ConfigError(f"metadata field 'cycle_data': {name}[{k}] = {v!r} is not "
+                              f'{"an integer" if integer else "a number"}')
+    return np.array(values, dtype=np.int64 if integer else np.float64)
+
+
+def _cycle(meta: Mapping[str, str]) -> Cycle:
+    name = _text(meta, 'cycle')
+    data = _json_object(meta, 'cycle_data')
+    if 'time_step_s' not in data:
+        raise ConfigError("metadata field 'cycle_data' lacks 'time_step_s'")
+    step = data['time_step_s']
+    if isinstance(step, bool) or not isinstance(step, (int, float)):
+        raise ConfigError(f"metadata field 'cycle_data': time_step_s = {step!r} is not a number")
+    if 'gear' not in data:
+        raise ConfigError("metadata field 'cycle_data' lacks 'gear'")
+    gear = None if data['gear'] is None else _samples(data, 'gear', integer=True)
+    return _checked('cycle_data', lambda: Cycle(
+        name=name, time_step_s=float(step), speed_m_s=_samples(data, 'speed_m_s'), gear=gear,
+        grade_rad=_samples(data, 'grade_rad')))
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)

@@ -33,7 +33,6 @@ from hev_ems.ros import env
 
 env.configure()
 
-import rclpy  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
@@ -42,7 +41,12 @@ from hev_ems import messages as msgs  # noqa: E402
 from hev_ems.bag import BagReader  # noqa: E402
 from hev_ems.errors import ConfigError, HevEmsError  # noqa: E402
 from hev_ems.ros.convert import message_class, to_ros  # noqa: E402
-from hev_ems.ros.entry import close, spin_in_background  # noqa: E402
+from hev_ems.ros.entry import (  # noqa: E402
+    StopRequested,
+    close,
+    ros_session,
+    spin_in_background,
+)
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 DATA_TOPICS = tuple(t for t in msgs.INPUT_TOPICS if t != '/clock')
@@ -84,7 +88,8 @@ def bag_inputs(path: str | Path) -> list[Played]:
 
     Raises:
         BagError: the file is not a valid bag.
-        PlayError: it holds no input messages.
+        PlayError: it holds no step to play: none of the input topics, or not every one of
+            the four the supervisor plans with (a clock alone, say, would play for nothing).
     """
     reader = BagReader(path)
     wanted = [msgs.bag_topic(t) for t in msgs.INPUT_TOPICS]
@@ -93,6 +98,12 @@ def bag_inputs(path: str | Path) -> list[Played]:
     if not items:
         raise PlayError(f'bag {str(path)!r} holds none of the input topics '
                         f'{", ".join(wanted)}')
+    present = {item.topic for item in items}
+    missing = [msgs.bag_topic(t) for t in DATA_TOPICS if t not in present]
+    if missing:
+        raise PlayError(f'bag {str(path)!r} holds no recorded steps (no {", ".join(missing)} '
+                        'messages): the supervisor plans only with all four inputs, so there '
+                        'is nothing to play')
     return items
 
 
@@ -197,31 +208,40 @@ def run(path: str | Path, rate: float = 1.0, wait_timeout_s: float = 30.0,
 
     Raises:
         BagError: the file is not a valid bag.
-        PlayError: no supervisor subscribed within ``wait_timeout_s``.
+        PlayError: the bag holds no step to play (before anything is published), or no
+            supervisor subscribed within ``wait_timeout_s``.
+        KeyboardInterrupt: SIGINT or SIGTERM before playing began.
     """
     items = bag_inputs(path)
-    rclpy.init()
-    node = BagPlayer()
-    executor, thread = spin_in_background(node)
-    try:
-        if not node.wait_for_subscribers(wait_timeout_s):
-            raise PlayError(
-                f'no supervisor subscribed to {", ".join(DATA_TOPICS)} within '
-                f'{wait_timeout_s:g} s (start it first: hev_ems_supervisor --ros-args -p '
-                'use_sim_time:=true, in the same ROS_DOMAIN_ID)')
-        time.sleep(SETTLE_S)
-        started = time.perf_counter()
+    with ros_session():
+        node = executor = None
         try:
-            steps = node.play(items, rate, clock, loops)
-        except KeyboardInterrupt:
-            print(f'stopped; the supervisor answered {node.answers()} steps')
-            return 0
-        deadline = time.monotonic() + wait_timeout_s
-        while node.answers() < steps and time.monotonic() < deadline:
-            time.sleep(0.01)
-        print(f'played {len(items)} messages ({steps} steps) of {path} in '
-              f'{time.perf_counter() - started:.1f} s; the supervisor answered '
-              f'{node.answers()} of {steps} steps')
-        return 0 if node.answers() >= steps else 1
-    finally:
-        close(executor, node)
+            node = BagPlayer()
+            executor, _ = spin_in_background(node)
+            return _play(node, items, path, rate, wait_timeout_s, clock, loops)
+        finally:
+            close(executor, node)
+
+
+def _play(node: BagPlayer, items: Sequence[Played], path: str | Path, rate: float,
+          wait_timeout_s: float, clock: str, loops: int) -> int:
+    """:func:`run` once the player spins: wait, play, count the answers, summarise."""
+    if not node.wait_for_subscribers(wait_timeout_s):
+        raise PlayError(
+            f'no supervisor subscribed to {", ".join(DATA_TOPICS)} within '
+            f'{wait_timeout_s:g} s (start it first: hev_ems_supervisor --ros-args -p '
+            'use_sim_time:=true, in the same ROS_DOMAIN_ID)')
+    time.sleep(SETTLE_S)
+    started = time.perf_counter()
+    try:
+        steps = node.play(items, rate, clock, loops)
+    except (KeyboardInterrupt, StopRequested):
+        print(f'stopped; the supervisor answered {node.answers()} steps')
+        return 0
+    deadline = time.monotonic() + wait_timeout_s
+    while node.answers() < steps and time.monotonic() < deadline:
+        time.sleep(0.01)
+    print(f'played {len(items)} messages ({steps} steps) of {path} in '
+          f'{time.perf_counter() - started:.1f} s; the supervisor answered '
+          f'{node.answers()} of {steps} steps')
+    return 0 if steps > 0 and node.answers() >= steps else 1
