@@ -297,3 +297,26 @@ def test_record_takes_a_fastsim_cycle_and_names_a_step_too_short(capsys, tmp_pat
         from hev_ems.cli import online
 
         assert online.resolve_cycle('fastsim:udds').name == 'UDDS'
+
+
+def test_the_demo_counts_a_step_answered_twice_once() -> None:
+    """Over DDS the bus sends its first step again until answered: a slow first answer can
+    come twice, and the figure then had one setpoint more than the steps (196 for 195)."""
+    from hev_ems import messages as msgs
+
+    def answer(stamp: float, engine_on: bool, motor_w: float) -> dict[str, Any]:
+        return msgs.diagnostics(stamp, 'ok', 'ok', {
+            'input_stamp': f'{stamp:.9f}', 'engine_on': engine_on, 'motor_power_w': motor_w,
+            'solve_time_s': 0.001})
+
+    tap = online._Collector()
+    for stamp, on, motor in ((0.0, True, 1e3), (0.0, True, 1e3), (1.0, False, -2e3)):
+        tap('engine_on', msgs.boolean(on), 0)
+        tap('motor_power', msgs.float64(motor), 0)
+        tap('/diagnostics', answer(stamp, on, motor), 0)
+    tap('/diagnostics', msgs.diagnostics(2.0, 'error', 'bad', {'input_stamp': '2.000000000',
+                                                              'error': 'bad'}), 0)
+    assert tap.engine_on == [True, False, False]  # the failed step holds the last setpoints
+    assert tap.motor_power_w == [1e3, -2e3, -2e3]
+    assert [d['input_stamp'] for d in tap.diagnostics] == ['0.000000000', '1.000000000',
+                                                           '2.000000000']

@@ -239,18 +239,40 @@ class _Collector:
         self.battery_frac: list[float] = []
         self.engine_on: list[bool] = []
         self.motor_power_w: list[float] = []
+        self._answered: set[str] = set()
 
     def __call__(self, topic: str, plain: dict[str, Any], log_time_ns: int) -> None:
         if self.recorder is not None:
             self.recorder.tap(topic, plain, log_time_ns)
         if topic == '/diagnostics':
-            self.diagnostics.append(diagnostic_values(plain))
+            self._on_diagnostics(diagnostic_values(plain))
         elif topic == 'battery_state':
             self.battery_frac.append(float(plain['percentage']))
-        elif topic == 'engine_on':
-            self.engine_on.append(bool(plain['data']))
-        elif topic == 'motor_power':
-            self.motor_power_w.append(float(plain['data']))
+
+    def _on_diagnostics(self, values: dict[str, str]) -> None:
+        """One entry per step: the setpoints as the bus takes them, from the step's answer.
+
+        Over DDS the bus sends its first step again until it is answered, so a slow first
+        answer can come twice; the second is not another step (the figure had 196 setpoints
+        for 195 steps). An answer without finite setpoints holds the previous ones, as the bus
+        does.
+        """
+        stamp = values.get('input_stamp')
+        if stamp is not None:
+            if stamp in self._answered:
+                return
+            self._answered.add(stamp)
+            try:
+                motor = float(values.get('motor_power_w', 'nan'))
+            except ValueError:
+                motor = math.nan
+            if math.isfinite(motor):
+                self.engine_on.append(values.get('engine_on') == 'true')
+                self.motor_power_w.append(motor)
+            else:
+                self.engine_on.append(self.engine_on[-1] if self.engine_on else False)
+                self.motor_power_w.append(self.motor_power_w[-1] if self.motor_power_w else 0.0)
+        self.diagnostics.append(values)
 
 
 def _recorder(path: Path | None, setup: DriveSetup, transport: str, timing: str) -> Any:
