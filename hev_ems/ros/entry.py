@@ -224,15 +224,24 @@ def spin_in_background(*nodes: Node, context: Context | None = None,
                        ) -> tuple[BackgroundExecutor, threading.Thread]:
     """Spin nodes on one executor in a thread; ``executor.shutdown()`` stops and joins it.
 
-    A stop signal while the executor is built is raised once it is whole (StopRequested, the
-    thread not started): one raised inside rclpy's constructor left a half-built executor whose
-    ``__del__`` printed a traceback.
+    A stop signal while the executor is built and its thread started is raised once both are
+    done, after the executor is shut down again (StopRequested): one raised inside rclpy's
+    constructor left a half-built executor whose ``__del__`` printed a traceback, and one raised
+    inside ``Thread.start`` left the thread spinning, unknown to the caller, past rclpy's
+    shut-down, which aborted the process at exit ("terminate called without an active
+    exception").
     """
-    with deferred_stop():
-        executor = BackgroundExecutor(context)
-        for node in nodes:
-            executor.add_node(node)
-    executor.thread.start()
+    executor: BackgroundExecutor | None = None
+    try:
+        with deferred_stop():
+            executor = BackgroundExecutor(context)
+            for node in nodes:
+                executor.add_node(node)
+            executor.thread.start()
+    except StopRequested:
+        if executor is not None:
+            executor.shutdown()  # joined before rclpy goes: else an abort at exit
+        raise
     return executor, executor.thread
 
 
