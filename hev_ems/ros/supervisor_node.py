@@ -143,9 +143,12 @@ class SupervisorNode(LifecycleNode):
         def change_state(request: Any, response: Any) -> Any:
             transition = request.transition
             allowed = {t[0]: t[1] for t in self._state_machine.available_transitions}
-            if not transition.label and transition.id not in allowed:
+            valid = (transition.label in allowed.values() if transition.label
+                     else transition.id in allowed)
+            if not valid:
+                named = repr(transition.label) if transition.label else f'id {transition.id}'
                 self.get_logger().error(
-                    f'refused lifecycle transition id {transition.id}: not valid in state '
+                    f'refused lifecycle transition {named}: not valid in state '
                     f'{self._state_machine.current_state[1]!r}; valid here: '
                     + ', '.join(f'{label} ({tid})' for tid, label in sorted(allowed.items())))
                 response.success = False
