@@ -87,9 +87,20 @@ def defaults() -> dict[str, Any]:
 
 def descriptor(name: str) -> ParameterDescriptor:
     """Description and range of a parameter (ranges from the core's table and NODE_RANGES)."""
-    d = ParameterDescriptor(name=name, description=DESCRIPTIONS.get(name, name))
-    span = NODE_RANGES.get(name) or RANGES.get(name)
-    choices = NODE_CHOICES.get(name) or CHOICES.get(name)
+    return range_descriptor(name, NODE_RANGES.get(name) or RANGES.get(name),
+                            NODE_CHOICES.get(name) or CHOICES.get(name),
+                            DESCRIPTIONS.get(name, name))
+
+
+def range_descriptor(name: str, span: tuple[float, float] | None,
+                     choices: tuple[str, ...] | None, description: str = '',
+                     ) -> ParameterDescriptor:
+    """A descriptor that rclpy checks (the supervisor's and the bus's parameters).
+
+    An integer range when both ends are ints, else a floating-point range; choices are only
+    described (``validate`` checks them).
+    """
+    d = ParameterDescriptor(name=name, description=description)
     if choices:
         d.additional_constraints = 'one of: ' + ', '.join(choices)
     elif span is not None and isinstance(span[0], int) and isinstance(span[1], int):

@@ -50,7 +50,7 @@ from hev_ems.ros import env
 
 env.configure()
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor  # noqa: E402
+from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
 from rcl_interfaces.srv import GetParameters  # noqa: E402
 from rclpy.exceptions import ParameterException  # noqa: E402
 from rclpy.node import Node  # noqa: E402
@@ -66,7 +66,7 @@ from hev_ems.powertrain.cycles import TIME_STEP_RANGE_S  # noqa: E402
 from hev_ems.ros.convert import message_class, to_plain, to_ros  # noqa: E402
 from hev_ems.ros.entry import StopRequested, close, create_node, spin_in_background  # noqa: E402
 from hev_ems.ros.params import NODE_NAME as SUPERVISOR_NAME  # noqa: E402
-from hev_ems.ros.params import unknown_overrides  # noqa: E402
+from hev_ems.ros.params import range_descriptor, unknown_overrides  # noqa: E402
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -131,16 +131,7 @@ class StartupError(HevEmsError, TimeoutError):
 
 def descriptor(name: str) -> ParameterDescriptor:
     """The range or choices of a bus parameter, for rclpy to check."""
-    d = ParameterDescriptor(name=name)
-    span = RANGES.get(name)
-    if name in CHOICES:
-        d.additional_constraints = 'one of: ' + ', '.join(CHOICES[name])
-    elif span is not None and isinstance(span[0], int) and isinstance(span[1], int):
-        d.integer_range = [IntegerRange(from_value=span[0], to_value=span[1], step=1)]
-    elif span is not None:
-        d.floating_point_range = [FloatingPointRange(
-            from_value=float(span[0]), to_value=float(span[1]), step=0.0)]
-    return d
+    return range_descriptor(name, RANGES.get(name), CHOICES.get(name))
 
 
 def validate(values: dict[str, Any]) -> None:

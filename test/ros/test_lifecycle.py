@@ -32,14 +32,14 @@ def wait(predicate: Any, timeout_s: float = WAIT_S) -> None:
         time.sleep(0.01)
 
 
-def call(node: Node, srv: Any, name: str, request: Any) -> Any:
+def call(node: Node, srv: Any, name: str, request: Any, timeout_s: float = WAIT_S) -> Any:
+    """One service call; None if no answer came within ``timeout_s``."""
     client = node.create_client(srv, name)
     assert client.wait_for_service(timeout_sec=WAIT_S)
     done = threading.Event()
     future = client.call_async(request)
     future.add_done_callback(lambda _: done.set())
-    assert done.wait(WAIT_S)
-    return future.result()
+    return future.result() if done.wait(timeout_s) else None
 
 
 def test_lifecycle_services_deactivate_and_activate(vehicle, nedc_maps) -> None:  # noqa: ANN001

@@ -19,6 +19,7 @@ from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from test_lifecycle import WAIT_S, call, wait
 
 from hev_ems import messages as msgs
 from hev_ems.errors import ConfigError
@@ -28,27 +29,8 @@ from hev_ems.ros.convert import message_class, to_ros
 from hev_ems.ros.supervisor_node import SupervisorNode
 
 pytestmark = pytest.mark.ros
-WAIT_S = 20.0
 SUPERVISOR = Path(sys.executable).parent / 'hev_ems_supervisor'
 MISMATCH_KEY = 'rejected[battery_state: capacity mismatch]'
-
-
-def wait(predicate: Any, timeout_s: float = WAIT_S) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError('timed out waiting')
-        time.sleep(0.01)
-
-
-def call(node: Node, srv: Any, name: str, request: Any, timeout_s: float = WAIT_S) -> Any:
-    """One service call; None if no answer came within ``timeout_s``."""
-    client = node.create_client(srv, name)
-    assert client.wait_for_service(timeout_sec=WAIT_S)
-    done = threading.Event()
-    future = client.call_async(request)
-    future.add_done_callback(lambda _: done.set())
-    return future.result() if done.wait(timeout_s) else None
 
 
 def get_state(node: Node, name: str) -> str:
