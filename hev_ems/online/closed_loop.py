@@ -156,20 +156,20 @@ def _text(meta: Mapping[str, str], key: str) -> str:
     return value
 
 
-def _integer(meta: Mapping[str, str], key: str) -> int:
+def _parsed(meta: Mapping[str, str], key: str, kind: Callable[[str], Any], what: str) -> Any:
     text = _text(meta, key)
     try:
-        return int(text)
+        return kind(text)
     except ValueError:
-        raise ConfigError(f'metadata field {key!r} = {text!r} is not an integer') from None
+        raise ConfigError(f'metadata field {key!r} = {text!r} is not {what}') from None
+
+
+def _integer(meta: Mapping[str, str], key: str) -> int:
+    return int(_parsed(meta, key, int, 'an integer'))
 
 
 def _number(meta: Mapping[str, str], key: str) -> float:
-    text = _text(meta, key)
-    try:
-        return float(text)
-    except ValueError:
-        raise ConfigError(f'metadata field {key!r} = {text!r} is not a number') from None
+    return float(_parsed(meta, key, float, 'a number'))
 
 
 def _json_object(meta: Mapping[str, str], key: str) -> dict[str, Any]:
