@@ -19,15 +19,15 @@ import numpy as np
 from hev_ems.algorithms.tblp import TblpOptions, ThresholdRule
 from hev_ems.backends import Backend, BackendName, make_backend
 from hev_ems.errors import ConfigError, OutputError
+from hev_ems.fastsim.adapter import FASTSIM_PREFIX, resolve_cycle
 from hev_ems.online.supervisor import RANGES
 from hev_ems.powertrain.config import VehicleParams, load_vehicle
-from hev_ems.powertrain.cycles import BUILTIN_CYCLES, TIME_STEP_RANGE_S, Cycle, load_cycle
+from hev_ems.powertrain.cycles import BUILTIN_CYCLES, TIME_STEP_RANGE_S, Cycle
 from hev_ems.powertrain.model import StepMaps, check_drivable, step_maps
 from hev_ems.powertrain.scenario import BatteryWindow, EnergyBounds
 from hev_ems.problems import DEFAULT_SLACK_PENALTY, Formulation
 
 DEFAULT_OUT = Path('hev-ems-output')
-FASTSIM_PREFIX = 'fastsim:'
 
 
 def fraction(text: str) -> float:
@@ -307,17 +307,6 @@ def load_inputs(args: argparse.Namespace, window: BatteryWindow | None = None) -
             max_frac=args.eb_max,
         )
     return Inputs(vehicle=vehicle, cycle=cycle, maps=maps, window=window)
-
-
-def resolve_cycle(spec: str, time_step_s: float | None = None) -> Cycle:
-    """A built-in cycle, a CSV file, or ``fastsim:NAME`` (a cycle shipped with FASTSim)."""
-    if spec.strip().lower().startswith(FASTSIM_PREFIX):
-        from hev_ems.fastsim.adapter import load_cycle as load_fastsim_cycle
-        from hev_ems.powertrain.cycles import resample
-
-        cycle = load_fastsim_cycle(spec.strip()[len(FASTSIM_PREFIX) :])
-        return cycle if time_step_s is None else resample(cycle, time_step_s)
-    return load_cycle(spec, time_step_s)
 
 
 def tblp_options(args: argparse.Namespace) -> TblpOptions:

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from hev_ems.errors import ConfigError, CycleError, HevEmsError
+from hev_ems.powertrain import cycles as builtin
 from hev_ems.powertrain.cycles import Cycle
 
 AMBIENT_K = 295.15
@@ -99,6 +100,21 @@ def vehicle_data(spec: str) -> dict[str, Any]:
 def air_density_kg_m3() -> float:
     """The air density of FASTSim's drag term [kg/m3]."""
     return float(_fastsim().Air.get_density())
+
+
+FASTSIM_PREFIX = 'fastsim:'
+"""How a cycle spec names a FASTSim cycle resource (``fastsim:udds``)."""
+
+
+def resolve_cycle(spec: str, time_step_s: float | None = None) -> Cycle:
+    """A built-in cycle, a CSV file, or ``fastsim:NAME`` (a cycle shipped with FASTSim).
+
+    The one resolution of a cycle spec, for the command line and the bus node alike.
+    """
+    if spec.strip().lower().startswith(FASTSIM_PREFIX):
+        cycle = load_cycle(spec.strip()[len(FASTSIM_PREFIX):])
+        return cycle if time_step_s is None else builtin.resample(cycle, time_step_s)
+    return builtin.load_cycle(spec, time_step_s)
 
 
 def load_cycle(name: str) -> Cycle:

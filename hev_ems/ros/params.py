@@ -183,9 +183,18 @@ def validate(merged: dict[str, Any], changes: dict[str, Any]) -> None:
     for name, (low, high) in NODE_RANGES.items():
         if name in merged and not low <= float(merged[name]) <= high:
             raise ConfigError(f'{name} = {merged[name]!r} is outside [{low:g}, {high:g}]')
-    for name, choices in NODE_CHOICES.items():
-        if name in merged and merged[name] not in choices:
-            raise ConfigError(f'{name} = {merged[name]!r}; allowed: {", ".join(choices)}')
+    check_choices(merged, NODE_CHOICES)
+
+
+def check_choices(values: dict[str, Any], choices: dict[str, tuple[str, ...]]) -> None:
+    """Each given parameter of ``choices`` is one of its values (the supervisor's and the bus's).
+
+    Raises:
+        ConfigError: a value outside its choices.
+    """
+    for name, allowed in choices.items():
+        if name in values and values[name] not in allowed:
+            raise ConfigError(f'{name} = {values[name]!r}; allowed: {", ".join(allowed)}')
 
 
 RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE,

@@ -58,15 +58,19 @@ from rclpy.parameter import parameter_value_to_python  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from hev_ems import messages as msgs  # noqa: E402
-from hev_ems.cli.common import resolve_cycle  # noqa: E402
 from hev_ems.errors import ConfigError, HevEmsError  # noqa: E402
+from hev_ems.fastsim.adapter import resolve_cycle  # noqa: E402
 from hev_ems.online.simulation import PREVIEW_RANGES, BusSimulator, PreviewParams  # noqa: E402
 from hev_ems.powertrain.config import load_vehicle  # noqa: E402
 from hev_ems.powertrain.cycles import TIME_STEP_RANGE_S  # noqa: E402
 from hev_ems.ros.convert import message_class, to_plain, to_ros  # noqa: E402
 from hev_ems.ros.entry import StopRequested, close, create_node, spin_in_background  # noqa: E402
 from hev_ems.ros.params import NODE_NAME as SUPERVISOR_NAME  # noqa: E402
-from hev_ems.ros.params import range_descriptor, unknown_overrides  # noqa: E402
+from hev_ems.ros.params import (  # noqa: E402
+    check_choices,
+    range_descriptor,
+    unknown_overrides,
+)
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -140,9 +144,7 @@ def validate(values: dict[str, Any]) -> None:
     Raises:
         ConfigError: a value outside its choices, or a result file that cannot be written.
     """
-    for name, choices in CHOICES.items():
-        if values[name] not in choices:
-            raise ConfigError(f'{name} = {values[name]!r}; allowed: {", ".join(choices)}')
+    check_choices(values, CHOICES)
     text = str(values['result_file'])
     if not text:
         return
