@@ -108,7 +108,7 @@ def test_out_of_memory_is_one_error_line(capsys, monkeypatch) -> None:  # noqa: 
     def exhausted(*_args: object, **_kwargs: object) -> None:
         raise MemoryError
 
-    monkeypatch.setattr(common, 'load_cycle', exhausted)
+    monkeypatch.setattr(common, 'resolve_cycle', exhausted)  # load_inputs' cycle
     code, _, err = run(capsys, 'solve', '--no-files', '--cycle', 'nedc')
     one_error_line(code, err, 'out of memory')
 
