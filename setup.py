@@ -38,10 +38,11 @@ setup(
     python_requires='>=3.10',
     tests_require=['pytest'],
     entry_points={
+        # hev_ems._entry holds SIGINT back while the programs import (a Ctrl-C: one line).
         'console_scripts': [
-            'hev-ems = hev_ems.cli:main',
-            'hev_ems_supervisor = hev_ems.ros.supervisor_node:main',
-            'hev_ems_vehicle_sim = hev_ems.ros.vehicle_sim:main',
+            'hev-ems = hev_ems._entry:cli',
+            'hev_ems_supervisor = hev_ems._entry:supervisor',
+            'hev_ems_vehicle_sim = hev_ems._entry:vehicle_sim',
         ],
     },
 )

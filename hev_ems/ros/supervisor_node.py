@@ -48,6 +48,7 @@ from rclpy.clock import Clock, ClockType, JumpThreshold, TimeJump  # noqa: E402
 from rclpy.duration import Duration  # noqa: E402
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import QoSProfile  # noqa: E402
 
 from hev_ems import messages as msgs  # noqa: E402
 from hev_ems.errors import ConfigError, HevEmsError  # noqa: E402
@@ -118,9 +119,9 @@ class SupervisorNode(LifecycleNode):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.add_post_set_parameters_callback(self._after_set_parameters)
         values = self._values()
-        self._diagnostics = self.create_publisher(
-            message_class(msgs.TOPIC_TYPES['/diagnostics']), '/diagnostics',
-            rp.qos_of(values, 'output'))
+        # Made here, not at configure: the heartbeat runs in every state (configure gives it the
+        # output QoS then in force).
+        self._diagnostics = self._publisher('/diagnostics', rp.qos_of(values, 'output'))
         self._heartbeat = self.create_timer(1.0 / float(values['heartbeat_rate_hz']),
                                             self.publish_heartbeat,
                                             clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -174,8 +175,12 @@ class SupervisorNode(LifecycleNode):
         out_qos, in_qos = rp.qos_of(values, 'output'), rp.qos_of(values, 'input')
         with self._lock:
             self.runtime = runtime
-            self._pubs = {t: self.create_publisher(message_class(msgs.TOPIC_TYPES[t]), t,
-                                                   out_qos) for t in SETPOINTS}
+            self._pubs = {t: self._publisher(t, out_qos) for t in SETPOINTS}
+            if self._diagnostics.qos_profile != out_qos:
+                # Only on a change: a subscriber matched to the old one (a waiting bus) would
+                # miss the heartbeats sent before it matched the new one (e.g. on activation).
+                self.destroy_publisher(self._diagnostics)
+                self._diagnostics = self._publisher('/diagnostics', out_qos)
             self._pubs['/diagnostics'] = self._diagnostics
         self._subs = [self.create_subscription(message_class(msgs.TOPIC_TYPES[t]), t,
                                                self._callback(t), in_qos) for t in INPUTS]
@@ -239,6 +244,9 @@ class SupervisorNode(LifecycleNode):
     # --- set-up -----------------------------------------------------------------------------
     def _values(self) -> dict[str, Any]:
         return {p.name: p.value for p in self._parameters.values()}
+
+    def _publisher(self, topic: str, qos: QoSProfile) -> Any:
+        return self.create_publisher(message_class(msgs.TOPIC_TYPES[topic]), topic, qos)
 
     def _build(self, values: dict[str, Any]) -> SupervisorRuntime:
         vehicle = load_vehicle(str(values['vehicle_config']) or None)
@@ -331,7 +339,8 @@ class SupervisorNode(LifecycleNode):
             else:
                 plain = msgs.diagnostics(self.now_s(), 'warn', f'{self.state}: not configured',
                                          {'heartbeat': True, 'state': self.state})
-        self._diagnostics.publish(to_ros(plain, msgs.TOPIC_TYPES['/diagnostics']))
+            # Under the lock: a configure in another thread may replace the publisher.
+            self._diagnostics.publish(to_ros(plain, msgs.TOPIC_TYPES['/diagnostics']))
 
     # --- parameters -------------------------------------------------------------------------
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:

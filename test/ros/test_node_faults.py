@@ -17,8 +17,10 @@ from typing import Any
 import pytest
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
+from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from test_lifecycle import WAIT_S, call, wait
 
 from hev_ems import messages as msgs
@@ -328,3 +330,93 @@ def test_battery_state_of_another_capacity_is_rejected_and_counted(capacity: flo
         executor.shutdown()
         peer.destroy_node()
         sup.destroy_node()
+
+
+# --- 10: /diagnostics follows the output QoS parameters at every configure ----------------------
+@pytest.mark.usefixtures('ros')
+def test_diagnostics_take_the_output_qos_at_every_configure() -> None:
+    sup = SupervisorNode(parameter_overrides=[Parameter('autostart', value=False),
+                                              Parameter('heartbeat_rate_hz', value=20.0)])
+    peer = Node('node_faults_qos')
+    beats: list[dict[str, str]] = []
+    # Best effort matches a reliable publisher and a best-effort one.
+    peer.create_subscription(message_class(msgs.TOPIC_TYPES['/diagnostics']), '/diagnostics',
+                             lambda m: beats.append(msgs.diagnostic_values(m)),
+                             QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
+    executor, _ = entry.spin_in_background(sup, peer)
+
+    def diagnostics_reliability() -> list[ReliabilityPolicy]:
+        return [info.qos_profile.reliability
+                for info in peer.get_publishers_info_by_topic('/diagnostics')
+                if info.node_name == sup.get_name()]
+
+    def beat_in(state: str) -> bool:
+        return any(b.get('state') == state for b in beats[-3:])
+
+    try:
+        wait(lambda: beat_in('unconfigured'))  # the heartbeat before any configure
+        for reliability, depth in (('best_effort', 3), ('reliable', 7)):
+            results = sup.set_parameters([Parameter('output_reliability', value=reliability),
+                                          Parameter('output_depth', value=depth)])
+            assert all(r.successful for r in results), results
+            assert sup.trigger_configure() == TransitionCallbackReturn.SUCCESS
+            profile = rp.qos(reliability, depth)
+            assert sup._pubs['/diagnostics'].qos_profile == profile
+            assert sup._pubs['engine_on'].qos_profile == profile
+            wait(lambda p=profile: diagnostics_reliability() == [p.reliability])
+            beats.clear()
+            wait(lambda: beat_in('inactive'))
+            assert sup.trigger_cleanup() == TransitionCallbackReturn.SUCCESS
+            beats.clear()
+            wait(lambda: beat_in('unconfigured'))
+    finally:
+        executor.shutdown()
+        peer.destroy_node()
+        sup.destroy_node()
+
+
+# --- 11: a Ctrl-C while a console script is still importing -------------------------------------
+def interrupt_while_importing(argv: list[str], after_s: float) -> tuple[int, str]:
+    """SIGINT to a child ``after_s`` after numpy's extension is mapped (its imports under way).
+
+    Returns:
+        The exit status and stderr.
+    """
+    # A handler (unlike SIG_IGN, e.g. pytest started in the background) is reset to the default
+    # in the child, as in a program started from a terminal.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen(argv, env=child_env(), stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    try:
+        maps = Path(f'/proc/{proc.pid}/maps')
+        wait(lambda: '_multiarray_umath' in maps.read_text(encoding='utf-8'), timeout_s=60.0)
+        time.sleep(after_s)
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=WAIT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return proc.returncode, stderr
+
+
+@pytest.mark.parametrize(('program', 'args', 'status'), [
+    ('hev-ems', ['--version'], 130),
+    ('hev_ems_supervisor', ['--ros-args', '-p', 'autostart:=false', '-r', '__node:=early_sup'],
+     0),
+    ('hev_ems_vehicle_sim', ['--ros-args', '-r', '__node:=early_bus'], 0),
+])
+def test_ctrl_c_during_start_up_is_one_line(program: str, args: list[str], status: int) -> None:
+    """The status is what the program's main() gives a later Ctrl-C.
+
+    The imports go on for 0.3-0.8 s after numpy's extension is mapped (rclpy, the CLI's
+    sub-commands), so both signals land during them, with room for a faster machine.
+    """
+    script = str(Path(sys.executable).parent / program)
+    for after_s in (0.0, 0.05):
+        rc, stderr = interrupt_while_importing([script, *args], after_s)
+        assert 'Traceback' not in stderr, (after_s, stderr[-2000:])
+        assert (rc, stderr) == (status, f'{program}: interrupted\n'), (after_s, rc, stderr)
