@@ -31,6 +31,7 @@ price, which is what the fast backend (:mod:`hev_ems.backends.fast`) solves with
 from __future__ import annotations
 
 import enum
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import Any
@@ -191,32 +192,81 @@ def internal_power_of_motor_w(maps: StepMaps, motor_power_w: np.ndarray) -> np.n
 def candidates(maps: StepMaps, mode: EngineMode, slack_penalty: float) -> Candidates:
     """Enumerate the candidate vertices of every step's LP for one engine mode.
 
-    The tables of a cycle are computed once per (maps, mode, k_eps) and kept in a small cache
-    shared by the fast backend and TB-LP's price rule; a window of the maps
-    (:meth:`~hev_ems.powertrain.model.StepMaps.window`) gets a slice of its root's tables. The
-    arrays are read-only.
+    The tables of a cycle are computed once per (maps, k_eps), for the three modes at once
+    (:func:`_all_candidates`), and kept in a small cache shared by the fast backend and TB-LP's
+    price rule; a window of the maps (:meth:`~hev_ems.powertrain.model.StepMaps.window`) gets
+    a slice of its root's tables. The arrays are read-only.
     """
     mode = EngineMode(mode)
     penalty = float(slack_penalty)
-    table: Candidates = _cached(maps, 'candidates', mode, penalty,
-                                lambda root: _compute_candidates(root, mode, penalty))
+    table: Candidates = _cached(
+        maps, 'candidates', mode, penalty,
+        lambda root: _fill(root, 'candidates', mode, penalty, _all_candidates(root, penalty)))
     return table
 
 
 def envelope(maps: StepMaps, mode: EngineMode, slack_penalty: float) -> PriceEnvelope:
     """:func:`price_envelope` of a mode's candidates over lambda in [0, k_eps], cached.
 
-    The fast backend's tables and TB-LP's price rule (:func:`hull_candidates`) share it.
+    The relaxed mode's envelope leaves out the candidates with request slack (the relaxed LP,
+    Eq. 32, meets the request exactly). The three modes' envelopes are computed at once
+    (:func:`_all_envelopes`). The fast backend's tables and TB-LP's price rule
+    (:func:`hull_candidates`) share them.
     """
     mode = EngineMode(mode)
     penalty = float(slack_penalty)
-
-    def compute(root: StepMaps) -> PriceEnvelope:
-        cands = candidates(root, mode, penalty)
-        return price_envelope(cands.cost_w, cands.internal_power_w, penalty)
-
-    table: PriceEnvelope = _cached(maps, 'envelope', mode, penalty, compute)
+    table: PriceEnvelope = _cached(
+        maps, 'envelope', mode, penalty,
+        lambda root: _fill(root, 'envelope', mode, penalty, _all_envelopes(root, penalty)))
     return table
+
+
+def _fill(root: StepMaps, kind: str, mode: EngineMode, slack_penalty: float,
+          tables: dict[EngineMode, Any]) -> Any:
+    """Cache the other modes' tables of a computation of all three; return ``mode``'s."""
+    for other, table in tables.items():
+        if other is not mode:
+            _cached(root, kind, other, slack_penalty, functools.partial(_given, table))
+    return tables[mode]
+
+
+def _given(table: Any, _root: StepMaps) -> Any:
+    """A table already computed (for :func:`_cached`)."""
+    return table
+
+
+def _all_envelopes(maps: StepMaps, slack_penalty: float) -> dict[EngineMode, PriceEnvelope]:
+    """The three modes' envelopes from one :func:`price_envelope` walk over their rows.
+
+    The modes' (N, C) tables are stacked into one (3 N, max C) table (padded with inadmissible
+    columns). Each row's walk only sees its own candidates, so every mode's envelope is the one
+    a walk over its own table gives, bit for bit, once cut back to its own width.
+    """
+    n = maps.steps
+    tables = [candidates(maps, mode, slack_penalty) for mode in EngineMode]
+    width = max(t.cost_w.shape[1] for t in tables)
+    cost = np.full((len(tables) * n, width), np.inf)
+    internal = np.zeros((len(tables) * n, width))
+    for k, (mode, t) in enumerate(zip(EngineMode, tables, strict=True)):
+        c = t.cost_w
+        if mode is EngineMode.RELAXED:
+            c = np.where(t.slack_power_w > 0.0, np.inf, c)
+        cost[k * n:(k + 1) * n, :c.shape[1]] = c
+        internal[k * n:(k + 1) * n, :c.shape[1]] = t.internal_power_w
+    env = price_envelope(cost, internal, slack_penalty)
+    out = {}
+    for k, mode in enumerate(EngineMode):
+        rows = slice(k * n, (k + 1) * n)
+        count = env.count[rows]
+        cut = max(1, int(count.max(initial=0)))
+        vertex = env.vertex[rows, :cut].copy()
+        # A step without an admissible candidate sits at the mode's first usable column, as
+        # a walk over the mode's own table puts it.
+        used = np.flatnonzero(np.isfinite(cost[rows]).any(axis=0))
+        vertex[count == 0] = used[0] if used.size else 0
+        out[mode] = PriceEnvelope(vertex=vertex, event_price=env.event_price[rows, :cut].copy(),
+                                  count=count.copy())
+    return out
 
 
 def hull_candidates(maps: StepMaps, mode: EngineMode, slack_penalty: float) -> Candidates:
@@ -245,34 +295,81 @@ def clear_cache() -> None:
 
 
 def _compute_candidates(maps: StepMaps, mode: EngineMode, slack_penalty: float) -> Candidates:
-    """All candidates of all steps, built as (C, N) arrays (steps last, so maps broadcast)."""
-    n = maps.steps
-    eta_gb = maps.gearbox_efficiency
-    eta_gm = maps.motor_gear_efficiency
-    eta_fd = maps.final_drive_efficiency
+    """All candidates of all steps for one engine mode (:func:`_all_candidates` for three)."""
     e_pts, e_valid, e_lo, e_hi = _engine_breakpoints(maps, mode)
+    m_pts = _motor_breakpoints(maps)
+    rows = _vertex_rows(maps, e_pts, e_valid, e_lo, e_hi, m_pts, maps.motor_min_power_w,
+                        maps.motor_max_power_w, maps.power_request_w)
+    return _kept_candidates(maps, mode, slack_penalty, *rows)
+
+
+def _all_candidates(maps: StepMaps, slack_penalty: float) -> dict[EngineMode, Candidates]:
+    """:func:`_compute_candidates` of every mode, bit for bit, in one pass over 3 N columns.
+
+    The modes differ only in their engine breakpoints: they are stacked along the step axis
+    (padded with invalid points, which no candidate keeps), so the shared arithmetic runs once
+    on arrays three times as long instead of three times on short ones (an online horizon's
+    tables are small, and numpy's cost per call dominates them).
+    """
+    n = maps.steps
+    parts = [_engine_breakpoints(maps, mode) for mode in EngineMode]
+    height = max(part[0].shape[0] for part in parts)
+    e_pts = np.zeros((height, len(parts) * n))
+    e_valid = np.zeros((height, len(parts) * n), dtype=bool)
+    for k, (pts, valid, _, _) in enumerate(parts):
+        e_pts[:pts.shape[0], k * n:(k + 1) * n] = pts
+        e_valid[:pts.shape[0], k * n:(k + 1) * n] = valid
+    e_lo = np.concatenate([part[2] for part in parts])
+    e_hi = np.concatenate([part[3] for part in parts])
+    m_pts = _motor_breakpoints(maps)
+    reps = len(parts)
+    rows = _vertex_rows(maps, e_pts, e_valid, e_lo, e_hi, np.tile(m_pts, (1, reps)),
+                        np.tile(maps.motor_min_power_w, reps),
+                        np.tile(maps.motor_max_power_w, reps), np.tile(maps.power_request_w, reps))
+    return {mode: _kept_candidates(maps, mode, slack_penalty,
+                                   *(r[:, k * n:(k + 1) * n] for r in rows))
+            for k, mode in enumerate(EngineMode)}
+
+
+def _motor_breakpoints(maps: StepMaps) -> np.ndarray:
+    """Motor breakpoints (4 + K, N): P_m,min, P_m0, 0, P_m,max and the kinks of its maps."""
+    n = maps.steps
     m_min = maps.motor_min_power_w
-    m_max = maps.motor_max_power_w
     m0 = -maps.auxiliary_power_w / maps.generator_efficiency
     if maps.motor_segment_slope is not None:
         m0 = motor_power_of_electric_w(maps, np.full(n, -maps.auxiliary_power_w))
     m0 = np.clip(m0, m_min, 0.0)
-    m_pts = np.concatenate((np.stack([m_min, m0, np.zeros(n), m_max]), motor_kinks_w(maps).T))
+    return np.concatenate((np.stack([m_min, m0, np.zeros(n), maps.motor_max_power_w]),
+                           motor_kinks_w(maps).T))
+
+
+def _vertex_rows(
+    maps: StepMaps, e_pts: np.ndarray, e_valid: np.ndarray, e_lo: np.ndarray, e_hi: np.ndarray,
+    m_pts: np.ndarray, m_min: np.ndarray, m_max: np.ndarray, req: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """P_e, P_m, admissibility and slack of every candidate, (R, M) each (steps last).
+
+    The breakpoints and per-step arrays have M columns (the maps' N steps, or several copies of
+    them); only the maps' scalar efficiencies are read.
+    """
+    eta_gb = maps.gearbox_efficiency
+    eta_gm = maps.motor_gear_efficiency
+    eta_fd = maps.final_drive_efficiency
+    m = req.size
     n_e, n_m = e_pts.shape[0], m_pts.shape[0]
-    req = maps.power_request_w
     demand0 = required_input_w(req, eta_fd)  # P_p that meets the request exactly (Eq. 16)
     he = transmitted_w(e_pts, eta_gb)
     hm = transmitted_w(m_pts, eta_gm)
     # (A) pairs of breakpoints (engine-major), slack = what they leave unmet
-    supplied = transmitted_w(he[:, None, :] + hm[None, :, :], eta_fd).reshape(n_e * n_m, n)
+    supplied = transmitted_w(he[:, None, :] + hm[None, :, :], eta_fd).reshape(n_e * n_m, m)
     pe_list = [np.repeat(e_pts, n_m, axis=0)]
     pm_list = [np.tile(m_pts, (n_e, 1))]
     ok_list = [np.repeat(e_valid, n_m, axis=0)]
     eps_list = [np.maximum(req - supplied, 0.0)]
     # (B) one actuator at a breakpoint, the other closing the balance at P_p = target
     for target, eps, usable in (
-        (demand0, np.zeros(n), np.ones(n, dtype=bool)),
-        (np.zeros(n), np.maximum(req, 0.0), req > 0.0),
+        (demand0, np.zeros(m), np.ones(m, dtype=bool)),
+        (np.zeros(m), np.maximum(req, 0.0), req > 0.0),
     ):
         pm = required_input_w(target - he, eta_gm)
         pe = required_input_w(target - hm, eta_gb)
@@ -282,11 +379,17 @@ def _compute_candidates(maps: StepMaps, mode: EngineMode, slack_penalty: float) 
             e_valid & usable & (pm >= m_min - 1e-9) & (pm <= m_max + 1e-9),
             usable & (pe >= e_lo - 1e-9) & (pe <= e_hi + 1e-9),
         ]
-        eps_list.append(np.broadcast_to(eps, (n_e + n_m, n)))
+        eps_list.append(np.broadcast_to(eps, (n_e + n_m, m)))
     pm_all = np.clip(np.concatenate(pm_list), m_min, m_max)
     pe_all = np.clip(np.concatenate(pe_list), e_lo, e_hi)
-    ok = np.concatenate(ok_list)
-    eps_all = np.concatenate(eps_list)
+    return pe_all, pm_all, np.concatenate(ok_list), np.concatenate(eps_list)
+
+
+def _kept_candidates(
+    maps: StepMaps, mode: EngineMode, slack_penalty: float, pe_all: np.ndarray,
+    pm_all: np.ndarray, ok: np.ndarray, eps_all: np.ndarray,
+) -> Candidates:
+    """The candidate table of one mode from :func:`_vertex_rows`' (R, N) rows."""
     # Drop the candidates that no step can use (e.g. engine breakpoints with the engine off).
     keep = np.asarray(ok.any(axis=1))
     keep[0] |= not keep.any()
@@ -398,11 +501,12 @@ def price_envelope(
     cols = np.arange(a.shape[1])
     with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
         while walking.size and cols.size:
-            a_w, b_w = a[walking][:, cols], b[walking][:, cols]
+            block = np.ix_(walking, cols)
+            a_w, b_w = a[block], b[block]
             at = current[walking]
             a_c = a[walking, at][:, None]
             b_c = b[walking, at][:, None]
-            below = finite[walking][:, cols] & (b_w < b_c)
+            below = finite[block] & (b_w < b_c)
             ratio = np.where(below, (a_w - a_c) / (b_c - b_w), np.inf)  # price at which they tie
             step_price = np.min(ratio, axis=1)
             going = step_price < max_price

@@ -7,7 +7,7 @@ TB-LP; modes are built lazily. Each is checked against the straightforward metho
 
 from __future__ import annotations
 
-import math
+import dataclasses
 
 import numpy as np
 import pytest
@@ -24,6 +24,7 @@ from hev_ems.stepopt import (
     _compute_candidates,
     candidates,
     clear_cache,
+    envelope,
     price_envelope,
 )
 
@@ -179,16 +180,78 @@ def test_fresh_and_warm_backends_agree(nedc_maps: StepMaps, capacity: float) -> 
     assert np.array_equal(first.engine_on, fresh.engine_on)
 
 
-def test_relaxed_solve_builds_only_its_mode(nedc_maps: StepMaps, capacity: float) -> None:
+def test_relaxed_and_scheduled_solves_share_one_table(
+    nedc_maps: StepMaps, capacity: float
+) -> None:
+    """The three modes' tables are built together, once per cycle, and read by every solve."""
+    clear_cache()
     fb = FastBackend()
     e0 = 0.5 * capacity
     sol = fb.solve(relaxed(nedc_maps, initial_energy_j=e0, target_energy_j=e0))
-    assert sol.ok and set(fb._cache[0].modes) == {EngineMode.RELAXED}
-    sol = fb.solve(
-        scheduled(nedc_maps, nedc_maps.engine_available, initial_energy_j=e0, target_energy_j=e0)
-    )
-    assert sol.ok and set(fb._cache[0].modes) == set(EngineMode)
-    assert math.isfinite(sol.objective)
+    stack = fb._cache[0].stack
+    assert sol.ok and stack is not None and stack.feasible.shape == (3, nedc_maps.steps)
+    problem = scheduled(nedc_maps, nedc_maps.engine_available, initial_energy_j=e0,
+                        target_energy_j=e0)
+    sol = fb.solve(problem)
+    assert sol.ok and fb._cache[0].stack is stack
+    clear_cache()
+    fresh = FastBackend().solve(problem)  # the scheduled LP alone, on new tables
+    assert fresh.objective == sol.objective
+    for name in sol.values:
+        np.testing.assert_array_equal(fresh.values[name], sol.values[name])
+
+
+def _other_maps(maps: StepMaps, vehicle_file: str | None, window: tuple[int, int] | None
+                ) -> StepMaps:
+    """Maps of the default or the convex vehicle, or a window as maps of its own.
+
+    'overload': the default vehicle asked to drive at three times the power, never braking, so
+    that the relaxed mode has steps without any candidate (a request beyond what it can meet)
+    and never uses the first candidate (full regeneration).
+    """
+    if vehicle_file == 'overload':
+        maps = dataclasses.replace(maps, power_request_w=3.0 * np.abs(maps.power_request_w)
+                                   + 1e3)
+    elif vehicle_file is not None:
+        from pathlib import Path
+
+        from hev_ems.powertrain.config import load_vehicle
+        from hev_ems.powertrain.cycles import nedc
+        from hev_ems.powertrain.model import step_maps
+
+        maps = step_maps(load_vehicle(Path(__file__).parents[1] / vehicle_file), nedc())
+    if window is None:
+        return maps
+    cut = maps.window(*window)
+    return StepMaps(**{name: getattr(cut, name) for name in StepMaps.__slots__
+                       if name != 'origin'})  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize('vehicle_file', [None, 'config/vehicle-convex.yaml', 'overload'])
+@pytest.mark.parametrize('window', [None, (300, 420), (0, 5)])
+def test_modes_built_together_equal_each_built_alone(
+    nedc_maps: StepMaps, vehicle_file: str | None, window: tuple[int, int] | None
+) -> None:
+    """One pass over the three modes gives each mode's candidates and envelope bit for bit."""
+    maps = _other_maps(nedc_maps, vehicle_file, window)
+    for penalty in (100.0, 7.5):
+        clear_cache()
+        for mode in EngineMode:
+            alone = _compute_candidates(maps, mode, penalty)
+            together = candidates(maps, mode, penalty)
+            for name in ('engine_power_w', 'motor_power_w', 'slack_power_w', 'fuel_power_w',
+                         'internal_power_w', 'cost_w'):
+                np.testing.assert_array_equal(getattr(together, name), getattr(alone, name))
+            cost = alone.cost_w
+            if mode is EngineMode.RELAXED:  # the relaxed LP meets the request (Eq. 32)
+                cost = np.where(alone.slack_power_w > 0.0, np.inf, cost)
+            own = price_envelope(cost, alone.internal_power_w, penalty)
+            env = envelope(maps, mode, penalty)
+            if vehicle_file == 'overload' and window is None and mode is EngineMode.RELAXED:
+                # the case these maps exist for
+                assert (own.count == 0).any() and own.vertex[own.count == 0].min() > 0
+            for name in ('vertex', 'event_price', 'count'):
+                np.testing.assert_array_equal(getattr(env, name), getattr(own, name))
 
 
 @pytest.mark.parametrize('target', [0.3, 0.5, 0.7])

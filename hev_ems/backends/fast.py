@@ -58,7 +58,6 @@ from hev_ems.stepopt import (
     EngineMode,
     candidates,
     envelope,
-    price_envelope,
     relaxed_engine_on,
 )
 
@@ -114,32 +113,49 @@ class _ModeTable:
         return int(self.event_price.shape[-1])
 
 
-def _mode_table(maps: StepMaps, mode: EngineMode, penalty: float) -> _ModeTable:
-    cands = candidates(maps, mode, penalty)
-    if mode is EngineMode.RELAXED:
-        cost = np.where(cands.slack_power_w > 0.0, np.inf, cands.cost_w)
-        env = price_envelope(cost, cands.internal_power_w, penalty)
-    else:
-        env = envelope(maps, mode, penalty)  # shared with TB-LP's price rule
-    rows = np.arange(maps.steps)[:, None]
-    values = _lift(
-        maps,
-        mode,
-        engine_power_w=cands.engine_power_w[rows, env.vertex],
-        motor_power_w=cands.motor_power_w[rows, env.vertex],
-        fuel_power_w=cands.fuel_power_w[rows, env.vertex],
-        slack_power_w=cands.slack_power_w[rows, env.vertex],
-    )
+def _mode_tables(maps: StepMaps, penalty: float) -> _ModeTable:
+    """The three modes' tables, stacked, built in one pass over all of them.
+
+    numpy's cost per call dominates an online horizon's small tables. Each mode's envelope
+    (shared with TB-LP's price rule) is padded to the widest by repeating its last vertex at
+    an infinite price, so its padding moves no energy.
+    """
+    n = maps.steps
+    envs = [envelope(maps, mode, penalty) for mode in EngineMode]
+    width = max(env.vertex.shape[1] for env in envs)
+    rows = np.arange(n)[:, None]
+    picked: dict[str, list[np.ndarray]] = {name: [] for name in _PICKED}
+    on = []
+    price = np.full((len(envs), n, width), np.inf)
+    for mode, env in zip(EngineMode, envs, strict=True):
+        cands = candidates(maps, mode, penalty)
+        w = env.vertex.shape[1]
+        vertex = np.concatenate((env.vertex, np.repeat(env.vertex[:, -1:], width - w, axis=1)),
+                                axis=1)
+        for name in _PICKED:
+            picked[name].append(getattr(cands, name)[rows, vertex])
+        if mode is EngineMode.RELAXED:
+            on.append(relaxed_engine_on(maps, picked['engine_power_w'][-1]))
+        else:
+            on.append(np.full((n, width), float(mode is EngineMode.ON)))
+        price[mode, :, :w] = env.event_price
+    flat = _lift(maps, np.concatenate(on, axis=1),
+                 **{name: np.concatenate(parts, axis=1) for name, parts in picked.items()})
+    values = np.ascontiguousarray(
+        flat.reshape(len(LP_FIELDS), n, len(envs), width).transpose(0, 2, 1, 3))
     internal = values[_INTERNAL]
-    use = np.diff(internal, axis=1, prepend=internal[:, :1])
-    return _ModeTable(
-        feasible=env.count > 0, event_price=env.event_price, event_use=use, values=values
-    )
+    use = np.diff(internal, axis=-1, prepend=internal[..., :1])
+    return _ModeTable(feasible=np.stack([env.count > 0 for env in envs]), event_price=price,
+                      event_use=use, values=values)
+
+
+_PICKED = ('engine_power_w', 'motor_power_w', 'fuel_power_w', 'slack_power_w')
+"""The candidates' fields that :func:`_lift` completes into every LP variable."""
 
 
 def _lift(
     maps: StepMaps,
-    mode: EngineMode,
+    engine_on: np.ndarray,
     *,
     engine_power_w: np.ndarray,
     motor_power_w: np.ndarray,
@@ -149,10 +165,7 @@ def _lift(
     """Every LP variable of (N, W) operating points, relaxations tight: (F, N, W)."""
     p_e = engine_power_w
     p_m = motor_power_w
-    if mode is EngineMode.RELAXED:
-        on = relaxed_engine_on(maps, p_e)
-    else:
-        on = np.full_like(p_e, float(mode is EngineMode.ON))
+    on = engine_on
     p_e_gb = transmitted_w(p_e, maps.gearbox_efficiency)
     p_m_gb = transmitted_w(p_m, maps.motor_gear_efficiency)
     p_dc = motor_electric_power_w(maps, p_m.T).T  # the maps are (N,): steps last to broadcast
@@ -175,40 +188,18 @@ def _lift(
     return np.stack([columns[name] for name in LP_FIELDS])
 
 
-def _stacked(tables: dict[EngineMode, _ModeTable], steps: int) -> _ModeTable:
-    """The modes' tables stacked on a mode axis; modes not computed yet are infeasible."""
-    width = max(table.width for table in tables.values())
-    shape = (len(EngineMode), steps, width)
-    feasible = np.zeros(shape[:2], dtype=bool)
-    price = np.full(shape, np.inf)
-    use = np.zeros(shape)
-    values = np.zeros((len(LP_FIELDS),) + shape)
-    for mode, table in tables.items():
-        w = table.width
-        feasible[mode] = table.feasible
-        price[mode, :, :w] = table.event_price
-        use[mode, :, :w] = table.event_use
-        values[:, mode, :, :w] = table.values
-        values[:, mode, :, w:] = table.values[:, :, -1:]  # padding repeats the last vertex
-    return _ModeTable(feasible=feasible, event_price=price, event_use=use, values=values)
-
-
 @dataclass(eq=False)
 class _Tables:
-    """Per-step tables of one cycle (the root maps) and k_eps, built per mode on first use."""
+    """Per-step tables of one cycle (the root maps) and k_eps, built on first use."""
 
     maps: StepMaps
     penalty: float
-    modes: dict[EngineMode, _ModeTable] = field(default_factory=dict)
     stack: _ModeTable | None = None
 
-    def require(self, modes: tuple[EngineMode, ...]) -> _ModeTable:
-        """The stacked tables, with at least ``modes`` computed."""
-        missing = [mode for mode in modes if mode not in self.modes]
-        for mode in missing:
-            self.modes[mode] = _mode_table(self.maps, mode, self.penalty)
-        if missing or self.stack is None:
-            self.stack = _stacked(self.modes, self.maps.steps)
+    def require(self) -> _ModeTable:
+        """The stacked tables of the three modes."""
+        if self.stack is None:
+            self.stack = _mode_tables(self.maps, self.penalty)
         return self.stack
 
 
@@ -256,12 +247,12 @@ class FastBackend:
         tables, offset = self._tables(maps, problem.slack_penalty)
         if problem.kind is Kind.RELAXED:
             modes = np.full(n, int(EngineMode.RELAXED))
-            stack = tables.require((EngineMode.RELAXED,))
+            stack = tables.require()
         else:
             modes = np.where(
                 np.asarray(problem.schedule, dtype=bool), int(EngineMode.ON), int(EngineMode.OFF)
             )
-            stack = tables.require((EngineMode.ON, EngineMode.OFF))
+            stack = tables.require()
         if not stack.feasible[modes, np.arange(offset, offset + n)].all():
             return LpSolution(
                 status=SolveStatus.INFEASIBLE,
