@@ -22,6 +22,11 @@ Two threshold rules:
     is worth there, not by the relaxed engine load. Bisection on lambda (relative tolerance
     ``threshold_tol``) finds the lowest price whose schedule is feasible; the feasible schedule
     with the lowest J among all evaluated is kept.
+
+This module holds the options, TPBVP on one part and the driver; the evaluation of schedules is
+in :mod:`hev_ems.algorithms.tblp_search`, the threshold rules in
+:mod:`hev_ems.algorithms.tblp_rules`, the local search on engine-on intervals in
+:mod:`hev_ems.algorithms.tblp_intervals`.
 """
 
 from __future__ import annotations
@@ -30,11 +35,14 @@ import enum
 import math
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from hev_ems.algorithms.priced import lagrangian_plan
+from hev_ems.algorithms.tblp_intervals import BOUNDED_BUDGET, improve_intervals
+from hev_ems.algorithms.tblp_rules import lagrangian_rule, paper_rule, price_rule
+from hev_ems.algorithms.tblp_search import BudgetExhaustedError, Run, Search
 from hev_ems.backends import Backend
 from hev_ems.errors import ConfigError, SolverError
 from hev_ems.powertrain.model import StepMaps, hold_min_on
@@ -43,17 +51,15 @@ from hev_ems.problems import (
     MAX_SLACK_PENALTY,
     MIN_SLACK_PENALTY,
     TERMINAL_SLACK_WEIGHT,
-    EnergyProblem,
     FinalEnergy,
     Formulation,
-    engine_starts,
     relaxed,
     scheduled,
 )
-from hev_ems.results import SLACK_TOLERANCE_J, LpRecord, StrategyResult, realised
+from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult, realised
 from hev_ems.segments import join_parts, split_at_violations
 from hev_ems.solution import LpSolution, SolveStatus
-from hev_ems.stepopt import Candidates, EngineMode, candidates, hull_candidates
+from hev_ems.stepopt import Candidates, EngineMode
 
 
 class ThresholdRule(enum.Enum):
@@ -100,79 +106,6 @@ class TblpOptions:
                               f'[{MIN_SLACK_PENALTY:g}, {MAX_SLACK_PENALTY:g}]')
 
 
-PRICE_STEP = 1.25
-"""Factor by which the price rule widens its bracket."""
-
-MIN_PRICE = 1e-3
-"""Below this battery-energy price the price rule stops looking for a lower bracket end [-]."""
-
-
-class BudgetExhaustedError(Exception):
-    """Raised internally when the deadline passes; carries nothing."""
-
-
-@dataclass
-class _Run:
-    """State shared by the parts of one TB-LP run."""
-
-    backend: Backend
-    options: TblpOptions
-    deadline: float | None
-    records: list[LpRecord] = field(default_factory=list)
-    thresholds: list[float] = field(default_factory=list)
-    price_hint: float | None = None
-    initial_engine_on: bool = False
-    initial_engine_hold_steps: int = 0
-    end_credit: float = 0.0
-    steps: int = 0
-    tables: dict[bool, dict[EngineMode, Candidates]] = field(default_factory=dict)
-    root: StepMaps | None = None
-    search: _Search | None = None
-    clock: Callable[[], float] = time.perf_counter
-
-    def check_deadline(self) -> None:
-        if self.deadline is not None and self.clock() >= self.deadline:
-            raise BudgetExhaustedError
-
-    def solve(
-        self, problem: EnergyProblem, stage: str, segment: tuple[int, int], threshold: float
-    ) -> tuple[LpSolution, LpRecord]:
-        self.check_deadline()
-        started = self.clock()
-        sol = self.backend.solve(problem)
-        rec = LpRecord(
-            stage=stage,
-            segment=segment,
-            threshold=threshold,
-            objective_j=sol.objective,
-            slack_j=sol.slack_j(problem.maps.time_step_s),
-            solve_time_s=self.clock() - started,
-            iterations=sol.iterations,
-        )
-        self.records.append(rec)
-        return sol, rec
-
-    def advantage_tables(self, maps: StepMaps, *, many_prices: bool = True
-                         ) -> tuple[dict[EngineMode, Candidates], int]:
-        """The engine-on and -off tables of the price rule, and the offset of ``maps`` in them.
-
-        With ``many_prices`` (a search) only the envelopes' vertices: the same per-step minima,
-        fewer columns (convex NEDC engine-on: 14 instead of 105); a single price (an online
-        horizon) reads the full tables rather than gather them.
-        """
-        root, offset = maps.origin if maps.origin is not None else (maps, 0)
-        if self.root is not root:
-            self.tables = {}
-            self.root = root
-        if many_prices not in self.tables:
-            table = hull_candidates if many_prices else candidates
-            penalty = self.options.slack_penalty
-            self.tables[many_prices] = {
-                mode: table(root, mode, penalty) for mode in (EngineMode.ON, EngineMode.OFF)
-            }
-        return self.tables[many_prices], offset
-
-
 def engine_advantage_w(
     tables: dict[EngineMode, Candidates], rows: slice, price: float
 ) -> np.ndarray:
@@ -191,8 +124,8 @@ def convex_model(maps: StepMaps) -> bool:
     """Whether the maps go beyond the paper's model (convex segments, start cost, on-time).
 
     Then TB-LP's price rule also searches around the Lagrangian price
-    (:func:`_lagrangian_rule`); the paper's model keeps its search, and its results, as they
-    were.
+    (:func:`~hev_ems.algorithms.tblp_rules.lagrangian_rule`); the paper's model keeps its
+    search, and its results, as they were.
     """
     return (
         maps.fuel_segment_slope is not None
@@ -208,430 +141,8 @@ def engine_state_matters(maps: StepMaps) -> bool:
     return maps.start_fuel_j > 0.0 or maps.min_on_steps > 1
 
 
-@dataclass
-class _Best:
-    solution: LpSolution | None = None
-    objective: float = math.inf
-    threshold: float = math.nan
-    schedule: np.ndarray | None = None
-
-    def offer(
-        self, sol: LpSolution, rec: LpRecord, threshold: float, schedule: np.ndarray
-    ) -> None:
-        if rec.feasible and sol.objective < self.objective:
-            self.solution, self.objective = sol, sol.objective
-            self.threshold, self.schedule = threshold, schedule
-
-
-class _Search:
-    """Evaluates schedules of one part, caching repeats and keeping the best feasible one."""
-
-    def __init__(self, run: _Run, template: EnergyProblem, segment: tuple[int, int]) -> None:
-        self.run = run
-        self.template = template
-        self.segment = segment
-        self.avail = template.maps.engine_available
-        self.best = _Best()
-        self.seen: dict[bytes, tuple[LpSolution, LpRecord]] = {}
-
-    def held(self, schedule: np.ndarray) -> np.ndarray:
-        """The schedule as evaluated: & available, every start held for the minimum on-time."""
-        t = self.template
-        return hold_min_on(schedule & self.avail, self.avail, t.maps.min_on_steps,
-                           t.initial_engine_on, t.initial_engine_hold_steps)
-
-    def evaluate(self, schedule: np.ndarray, threshold: float) -> bool:
-        """Solve the scheduled LP (Eq. 37) of :meth:`held`; True if it needs no slack."""
-        asked = np.packbits(schedule & self.avail).tobytes()
-        schedule = self.held(schedule)
-        key = np.packbits(schedule).tobytes()
-        if key != asked and key in self.seen:
-            self.seen[asked] = self.seen[key]
-        if key in self.seen:
-            sol, first = self.seen[key]
-            rec = replace(first, threshold=threshold, solve_time_s=0.0, iterations=0, cached=True)
-            self.run.records.append(rec)
-        else:
-            sol, rec = self.run.solve(
-                self.template.with_schedule(schedule), 'search', self.segment, threshold
-            )
-            self.seen[key] = self.seen[asked] = (sol, rec)
-        self.best.offer(sol, rec, threshold, schedule)
-        return rec.feasible
-
-
-def _paper_rule(search: _Search, b_rlx: np.ndarray, tol: float) -> tuple[np.ndarray, float]:
-    """Algorithm 1: bisection on b_th, the largest feasible threshold."""
-    low, high = 0.0, float(np.max(b_rlx, initial=0.0))
-    while high - low > tol / 2.0:
-        mid = 0.5 * (low + high)
-        if not low < mid < high:  # the bracket is as narrow as floating point allows
-            break
-        if search.evaluate(b_rlx >= mid, mid):
-            low = mid
-        else:
-            high = mid
-    final = (b_rlx >= low) & search.avail
-    search.evaluate(final, low)
-    return final, low
-
-
-def _price_rule(
-    search: _Search,
-    advantage: Callable[[float], np.ndarray],
-    start: float,
-    tol: float,
-    max_price: float,
-) -> tuple[np.ndarray, float]:
-    """Bisection on lambda for the lowest feasible price, then on the steps that switch there.
-
-    Steps with the same operating conditions (a cruise) have the same on/off advantage at every
-    price, so a price threshold switches them all at once, while the optimum runs the engine at
-    full load in only some of them and drives electrically in the rest. So once the price
-    bracket [low, high] is narrow, the steps on at ``high`` but off at ``low`` are ranked (by
-    their advantage at ``high``, ties spread evenly in time) and a second bisection finds the
-    fewest of them that keep the schedule feasible. The feasible schedule with the lowest J
-    among all evaluated wins.
-    """
-
-    def feasible(price: float) -> bool:
-        return search.evaluate(advantage(price) < 0.0, price)
-
-    # The bracket ends lie on the fixed grid PRICE_STEP**k, so any start (a warm-start hint or
-    # the relaxed LP's price) finds the same bracket and the same schedule when feasibility is
-    # monotone in the price: a warm start saves LPs, it does not change the plan.
-    grid = math.log(PRICE_STEP)
-    lowest = math.ceil(math.log(MIN_PRICE) / grid)
-    highest = math.floor(math.log(max_price) / grid)
-    k = min(max(math.floor(math.log(max(start, MIN_PRICE)) / grid), lowest), highest)
-    low, high = math.nan, math.nan
-    if feasible(PRICE_STEP**k):
-        high = PRICE_STEP**k
-        while k > lowest:
-            k -= 1
-            if not feasible(PRICE_STEP**k):
-                low = PRICE_STEP**k
-                break
-            high = PRICE_STEP**k
-    else:
-        low = PRICE_STEP**k
-        while k < highest:
-            k += 1
-            if feasible(PRICE_STEP**k):
-                high = PRICE_STEP**k
-                break
-            low = PRICE_STEP**k
-        if math.isnan(high) and feasible(max_price):
-            high = max_price
-    if math.isfinite(low) and math.isfinite(high):
-        while high - low > tol * high:
-            mid = 0.5 * (low + high)
-            if not low < mid < high:  # the bracket is as narrow as floating point allows
-                break
-            if feasible(mid):
-                high = mid
-            else:
-                low = mid
-        _refine_switching_steps(search, advantage, low, high)
-    if search.best.schedule is None:
-        # No price gives a feasible schedule: every available step on (the paper's b_th = 0).
-        search.evaluate(search.avail.copy(), 0.0)
-    if search.best.schedule is not None:
-        return search.best.schedule, search.best.threshold
-    return search.avail.copy(), 0.0
-
-
-def _refine_switching_steps(
-    search: _Search, advantage: Callable[[float], np.ndarray], low: float, high: float
-) -> None:
-    """Bisection on how many of the steps that switch between ``low`` and ``high`` run."""
-    gain_high = advantage(high)
-    base = (advantage(low) < 0.0) & search.avail
-    switching = np.flatnonzero((gain_high < 0.0) & ~base & search.avail)
-    if switching.size < 2:
-        return
-    # Rank by advantage at the feasible price; equal advantages in van der Corput order, so
-    # that any prefix of a run of identical steps is spread over the run.
-    spread = _van_der_corput(np.arange(switching.size))
-    scale = max(1.0, float(np.max(np.abs(gain_high[switching]))))
-    rounded = np.round(gain_high[switching] / scale, 9)
-    order = switching[np.lexsort((spread, rounded))]
-    fewest, most = 0, order.size  # 'most' is the feasible schedule at 'high'
-    while most - fewest > 1:
-        count = (fewest + most) // 2
-        schedule = base.copy()
-        schedule[order[:count]] = True
-        if search.evaluate(schedule, high):
-            most = count
-        else:
-            fewest = count
-
-
-LAGRANGIAN_ITERATIONS = 40
-"""Bisection steps on the price of the Lagrangian schedule (relative width 1e-5 of [1e-3, 10])."""
-
-
-def _lagrangian_rule(
-    search: _Search,
-    plan: Callable[[float], tuple[np.ndarray, float]],
-    advantage: Callable[[float], np.ndarray],
-    required_w: float,
-    max_price: float,
-    whole_intervals: bool = False,
-) -> None:
-    """The schedules around the price whose Lagrangian plan just meets the final energy.
-
-    With convex maps or start costs the cheapest feasible price is not the best one: running
-    the engine at part load in more steps beats full-load pulses. The priced problem's plan
-    uses less battery energy as the price rises; bisection (no LPs) finds the lowest price
-    whose plan uses at most the battery energy the final condition allows, and the plans just
-    below and at it are evaluated, then a golden-section search over how many of the steps
-    that switch between them run (ranked as in :func:`_refine_switching_steps`). The schedule
-    with the lowest J among all evaluated wins, as in the price rule. With
-    ``whole_intervals`` (a start cost) also the plans that add the new engine-on intervals of
-    the plans at :data:`INTERVAL_PRICE_FACTORS` x the bracket's upper price one by one.
-    """
-    low, high = MIN_PRICE, max_price
-    if plan(high)[1] > required_w:
-        search.evaluate(plan(high)[0], high)
-        return
-    if plan(low)[1] <= required_w:
-        search.evaluate(plan(low)[0], low)
-        return
-    for _ in range(LAGRANGIAN_ITERATIONS):
-        mid = math.sqrt(low * high)
-        if not low < mid < high:
-            break
-        if plan(mid)[1] <= required_w:
-            high = mid
-        else:
-            low = mid
-    base = plan(low)[0] & search.avail
-    top = plan(high)[0] & search.avail
-    search.evaluate(base, low)
-    search.evaluate(top, high)
-    if whole_intervals:
-        # With a start cost the plans gain whole intervals as the price rises, and on a cycle
-        # that repeats itself (NEDC's four ECE-15) they gain them all at once: add the new
-        # intervals of the plans at and above the bracket one at a time, the most
-        # advantageous first (the scheduled LP spends what they charge beyond the need).
-        for factor in INTERVAL_PRICE_FACTORS:
-            price = min(high * factor, max_price)
-            gain_w = advantage(price)
-            extra = [(a, b) for a, b in _runs(plan(price)[0] & search.avail)
-                     if not base[a:b].all()]
-            extra.sort(key=lambda r: (float(np.sum(gain_w[r[0]:r[1]])), r[0]))
-            schedule = base.copy()
-            for a, b in extra[:INTERVAL_ADDITIONS]:
-                schedule[a:b] = True
-                search.evaluate(schedule.copy(), price)
-    switching = np.flatnonzero(top & ~base)
-    if switching.size < 2:
-        return
-    gain = advantage(high)
-    spread = _van_der_corput(np.arange(switching.size))
-    scale = max(1.0, float(np.max(np.abs(gain[switching]))))
-    order = switching[np.lexsort((spread, np.round(gain[switching] / scale, 9)))]
-    shared = base & top
-
-    def cost(count: int) -> float:
-        schedule = shared.copy()
-        schedule[order[:count]] = True
-        search.evaluate(schedule, high)
-        sol, rec = search.seen[np.packbits(schedule & search.avail).tobytes()]
-        return sol.objective if rec.feasible else math.inf
-
-    lo, hi = 0, int(order.size)
-    ratio = (math.sqrt(5.0) - 1.0) / 2.0
-    while hi - lo > 2:
-        a = hi - int(round(ratio * (hi - lo)))
-        b = lo + int(round(ratio * (hi - lo)))
-        if a >= b:
-            a, b = (lo + hi) // 2, (lo + hi) // 2 + 1
-        if cost(a) <= cost(b):
-            hi = b
-        else:
-            lo = a
-    for count in range(lo, hi + 1):
-        cost(count)
-
-
-INTERVAL_PRICE_FACTORS = (1.0, 1.1, 1.4)
-"""Multiples of the bracket price whose plans' new intervals :func:`_lagrangian_rule` adds."""
-
-INTERVAL_ADDITIONS = 12
-"""Most new intervals :func:`_lagrangian_rule` adds one by one at each price factor."""
-
-TRANSFER_REACH = 2
-"""How many intervals away :func:`_interval_moves` moves engine-on time."""
-
-INTERVAL_MOVES = (32, 8, 2, 1)
-"""Steps by which :func:`_improve_intervals` moves an end of an engine-on interval."""
-
-TRANSFER_SIZES = tuple((d, d) for d in INTERVAL_MOVES) + ((32, 64), (64, 32))
-"""(grown, shrunk) step counts of the transfers of :func:`_interval_moves`: as much engine-on
-time, and at the largest size also twice or half as much. The scheduled LP runs the engine
-harder where it runs for less time, so the optimum can trade unequal times: on EUDC with the
-lower bound at 0.4 (convex vehicle) it charges over steps [48, 106) instead of [48, 71) and
-drives electrically until 251 instead of 188; the equal transfers on the way there are all
-worse (+0.1 % and more, a ridge between the two) and TB-LP stopped 1.06 % above DP."""
-
-INTERVAL_BUDGET = 160
-"""Most scheduled LPs :func:`_improve_intervals` solves on the whole horizon without bounds."""
-
-BOUNDED_BUDGET = 120
-"""Most scheduled LPs it solves on the whole horizon with the path bounds (after MPBVP): each
-of them is split at the bounds, so they cost several times as much (convex vehicle, NEDC with
-the lower bound at 0.4: 40 LPs left TB-LP +0.52 % above DP, 120 leave +0.23 %)."""
-
-
-def _runs(schedule: np.ndarray) -> list[tuple[int, int]]:
-    """The on-intervals [start, stop) of a schedule."""
-    edges = np.diff(np.concatenate(([0], schedule.astype(np.int8), [0])))
-    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist(),
-                    strict=True))
-
-
-def _interval_moves(current: np.ndarray, relocate: bool = False) -> list[np.ndarray]:
-    """The neighbours of a schedule that :func:`_improve_intervals` tries.
-
-    Single moves: an interval dropped, the gap to the next one filled, an end moved by
-    :data:`INTERVAL_MOVES` steps outwards or inwards. Transfers: one interval grown by d steps
-    at one end while another at most :data:`TRANSFER_REACH` intervals away shrinks by d' at one
-    end (:data:`TRANSFER_SIZES`), so that engine-on time moves from one place to the other
-    (with a start cost, the energy one interval charges more is what another then need not; a
-    single move leaves that half undone). About 24 x 2 x TRANSFER_REACH transfers per
-    interval. With ``relocate`` (a minimum on-time: a held interval cannot shrink below it, so
-    its time cannot move away in steps) also relocations: one interval dropped whole and its
-    length added at one end of another at most TRANSFER_REACH intervals away.
-    """
-    n = current.size
-    runs = _runs(current)
-    trials: list[np.ndarray] = []
-    for i, (a, b) in enumerate(runs):
-        drop = current.copy()
-        drop[a:b] = False
-        trials.append(drop)
-        if i + 1 < len(runs):
-            fill = current.copy()
-            fill[b : runs[i + 1][0]] = True
-            trials.append(fill)
-        for d in INTERVAL_MOVES:
-            for lo, hi in ((a - d, b), (a + d, b), (a, b + d), (a, b - d)):
-                lo, hi = max(lo, 0), min(hi, n)
-                moved = current.copy()
-                moved[a:b] = False
-                if lo < hi:
-                    moved[lo:hi] = True
-                trials.append(moved)
-    for i, (a, b) in enumerate(runs):
-        for j in range(max(i - TRANSFER_REACH, 0), min(i + TRANSFER_REACH + 1, len(runs))):
-            c, e = runs[j]
-            if i == j:
-                continue
-            for d, d_shrunk in TRANSFER_SIZES:
-                if e - c <= d_shrunk:
-                    continue
-                for grown in ((max(a - d, 0), b), (a, min(b + d, n))):
-                    for shrunk in ((c + d_shrunk, e), (c, e - d_shrunk)):
-                        moved = current.copy()
-                        moved[a:b] = False
-                        moved[c:e] = False
-                        moved[grown[0] : grown[1]] = True
-                        moved[shrunk[0] : shrunk[1]] = True
-                        trials.append(moved)
-            if relocate:
-                length = e - c
-                for grown in ((max(a - length, 0), b), (a, min(b + length, n))):
-                    moved = current.copy()
-                    moved[c:e] = False
-                    moved[grown[0] : grown[1]] = True
-                    trials.append(moved)
-    return trials
-
-
-def _priced_change_w(current: np.ndarray, current_starts: int, moved: np.ndarray,
-                     gain_w: np.ndarray, start_cost_w: float, initially_on: bool = False) -> float:
-    """The priced (Lagrangian) cost of a move [W x step].
-
-    The engine advantage (at the price) of the steps it switches on, minus that of those it
-    switches off, plus the start cost of the starts it adds (``current_starts``: those of
-    ``current``).
-    """
-    on = moved & ~current
-    off = current & ~moved
-    starts = engine_starts(moved, initially_on) - current_starts
-    return float(np.sum(gain_w[on]) - np.sum(gain_w[off])) + starts * start_cost_w
-
-
-def _improve_intervals(
-    search: _Search,
-    budget: int = INTERVAL_BUDGET,
-    gain: Callable[[float], np.ndarray] | None = None,
-    start_cost_w: float = 0.0,
-    fallback_price: float = math.nan,
-) -> None:
-    """Local search on the engine-on intervals of the best schedule (start costs only).
-
-    With a start cost the Lagrangian plans change by whole intervals as the price moves, so
-    the best of them can be far from the optimum where the cycle has only a few starts.
-    Starting from the best schedule, the moves of :func:`_interval_moves` are tried; a move is
-    kept when the scheduled LP's J falls (first improvement), until no move helps or
-    ``budget`` LPs are spent. With ``gain`` (the engine advantage at a price, W per step)
-    the moves are tried in the order of their priced change at the best schedule's price
-    (:func:`_priced_change_w`), the most promising first.
-    """
-    if search.best.schedule is None:
-        return
-    spent = 0
-    improved = True
-    while improved and spent < budget:
-        improved = False
-        current = search.best.schedule
-        relocate = search.template.maps.min_on_steps > 1
-        trials = [t & search.avail for t in _interval_moves(current, relocate)]
-        best = search.best.solution
-        price = best.energy_price if best is not None else math.nan
-        if not math.isfinite(price):
-            price = search.best.threshold
-        if not math.isfinite(price):
-            price = fallback_price
-        if gain is not None and math.isfinite(price) and price > 0.0:
-            gain_w = gain(price)
-            initially_on = search.template.initial_engine_on
-            starts = engine_starts(current, initially_on)
-            change = [_priced_change_w(current, starts, t, gain_w, start_cost_w, initially_on)
-                      for t in trials]
-            order = np.argsort(np.asarray(change), kind='stable')
-            trials = [trials[i] for i in order]
-        for schedule in trials:
-            if spent >= budget:
-                break
-            before = search.best.objective
-            key = np.packbits(schedule & search.avail).tobytes()
-            if key in search.seen:
-                continue
-            search.evaluate(schedule, search.best.threshold)
-            spent += 1
-            if search.best.objective < before - 1e-9 * abs(before):
-                improved = True
-                break
-
-
-def _van_der_corput(index: np.ndarray) -> np.ndarray:
-    """Radical inverse in base 2 of each index: a low-discrepancy order of 0..n-1."""
-    out = np.zeros(index.size)
-    value = index.astype(np.int64).copy()
-    weight = 0.5
-    while np.any(value):
-        out += weight * (value & 1)
-        value >>= 1
-        weight *= 0.5
-    return out
-
-
 def _tpbvp(
-    run: _Run,
+    run: Run,
     maps: StepMaps,
     segment: tuple[int, int],
     initial_energy_j: float,
@@ -664,7 +175,7 @@ def _tpbvp(
     )
     if terminal_price is not None:
         common['terminal_price'] = terminal_price
-    search = _Search(run, scheduled(maps, maps.engine_available, **common), segment)
+    search = Search(run, scheduled(maps, maps.engine_available, **common), segment)
     run.search = search
     if terminal_price is not None:
         tables, offset = run.advantage_tables(maps, many_prices=False)
@@ -689,7 +200,7 @@ def _tpbvp(
             if rlx.has_solution
             else maps.engine_available.astype(float)
         )
-        schedule, threshold = _paper_rule(search, b_rlx, opts.threshold_tol)
+        schedule, threshold = paper_rule(search, b_rlx, opts.threshold_tol)
     else:
         # The relaxed LP gives the price rule its first price. With convex maps the Lagrangian
         # bracket's price comes first, and the LP (its tables: about 20 ms on NEDC) only if
@@ -724,7 +235,7 @@ def _tpbvp(
             return np.where(plan(price)[0], -1.0, 1.0) * np.maximum(np.abs(gain(price)), 1e-9)
 
         if convex:
-            _lagrangian_rule(
+            lagrangian_rule(
                 search,
                 plan,
                 gain,
@@ -740,10 +251,10 @@ def _tpbvp(
             if first is None:
                 first, _ = run.solve(relaxed(maps, **common), 'relaxed', segment, math.nan)
             start = first.energy_price if math.isfinite(first.energy_price) else 1.0
-        schedule, threshold = _price_rule(search, advantage, start, opts.threshold_tol, max_price)
+        schedule, threshold = price_rule(search, advantage, start, opts.threshold_tol, max_price)
         if stateful and segment == (0, run.steps):
             # the whole horizon; MPBVP parts: after the polish
-            _improve_intervals(search, gain=gain, start_cost_w=start_cost_w)
+            improve_intervals(search, gain=gain, start_cost_w=start_cost_w)
             if search.best.schedule is not None:
                 schedule, threshold = search.best.schedule, search.best.threshold
         run.price_hint = threshold if threshold > 0.0 else run.price_hint
@@ -813,10 +324,10 @@ def tblp(
     """
     opts = options if options is not None else TblpOptions()
     started = time.perf_counter()
-    run = _Run(backend=backend, options=opts, deadline=deadline, price_hint=price_hint,
-               clock=clock, initial_engine_on=initial_engine_on,
-               initial_engine_hold_steps=initial_engine_hold_steps, steps=maps.steps,
-               end_credit=end_credit)
+    run = Run(backend=backend, options=opts, deadline=deadline, price_hint=price_hint,
+              clock=clock, initial_engine_on=initial_engine_on,
+              initial_engine_hold_steps=initial_engine_hold_steps, steps=maps.steps,
+              end_credit=end_credit)
     scale = max(
         abs(min_energy_j) if math.isfinite(min_energy_j) else 0.0,
         abs(max_energy_j) if math.isfinite(max_energy_j) else 0.0,
@@ -928,14 +439,14 @@ def tblp(
                 values, objective = _copy(polished.values), polished.objective
             if polished.has_solution and engine_state_matters(maps) and len(spans) > 1:
                 # The parts were searched apart; move the intervals on the whole cycle.
-                search = _Search(run, problem, (0, maps.steps))
+                search = Search(run, problem, (0, maps.steps))
                 search.seen[np.packbits(schedule & search.avail).tobytes()] = (polished, rec)
                 search.best.offer(polished, rec, math.nan, schedule)
                 if whole:  # the whole horizon's schedule, searched without the bounds
                     search.evaluate(whole[0][1], math.nan)
                 tables, offset = run.advantage_tables(maps)
                 rows = slice(offset, offset + maps.steps)
-                _improve_intervals(
+                improve_intervals(
                     search, BOUNDED_BUDGET,
                     gain=lambda price: engine_advantage_w(tables, rows, price),
                     start_cost_w=maps.start_fuel_j / maps.time_step_s,
