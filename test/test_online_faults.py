@@ -99,6 +99,31 @@ def test_fault_counters_stay_out_of_a_fault_free_step(runtime, nedc_maps) -> Non
     assert 'resets_total' not in values and 'clock_jumps_total' not in values
 
 
+def test_the_same_inputs_again_get_the_same_answer(runtime, nedc_maps) -> None:  # noqa: ANN001
+    """The bus's handshake re-sends its first step until it hears an answer: planned once."""
+    def answer(k: int, now_s: float, stamp: float, fraction: float = 0.5) -> list:
+        for topic, plain in pieces(nedc_maps, k, fraction, stamp):
+            runtime.offer(topic, plain, now_s)
+        job, _ = runtime.ready(now_s)
+        assert job is not None
+        return runtime.step(job, now_s)
+
+    first = answer(800, 0.0, 0.0)
+    integral = runtime.supervisor._estimator.integral
+    assert answer(800, 0.25, 0.0) is first  # re-sent: the same messages
+    assert runtime.supervisor._estimator.integral == integral  # the price advanced once
+    assert runtime.steps == 1 and runtime.repeats_answered == 1
+    # Another battery state with the same horizons is a new step, and so is the next one.
+    answer(800, 1.0, 1.0, fraction=0.49)
+    values = msgs.diagnostic_values(answer(801, 2.0, 2.0)[-1][1])
+    assert runtime.steps == 3 and values['repeats_answered_total'] == '1'
+    assert runtime.supervisor._estimator.integral != integral
+    # After a reset the first step is planned again, as a new source's.
+    runtime.reset('test')
+    answer(801, 3.0, 2.0)
+    assert runtime.steps == 4 and runtime.repeats_answered == 1
+
+
 @pytest.mark.parametrize(('age', 'state', 'level', 'text'), [
     (None, 'active', 3, 'no input received yet'),
     (0.5, 'active', 0, 'inputs arriving'),

@@ -20,6 +20,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from hev_ems import messages as msgs
 from hev_ems.errors import HevEmsError
 from hev_ems.online.inputs import InputAssembler, Kind
@@ -66,7 +68,10 @@ class SupervisorRuntime:
     last_reset: str = ''
     _last_battery_stamp_s: float = field(default=0.0, init=False)
     _newest_stamp_s: float = field(default=-1.0, init=False)
+    repeats_answered: int = 0
     _rejected_at_last_step: int = field(default=0, init=False)
+    _answered: tuple[bytes, list[tuple[str, dict[str, Any]]]] | None = field(default=None,
+                                                                            init=False)
 
     def __post_init__(self) -> None:
         veh = self.supervisor.vehicle
@@ -92,6 +97,7 @@ class SupervisorRuntime:
         """
         self.supervisor.reset()
         self.assembler.clear(keep_sent_after_s)
+        self._answered = None
         self._newest_stamp_s = -1.0
         self.resets += 1
         self.last_reset = reason
@@ -153,7 +159,16 @@ class SupervisorRuntime:
 
     # --- a step ---------------------------------------------------------------------------
     def step(self, job: Job, stamp_s: float) -> list[tuple[str, dict[str, Any]]]:
-        """Plan one step; the messages to publish, in order, stamped ``stamp_s``."""
+        """Plan one step; the messages to publish, in order, stamped ``stamp_s``.
+
+        The same inputs again (the bus's handshake publishes its first step until it hears an
+        answer) get the same answer, counted in ``repeats_answered_total``: planning them twice
+        would advance the price estimate twice for one step of the drive.
+        """
+        key = _inputs_key(job)
+        if self._answered is not None and self._answered[0] == key:
+            self.repeats_answered += 1
+            return self._answered[1]
         try:
             out = (self.strategy_step or self.supervisor.step)(job.horizon)
         except HevEmsError as err:
@@ -205,7 +220,7 @@ class SupervisorRuntime:
         }
         values.update({f'rejected[{k}]': v for k, v in sorted(counts.items())})
         message = d.error or f'{d.status}, fallback {d.fallback}'
-        return [
+        answer = [
             ('engine_on', msgs.boolean(out.engine_on)),
             ('motor_power', msgs.float64(out.motor_power_w)),
             ('plan/battery_energy', msgs.float_array(out.planned_battery_energy_j,
@@ -213,6 +228,8 @@ class SupervisorRuntime:
             ('/diagnostics', msgs.diagnostics(stamp_s, 'warn' if degraded else 'ok', message,
                                               values)),
         ]
+        self._answered = (key, answer)
+        return answer
 
 
     # --- heartbeat ------------------------------------------------------------------------
@@ -225,6 +242,7 @@ class SupervisorRuntime:
             'resets_total': self.resets,
             'clock_jumps_total': self.clock_jumps,
             'last_reset': self.last_reset,
+            'repeats_answered_total': self.repeats_answered,
         }
 
     def heartbeat(self, now_s: float, newest_input_age_s: float | None,
@@ -263,6 +281,16 @@ class SupervisorRuntime:
         }
         values.update({f'rejected[{k}]': v for k, v in sorted(self.assembler.rejected.items())})
         return msgs.diagnostics(now_s, level, message, values)
+
+
+def _inputs_key(job: Job) -> bytes:
+    """What identifies a step's inputs: the battery state and the three horizons."""
+    h = job.horizon
+    return b'|'.join((np.float64(job.battery_stamp_s).tobytes(),
+                      np.float64(h.battery_energy_j).tobytes(),
+                      np.ascontiguousarray(h.speed_m_s, dtype=float).tobytes(),
+                      np.ascontiguousarray(h.gear, dtype=float).tobytes(),
+                      np.ascontiguousarray(h.power_request_w, dtype=float).tobytes()))
 
 
 def _plan_label(d: Diagnostics) -> str:
