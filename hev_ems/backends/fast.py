@@ -122,27 +122,31 @@ def _mode_tables(maps: StepMaps, penalty: float) -> _ModeTable:
     """
     n = maps.steps
     envs = [envelope(maps, mode, penalty) for mode in EngineMode]
-    width = max(env.vertex.shape[1] for env in envs)
+    widths = [env.vertex.shape[1] for env in envs]
     rows = np.arange(n)[:, None]
     picked: dict[str, list[np.ndarray]] = {name: [] for name in _PICKED}
     on = []
-    price = np.full((len(envs), n, width), np.inf)
     for mode, env in zip(EngineMode, envs, strict=True):
         cands = candidates(maps, mode, penalty)
-        w = env.vertex.shape[1]
-        vertex = np.concatenate((env.vertex, np.repeat(env.vertex[:, -1:], width - w, axis=1)),
-                                axis=1)
         for name in _PICKED:
-            picked[name].append(getattr(cands, name)[rows, vertex])
+            picked[name].append(getattr(cands, name)[rows, env.vertex])
         if mode is EngineMode.RELAXED:
             on.append(relaxed_engine_on(maps, picked['engine_power_w'][-1]))
         else:
-            on.append(np.full((n, width), float(mode is EngineMode.ON)))
-        price[mode, :, :w] = env.event_price
+            on.append(np.full(env.vertex.shape, float(mode is EngineMode.ON)))
+    # One lift over the modes' vertices side by side, then each mode into its padded slot.
     flat = _lift(maps, np.concatenate(on, axis=1),
                  **{name: np.concatenate(parts, axis=1) for name, parts in picked.items()})
-    values = np.ascontiguousarray(
-        flat.reshape(len(LP_FIELDS), n, len(envs), width).transpose(0, 2, 1, 3))
+    width = max(widths)
+    shape = (len(envs), n, width)
+    price = np.full(shape, np.inf)
+    values = np.empty((len(LP_FIELDS),) + shape)
+    first = 0
+    for k, (env, w) in enumerate(zip(envs, widths, strict=True)):
+        price[k, :, :w] = env.event_price
+        values[:, k, :, :w] = flat[:, :, first:first + w]
+        values[:, k, :, w:] = flat[:, :, first + w - 1:first + w]
+        first += w
     internal = values[_INTERNAL]
     use = np.diff(internal, axis=-1, prepend=internal[..., :1])
     return _ModeTable(feasible=np.stack([env.count > 0 for env in envs]), event_price=price,
