@@ -37,12 +37,19 @@ def test_demo_json_over_dds(tmp_path: Path) -> None:
     assert data['final_battery_frac'] == pytest.approx(0.5, abs=0.02)
     assert Path(data['png']).stat().st_size > 0
     assert bag.stat().st_size > 0
+    from hev_ems import messages as msgs
     from hev_ems.bag import BagReader
 
-    topics = BagReader(bag).topics()
-    assert topics['/engine_on'].message_count == 195
-    assert topics['/horizon/velocity'].message_count == 195
-    assert topics['/diagnostics'].message_count == 195
+    reader = BagReader(bag)
+    topics = reader.topics()
+    # The bus publishes its first step again every 0.25 s until it hears an answer; the
+    # supervisor answers each copy that reaches it with the same messages and counts it.
+    last = [msgs.diagnostic_values(m.message) for m in reader.messages(['/diagnostics'])][-1]
+    repeats = int(last.get('repeats_answered_total', '0'))
+    assert last['steps_total'] == '195'
+    assert topics['/engine_on'].message_count == 195 + repeats
+    assert topics['/diagnostics'].message_count == 195 + repeats
+    assert topics['/horizon/velocity'].message_count >= 195 + repeats
 
 
 def test_record_in_process_is_byte_identical(tmp_path: Path) -> None:
