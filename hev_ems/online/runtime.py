@@ -65,13 +65,13 @@ class SupervisorRuntime:
     resets: int = 0
     clock_jumps: int = 0
     sets_replaced: int = 0
+    repeats_answered: int = 0
     last_reset: str = ''
     _last_battery_stamp_s: float = field(default=0.0, init=False)
     _newest_stamp_s: float = field(default=-1.0, init=False)
-    repeats_answered: int = 0
     _rejected_at_last_step: int = field(default=0, init=False)
-    _answered: tuple[bytes, list[tuple[str, dict[str, Any]]]] | None = field(default=None,
-                                                                            init=False)
+    _answered: tuple[tuple[bytes, ...], list[tuple[str, dict[str, Any]]]] | None = field(
+        default=None, init=False)
 
     def __post_init__(self) -> None:
         veh = self.supervisor.vehicle
@@ -283,14 +283,12 @@ class SupervisorRuntime:
         return msgs.diagnostics(now_s, level, message, values)
 
 
-def _inputs_key(job: Job) -> bytes:
+def _inputs_key(job: Job) -> tuple[bytes, ...]:
     """What identifies a step's inputs: the battery state and the three horizons."""
     h = job.horizon
-    return b'|'.join((np.float64(job.battery_stamp_s).tobytes(),
-                      np.float64(h.battery_energy_j).tobytes(),
-                      np.ascontiguousarray(h.speed_m_s, dtype=float).tobytes(),
-                      np.ascontiguousarray(h.gear, dtype=float).tobytes(),
-                      np.ascontiguousarray(h.power_request_w, dtype=float).tobytes()))
+    return (np.float64(job.battery_stamp_s).tobytes(), np.float64(h.battery_energy_j).tobytes(),
+            *(np.ascontiguousarray(a, dtype=float).tobytes()
+              for a in (h.speed_m_s, h.gear, h.power_request_w)))
 
 
 def _plan_label(d: Diagnostics) -> str:
