@@ -8,6 +8,7 @@ and nesting follow the message definitions; ``byte`` fields are ints here.
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 import numpy as np
@@ -100,8 +101,24 @@ def battery_state(fraction: float, stamp_s: float, capacity_j: float) -> Plain:
         'design_capacity': nan, 'percentage': float(np.float32(fraction)),
         'power_supply_status': 0, 'power_supply_health': 0, 'power_supply_technology': 0,
         'present': True, 'cell_voltage': [], 'cell_temperature': [],
-        'location': f'usable energy capacity {capacity_j:.6g} J', 'serial_number': '',
+        'location': f'{_CAPACITY_PREFIX}{capacity_j:.6g} J', 'serial_number': '',
     }
+
+
+_CAPACITY_PREFIX = 'usable energy capacity '
+_CAPACITY_TEXT = re.compile(re.escape(_CAPACITY_PREFIX) + r'(\S+) J')
+
+
+def stated_capacity_j(message: Any) -> float | None:
+    """The capacity a :func:`battery_state` states in ``location`` [J], None if it states none.
+
+    A BatteryState from another source (no such text, or none readable) states none.
+    """
+    try:
+        found = _CAPACITY_TEXT.fullmatch(str(field(message, 'location')).strip())
+        return float(found.group(1)) if found else None
+    except (KeyError, AttributeError, TypeError, ValueError):
+        return None
 
 
 def diagnostics(stamp_s: float, level: str, message: str, values: dict[str, Any]) -> Plain:

@@ -174,8 +174,7 @@ def ros_session() -> Iterator[None]:
     """
     previous = []
     if threading.current_thread() is threading.main_thread():
-        previous = [(signum, signal.getsignal(signum))
-                    for signum in (signal.SIGINT, signal.SIGTERM)]
+        previous = [(signum, signal.getsignal(signum)) for signum in STOP_SIGNALS]
         install_stop_signals()
     try:
         rclpy.init(signal_handler_options=SignalHandlerOptions.NO)

@@ -67,9 +67,12 @@ NODE_RANGES: dict[str, tuple[float, float]] = {
     'input_depth': (1, 1000),
     'output_depth': (1, 1000),
 }
+RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE,
+               'best_effort': ReliabilityPolicy.BEST_EFFORT}
+"""The QoS reliability choices of a parameter and the policies they stand for."""
 NODE_CHOICES: dict[str, tuple[str, ...]] = {
-    'input_reliability': ('reliable', 'best_effort'),
-    'output_reliability': ('reliable', 'best_effort'),
+    'input_reliability': tuple(RELIABILITY),
+    'output_reliability': tuple(RELIABILITY),
 }
 #: Read at configure: a run-time change is accepted and takes effect at the next configure
 #: (cleanup, then configure). The heartbeat rate applies at once (the timer's period changes).
@@ -195,10 +198,6 @@ def check_choices(values: dict[str, Any], choices: dict[str, tuple[str, ...]]) -
     for name, allowed in choices.items():
         if name in values and values[name] not in allowed:
             raise ConfigError(f'{name} = {values[name]!r}; allowed: {", ".join(allowed)}')
-
-
-RELIABILITY = {'reliable': ReliabilityPolicy.RELIABLE,
-               'best_effort': ReliabilityPolicy.BEST_EFFORT}
 
 
 def qos(reliability: str, depth: int, name: str = 'reliability') -> QoSProfile:

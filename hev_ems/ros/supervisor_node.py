@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import collections
 import math
-import re
 import sys
 import threading
 import time
@@ -74,8 +73,6 @@ INPUTS = ('horizon/velocity', 'horizon/gear', 'horizon/power_request', 'battery_
 JOB_QUEUE_DEPTH = 3
 SETPOINTS = tuple(t for t in msgs.OUTPUT_TOPICS if t != '/diagnostics')
 params_of = rp.params_of
-#: How the bus states its capacity in BatteryState.location (hev_ems.messages.battery_state).
-CAPACITY_TEXT = re.compile(r'usable energy capacity (\S+) J')
 #: After the shutdown transition, time for the change_state answer to reach its caller [s].
 SHUTDOWN_LINGER_S = 0.2
 
@@ -306,13 +303,9 @@ class SupervisorNode(LifecycleNode):
 
         A BatteryState that states no capacity (another source) passes.
         """
-        try:
-            found = CAPACITY_TEXT.fullmatch(str(msgs.field(plain, 'location')).strip())
-            stated = float(found.group(1)) if found else math.nan
-        except (KeyError, AttributeError, TypeError, ValueError):
-            return None
+        stated = msgs.stated_capacity_j(plain)
         own = runtime.assembler.capacity_j
-        if math.isnan(stated) or math.isclose(stated, own, rel_tol=1e-5):
+        if stated is None or math.isclose(stated, own, rel_tol=1e-5):
             return None
         return runtime.assembler.reject(
             Kind.BATTERY, 'capacity mismatch',

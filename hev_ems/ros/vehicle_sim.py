@@ -67,7 +67,9 @@ from hev_ems.ros.convert import message_class, to_plain, to_ros  # noqa: E402
 from hev_ems.ros.entry import StopRequested, close, create_node, spin_in_background  # noqa: E402
 from hev_ems.ros.params import NODE_NAME as SUPERVISOR_NAME  # noqa: E402
 from hev_ems.ros.params import (  # noqa: E402
+    RELIABILITY,
     check_choices,
+    qos,
     range_descriptor,
     unknown_overrides,
 )
@@ -102,7 +104,7 @@ RANGES: dict[str, tuple[float, float]] = {
 }
 """Allowed range of each numeric parameter (integer bounds: an integer parameter); rclpy checks
 them through the descriptors when the node declares its parameters."""
-CHOICES: dict[str, tuple[str, ...]] = {'qos_reliability': ('reliable', 'best_effort')}
+CHOICES: dict[str, tuple[str, ...]] = {'qos_reliability': tuple(RELIABILITY)}
 Tap = Callable[[str, dict[str, Any], int], None]
 """Called with (topic, plain message, log time [ns on the simulated clock]) for every message
 the bus publishes or receives; the recorder uses it."""
@@ -207,9 +209,7 @@ class VehicleSimNode(Node):
         self.bad_setpoints = 0
         self._fresh_supervisor = False
         self._log_time_ns = 0
-        data_qos = QoSProfile(depth=int(v['qos_depth']), reliability=(
-            ReliabilityPolicy.BEST_EFFORT if v['qos_reliability'] == 'best_effort'
-            else ReliabilityPolicy.RELIABLE))
+        data_qos = qos(str(v['qos_reliability']), int(v['qos_depth']), 'qos_reliability')
         # Fault injection (tests): each data input is left out with this probability.
         self._drop = random.Random(int(v['seed']))
         self.dropped_steps: list[int] = []
