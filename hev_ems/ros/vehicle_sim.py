@@ -242,6 +242,10 @@ class VehicleSimNode(Node):
             if not self.dropped_steps or self.dropped_steps[-1] != self.bus.step:
                 self.dropped_steps.append(self.bus.step)
             return
+        self._send(topic, plain)
+
+    def _send(self, topic: str, plain: dict[str, Any]) -> None:
+        """Publish and record: a bag holds every message the bus put on the wire."""
         if self.tap is not None:
             self.tap(topic, plain, self._log_time_ns)
         self._pubs[topic].publish(to_ros(plain, msgs.TOPIC_TYPES[topic]))
@@ -312,8 +316,8 @@ class VehicleSimNode(Node):
                 return True
             if left <= 0.0:
                 return False
-            for topic, plain in inputs:
-                self._pubs[topic].publish(to_ros(plain, msgs.TOPIC_TYPES[topic]))
+            for topic, plain in inputs:  # recorded too: the answers to these copies are
+                self._send(topic, plain)
 
     def supervisor_names(self, timeout_s: float) -> list[str]:
         """The supervisors: nodes taking the bus's battery state and publishing /diagnostics.

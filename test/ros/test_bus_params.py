@@ -145,10 +145,15 @@ def test_unanswered_first_step_stops_once_not_at_every_step() -> None:
     # 39 s steps: 5 steps of ECE-15, so a bus handshaking at every step ends soon, with exit 1.
     sim = bus_node(cycle='ece15', time_step_s=39.0, startup_timeout_s=0.3)
     executor, _ = spin_in_background(sim)
+    taps: list[str] = []
+    sim.tap = lambda topic, _plain, _t_ns: taps.append(topic)
     try:
         with pytest.raises(StartupError, match='first step'):
             sim.run()
         assert sim.bus.step == 0
+        # A bag holds the first step's copies too (the supervisor may answer each of them).
+        copies = taps.count('horizon/velocity') or taps.count('/horizon/velocity')
+        assert copies >= 2 and all(taps.count(t) == copies for t in set(taps))
     finally:
         executor.shutdown()
         sim.destroy_node()
