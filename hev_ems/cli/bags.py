@@ -592,7 +592,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help='playback speed, a multiple of real time (default 1); 0 = no pacing, '
                         'inputs a busy supervisor answers late then count as stale')
     p.add_argument('--wait-timeout', type=positive, default=30.0,
-                   help='how long to wait for the supervisor to subscribe [s] (default 30)')
+                   help='how long to wait for the supervisor to subscribe, and at most for '
+                        'its last answers [s] (default 30; those stop being waited for once '
+                        'none came for 3 s)')
     p.add_argument('--clock', choices=('recorded', 'generated', 'none'), default='recorded',
                    help="/clock: the bag's (default), one made from the log times (as ros2 "
                         'bag play --clock), or none (the four inputs only)')

@@ -52,6 +52,9 @@ QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 DATA_TOPICS = tuple(t for t in msgs.INPUT_TOPICS if t != '/clock')
 CLOCKS = ('recorded', 'generated', 'none')
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+QUIET_S = 3.0
+"""After playing, the answers still missing are waited for until none came for this long [s]
+(a supervisor answers within its time budget, 0.1 s by default)."""
 
 
 class PlayError(HevEmsError, RuntimeError):
@@ -146,6 +149,25 @@ class BagPlayer(Node):
             time.sleep(0.01)
         return True
 
+    def wait_for_answers(self, steps: int, timeout_s: float, quiet_s: float = QUIET_S) -> int:
+        """Wait for the answers to the last steps played; returns the answers counted.
+
+        Ends when ``steps`` are answered, when no new answer came for ``quiet_s`` [s] (a step
+        the supervisor skipped, as at a clock jump, is never answered), or after
+        ``timeout_s`` [s].
+        """
+        deadline = time.monotonic() + timeout_s
+        count = self.answers()
+        heard = time.monotonic()
+        while count < steps:
+            now = time.monotonic()
+            if now >= deadline or now - heard >= quiet_s:
+                break
+            time.sleep(0.01)
+            if self.answers() != count:
+                count, heard = self.answers(), time.monotonic()
+        return count
+
     def play(self, items: Sequence[Played], rate: float = 1.0, clock: str = 'recorded',
              loops: int = 1) -> int:
         """Publish the messages, paced by log time / rate (rate 0: no pacing); returns steps.
@@ -238,10 +260,8 @@ def _play(node: BagPlayer, items: Sequence[Played], path: str | Path, rate: floa
     except (KeyboardInterrupt, StopRequested):
         print(f'stopped; the supervisor answered {node.answers()} steps')
         return 0
-    deadline = time.monotonic() + wait_timeout_s
-    while node.answers() < steps and time.monotonic() < deadline:
-        time.sleep(0.01)
-    print(f'played {len(items)} messages ({steps} steps) of {path} in '
+    node.wait_for_answers(steps, wait_timeout_s)
+    print(f'played {len(items) * loops} messages ({steps} steps) of {path} in '
           f'{time.perf_counter() - started:.1f} s; the supervisor answered '
           f'{node.answers()} of {steps} steps')
     return 0 if steps > 0 and node.answers() >= steps else 1

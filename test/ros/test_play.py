@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import re
 import signal
+import threading
 import time
 from pathlib import Path
 
@@ -63,6 +64,8 @@ def test_play_clock_variants_and_loop(tmp_path: Path, short_bag: Path,
         assert sup.stop(signal.SIGINT) == 0
     plays = answered(out)
     assert [steps for _, steps in plays] == [STEPS, STEPS, STEPS, 2 * STEPS]
+    # Five messages a step (four inputs and the clock), each pass of the loop counted.
+    assert re.findall(r'played (\d+) messages', out) == [str(5 * n) for n in (30, 30, 30, 60)]
     # Every step answered, but for at most one per clock jump (a piece of the first step of
     # the new pass that the executor took before the /clock, on a busy machine).
     assert plays[0][0] == plays[1][0] == STEPS
@@ -72,3 +75,29 @@ def test_play_clock_variants_and_loop(tmp_path: Path, short_bag: Path,
     # counted and logged once; the state is reset and the supervisor keeps answering.
     assert last['clock_jumps_total'] == '3'
     assert sup.log().count('clock jumped back') == 3
+
+
+@pytest.mark.usefixtures('ros')
+def test_waiting_for_the_last_answers_ends_when_they_stop_coming() -> None:
+    from hev_ems import messages as msgs
+    from hev_ems.ros.play import BagPlayer
+
+    node = BagPlayer()
+    try:
+        # Nothing answers: the wait ends after the quiet time, long before its limit.
+        started = time.monotonic()
+        assert node.wait_for_answers(3, timeout_s=60.0, quiet_s=0.2) == 0
+        assert time.monotonic() - started < 30.0
+
+        # Answers 0.05 s apart keep it waiting until all have come.
+        def answer() -> None:
+            for k in range(5):
+                time.sleep(0.05)
+                node._on_diagnostics(msgs.diagnostics(k, 'ok', 'step', {'input_stamp': f'{k}'}))
+
+        worker = threading.Thread(target=answer)
+        worker.start()
+        assert node.wait_for_answers(5, timeout_s=60.0, quiet_s=0.2) == 5
+        worker.join()
+    finally:
+        node.destroy_node()
