@@ -70,6 +70,28 @@ def test_replay_detects_another_parameter(change: str, value: float | str) -> No
     assert 'MISMATCH' in other.table()
 
 
+def test_copies_of_the_first_step_are_not_compared(ece_bag: Path) -> None:
+    """A bag over DDS holds the handshake's copies of step 0 and the answers they got."""
+    items = list(recorded(BagReader(ece_bag)))
+    step0 = [item for item in items if item[2] == 0]
+    answer0 = [item for item in items if 0 < item[2] < 1_000_000_000]
+    assert {t for t, _, _ in step0} >= {f'/{t}' for t in INPUTS}
+    assert {t for t, _, _ in answer0} >= {'/engine_on', '/motor_power', '/diagnostics'}
+    rest = items[len(step0) + len(answer0):]
+    setup = setup_of(ece_bag)
+    unanswered = replay(setup, step0 * 3 + answer0 + rest)  # copies the supervisor missed
+    answered = replay(setup, step0 * 2 + answer0 * 2 + rest)  # a copy answered again
+    for m in (unanswered, answered):
+        assert m.ok and m.steps_recorded == m.steps_replayed == 195
+    # An extra answer that is not a copy (another step number) is still a difference.
+    diag = next(item for item in answer0 if item[0] == '/diagnostics')
+    values = msgs.diagnostic_values(diag[1])
+    other = msgs.diagnostics(0.0, 'ok', 'step', {**values, 'step': '999'})
+    extra = [(t, other if t == '/diagnostics' else m, n) for t, m, n in answer0]
+    m = replay(setup, step0 + answer0 + extra + rest)
+    assert not m.ok and m.steps_recorded == 196
+
+
 def test_replay_cli_exit_codes(ece_bag: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(['replay', str(ece_bag)]) == 0
     assert 'MATCH' in capsys.readouterr().out

@@ -414,6 +414,10 @@ def replay(
 ) -> Mismatch:
     """Feed recorded inputs to a rebuilt runtime in order and compare its outputs.
 
+    Answers to a copy of the step before (the same inputs again: a bus's handshake re-sends
+    its first step), recorded or replayed, are left out: a bag over DDS holds every copy the
+    bus sent, of which the supervisor may have received any number.
+
     Args:
         setup: the drive setup (from the bag's metadata, possibly with overrides).
         recorded: (topic, message, log time [ns]) in log-time order, inputs and outputs; topic
@@ -427,6 +431,7 @@ def replay(
     out_engine: list[bool] = []
     out_motor: list[float] = []
     out_fallbacks = 0
+    rec_answers: list[tuple[str, bool]] = []  # (step, fallback) of each recorded answer
     inputs: set[str] = set()
     for topic, message, t_ns in recorded:
         name = topic.lstrip('/') if topic.lstrip('/') in msgs.TOPIC_TYPES else topic
@@ -436,14 +441,21 @@ def replay(
             rec_motor.append(float(msgs.field(message, 'data')))
         elif name == '/diagnostics':
             d = msgs.diagnostic_values(message)
-            rec_fallbacks += d.get('fallback', 'none') != 'none'
+            if 'motor_power_w' in d:  # an answer with setpoints (not an error, a heartbeat)
+                rec_answers.append((d.get('step', ''), d.get('fallback', 'none') != 'none'))
+            else:
+                rec_fallbacks += d.get('fallback', 'none') != 'none'
         elif name in msgs.TOPIC_TYPES and name != '/clock':
             inputs.add(name)
             now = t_ns * 1e-9
             runtime.offer(name, message, now)
             job, _ = runtime.ready(now)
+            repeats = runtime.repeats_answered
             if job is not None:
-                for out_topic, plain in runtime.step(job, now):
+                answer = runtime.step(job, now)
+                if runtime.repeats_answered != repeats:
+                    continue  # a copy of the step before, answered as it was (not compared)
+                for out_topic, plain in answer:
                     if out_topic == 'engine_on':
                         out_engine.append(bool(plain['data']))
                     elif out_topic == 'motor_power':
@@ -459,6 +471,15 @@ def replay(
         # An output topic missing from the bag would compare nothing and report a match.
         raise ConfigError(f'the bag holds {len(rec_engine)} engine_on and {len(rec_motor)} '
                           'motor_power messages; a replay compares one of each per step')
+    # A bus over DDS may re-send its first step (handshake), and each copy that reached the
+    # supervisor was answered again, with the step number of the answer before: within a topic
+    # DDS keeps the order, so the k-th setpoints belong to the k-th answer.
+    first = [k == 0 or not step or step != rec_answers[k - 1][0]
+             for k, (step, _) in enumerate(rec_answers)]
+    rec_fallbacks += sum(fb for (_, fb), keep in zip(rec_answers, first, strict=True) if keep)
+    if len(rec_answers) == len(rec_engine):
+        rec_engine = [x for x, keep in zip(rec_engine, first, strict=True) if keep]
+        rec_motor = [x for x, keep in zip(rec_motor, first, strict=True) if keep]
     m = Mismatch(steps_recorded=len(rec_engine), steps_replayed=len(out_engine),
                  fallbacks_recorded=rec_fallbacks, fallbacks_replayed=out_fallbacks)
     for k, (a, b) in enumerate(zip(rec_engine, out_engine, strict=False)):
