@@ -15,12 +15,14 @@ supervisor's. Messages go out in log-time order, paced by their log times divide
 
 ``loops`` > 1 plays the bag again from its start (``ros2 bag play --loop``): the clock jumps
 back at each new pass, and the supervisor resets its state and counts the jump. Playing starts
-once the supervisor subscribes to all four inputs; its ``/diagnostics`` answers are counted.
+once the supervisor subscribes to all four inputs and its ``/diagnostics`` (a heartbeat)
+reach the player; its answers there are counted.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 import types
@@ -121,10 +123,12 @@ class BagPlayer(Node):
         self._lock = threading.Lock()
         self.answered: set[str] = set()
         self.answer_count = 0
+        self.heard = threading.Event()  # any /diagnostics: the answers reach this player
         self.create_subscription(message_class(msgs.TOPIC_TYPES['/diagnostics']),
                                  '/diagnostics', self._on_diagnostics, QOS)
 
     def _on_diagnostics(self, message: Any) -> None:
+        self.heard.set()
         stamp = msgs.diagnostic_values(message).get('input_stamp', '')
         if stamp:
             with self._lock:
@@ -214,6 +218,8 @@ class BagPlayer(Node):
         return steps
 
 
+HEAR_S = 5.0
+"""How long the player waits to hear the supervisor's /diagnostics before playing [s]."""
 SETTLE_S = 0.5
 """Pause after the supervisor's subscriptions match, before the first message (as ``ros2 bag
 play --delay``): discovery is not symmetric, and the supervisor's readers may not yet know
@@ -253,6 +259,14 @@ def _play(node: BagPlayer, items: Sequence[Played], path: str | Path, rate: floa
             f'no supervisor subscribed to {", ".join(DATA_TOPICS)} within '
             f'{wait_timeout_s:g} s (start it first: hev_ems_supervisor --ros-args -p '
             'use_sim_time:=true, in the same ROS_DOMAIN_ID)')
+    # The supervisor's /diagnostics writer may not know this player's reader yet either: the
+    # answers it sends before then are lost, and a play would count them as unanswered. Its
+    # heartbeat (1 Hz by default) says they arrive.
+    if not node.heard.wait(min(HEAR_S, wait_timeout_s)):
+        print(f'hev-ems: warning: no /diagnostics from the supervisor within '
+              f'{min(HEAR_S, wait_timeout_s):g} s (its heartbeat is 1 Hz by default); playing '
+              'anyway, the answers sent before they reach this player go uncounted',
+              file=sys.stderr)
     time.sleep(SETTLE_S)
     started = time.perf_counter()
     try:
