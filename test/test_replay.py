@@ -18,7 +18,7 @@ from hev_ems.bag import BagReader, BagWriter, read_bag
 from hev_ems.bag.recorder import METADATA_NAME
 from hev_ems.cli import main
 from hev_ems.cli.bags import BAG_SPECS, BagSpec, readme, recorded, replay_bag, write_bag
-from hev_ems.online.closed_loop import DriveSetup, VirtualClock, replay
+from hev_ems.online.closed_loop import DriveSetup, VirtualClock, defaulted_params, replay
 from hev_ems.powertrain.cycles import nedc
 from hev_ems.powertrain.model import step_maps
 
@@ -45,6 +45,12 @@ def test_bags_are_committed_and_listed_in_the_readme() -> None:
     text = (REPO / 'bags' / 'README.md').read_text(encoding='utf-8')
     for path in BAGS:
         assert f'`{path.name}`' in text
+
+
+@pytest.mark.parametrize('path', BAGS, ids=lambda p: p.name)
+def test_committed_bags_name_every_supervisor_parameter(path: Path) -> None:
+    # Else every replay of them warns that today's default stands in: run make bags.
+    assert defaulted_params(BagReader(path).metadata()[METADATA_NAME]) == {}
 
 
 @pytest.mark.parametrize('path', BAGS, ids=lambda p: p.name)
