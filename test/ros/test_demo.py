@@ -50,6 +50,11 @@ def test_demo_json_over_dds(tmp_path: Path) -> None:
     assert topics['/engine_on'].message_count == 195 + repeats
     assert topics['/diagnostics'].message_count == 195 + repeats
     assert topics['/horizon/velocity'].message_count >= 195 + repeats
+    # Recorded over DDS, with any copies of the first step, it replays exactly.
+    from hev_ems.cli.bags import replay_bag
+
+    m = replay_bag(bag)
+    assert m.ok and m.steps_recorded == 195, m.table()
 
 
 def test_record_in_process_is_byte_identical(tmp_path: Path) -> None:
