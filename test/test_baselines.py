@@ -340,6 +340,20 @@ def test_ecms_adaptive_needs_a_capacity(ece_maps: StepMaps) -> None:
         ecms(ece_maps, initial_energy_j=1e6, target_energy_j=1e6)
 
 
+def test_ecms_ending_short_of_the_target_is_infeasible(ece_maps: StepMaps,
+                                                       capacity: float) -> None:
+    """As DP's: a run short of the target is not a solution of the problem at face value."""
+    bounds = _bounds(capacity)
+    short = ecms(ece_maps, **bounds, options=EcmsOptions(mode=EcmsMode.CONSTANT, factor=2.5))
+    assert short.final_energy_j < bounds['target_energy_j']
+    assert short.status is SolveStatus.INFEASIBLE and short.has_solution
+    assert short.values['terminal_slack_j'][0] == pytest.approx(
+        bounds['target_energy_j'] - short.final_energy_j)
+    assert short.plant_check is not None and short.plant_check.ok  # the shortfall is stated
+    above = ecms(ece_maps, **bounds, options=EcmsOptions(mode=EcmsMode.CONSTANT, factor=4.0))
+    assert above.final_energy_j >= bounds['target_energy_j'] and above.ok
+
+
 def test_constant_ecms_is_optimal_for_the_final_energy_it_reaches(
     ece_maps: StepMaps, capacity: float
 ) -> None:

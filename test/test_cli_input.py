@@ -191,12 +191,20 @@ def test_out_with_no_files_is_an_error(capsys, tmp_path: Path, command: str) -> 
 
 def test_ecms_factor_is_honoured_where_it_applies(capsys) -> None:  # noqa: ANN001
     fuel = {}
-    for factor in ('2', '3'):
-        code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--no-files', '--method',
-                           'ecms', '--ecms-mode', 'constant', '--ecms-factor', factor)
-        assert code == 0
+    for factor in ('3', '4'):
+        code, out, err = run(capsys, 'solve', '--cycle', 'ece15', '--no-files', '--method',
+                             'ecms', '--ecms-mode', 'constant', '--ecms-factor', factor)
         fuel[factor] = next(line for line in out.splitlines() if line.startswith('fuel'))
-    assert fuel['2'] != fuel['3']
+        final = float(next(line for line in out.splitlines()
+                           if line.startswith('final battery')).split()[2])
+        # A run that ends short of the target (0.5) is infeasible, as DP's, and says why.
+        if final < 0.5:
+            assert code == 2 and 'infeasible' in out
+            one_error_line(code, err, 'ecms: the run ends ')
+            assert 'kJ short of the battery target' in err and '--ecms-mode best' in err
+        else:
+            assert code == 0 and 'optimal' in out
+    assert fuel['3'] != fuel['4']
 
 
 # --- 4. --dp-grid and --ecms-factor out of range ------------------------------------------

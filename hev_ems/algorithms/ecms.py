@@ -340,9 +340,11 @@ def ecms(
         capacity_j: E_cap of the adaptive law [J]; default E_max - E_min.
 
     Returns:
-        ``StrategyResult(method='ecms')``; OPTIMAL when the run met the request and kept the
-        bounds, else INFEASIBLE. The final-energy shortfall, if any, is the terminal slack;
-        ``values['equivalence_factor']`` holds s_k.
+        ``StrategyResult(method='ecms')``; OPTIMAL when the run met the request, kept the
+        bounds and ended at or above the target (as DP's), else INFEASIBLE: a causal run
+        that ends short compares with the optimum only with that difference valued. The
+        final-energy shortfall, if any, is the terminal slack; ``values['equivalence_factor']``
+        holds s_k.
 
     Raises:
         ConfigError: adaptive mode without a finite capacity, or inconsistent energies.
@@ -367,13 +369,15 @@ def ecms(
     traj = simulate(maps, on, motor, initial_energy_j)
     values = plant_values(traj, target_energy_j)
     values['equivalence_factor'] = factor
-    unmet_j = float(np.sum(traj.unmet_power_w) * maps.time_step_s)
+    # Unmet request and the final-energy shortfall, as DP counts them.
+    slack_j = float(np.sum(traj.unmet_power_w) * maps.time_step_s
+                    + values['terminal_slack_j'][0])
     energy = traj.battery_energy_j[1:]
     tol = 1e-6 * max(1.0, abs(initial_energy_j))
     kept = bool(np.all(energy >= min_energy_j - tol) and np.all(energy <= max_energy_j + tol))
     result = StrategyResult(
         method='ecms',
-        status=SolveStatus.OPTIMAL if kept and unmet_j <= SLACK_TOLERANCE_J
+        status=SolveStatus.OPTIMAL if kept and slack_j <= SLACK_TOLERANCE_J
         else SolveStatus.INFEASIBLE,
         objective_j=objective_j(values, maps.time_step_s, opts.slack_penalty,
                                 start_fuel_j=maps.start_fuel_j),

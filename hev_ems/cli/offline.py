@@ -43,7 +43,7 @@ from hev_ems.cli.common import (
 from hev_ems.errors import ConfigError, InfeasibleError
 from hev_ems.problems import EnergyProblem, FinalEnergy, Formulation, scheduled
 from hev_ems.report import summary, write_csv
-from hev_ems.results import StrategyResult
+from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult
 from hev_ems.solution import SolveStatus
 
 
@@ -69,7 +69,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         default=FinalEnergy.AT_LEAST.value,
         help='at-least (default: E_b,N >= E_b,target, a surplus no plan can use stays in the '
         "battery) or exact (the paper's Eq. 25; a target that only dissipation could reach is "
-        'an error); tblp, milp and relaxed (dp and ecms end at or above the target)',
+        'an error); tblp, milp and relaxed (a dp or ecms run that ends short of the target is '
+        'infeasible, a surplus stays)',
     )
     p.add_argument('--json', action='store_true', help='print one JSON object (keys in README)')
     add_output_args(p, 'the trajectory CSV, PNG and JSON')
@@ -282,7 +283,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     result = run_method(args.method, inputs, args)
     data = summary(result, inputs.vehicle, inputs.cycle)
     if not result.has_solution:
-        raise InfeasibleError(_no_solution(result, args.method))
+        raise InfeasibleError(_no_solution(result, args.method, ecms_mode(args)))
     files: dict[str, str] = {}
     if args.write_model is not None:
         make_backend(BackendName.HIGHS).write_model(  # type: ignore[attr-defined]
@@ -303,7 +304,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     else:
         _print_summary(data)
     if result.status in (SolveStatus.INFEASIBLE, SolveStatus.NOT_REALIZABLE):
-        raise InfeasibleError(_no_solution(result, args.method))
+        raise InfeasibleError(_no_solution(result, args.method, ecms_mode(args)))
     return 0
 
 
@@ -339,12 +340,23 @@ def _write_files(
         write_json(files.path(f'{stem}.json'), data)
 
 
-def _no_solution(result: StrategyResult, method: str) -> str:
+def _no_solution(result: StrategyResult, method: str, mode: str = 'best') -> str:
+    """The error line of a result without a usable solution (``mode``: ECMS's)."""
     if result.status is SolveStatus.NOT_REALIZABLE and result.plant_check is not None:
         return (
             f'{method}: the optimum is not a vehicle trajectory: {result.plant_check.reason()}; '
             'the target needs energy thrown away (use --final-energy at-least)'
         )
+    if result.status is SolveStatus.INFEASIBLE and result.has_solution and method == 'ecms':
+        short_j = float(result.values['terminal_slack_j'][0])
+        unmet_j = result.slack_j - short_j
+        parts = ([f'ends {short_j / 1e3:.1f} kJ short of the battery target'] if short_j > 0.0
+                 else []) + ([f'leaves {unmet_j / 1e3:.1f} kJ of the request unmet']
+                             if unmet_j > SLACK_TOLERANCE_J else [])
+        hint = ('' if short_j <= 0.0 else ' (even with the largest factor: the target cannot '
+                'be reached)' if mode == 'best' else ' (a causal controller does not aim at a '
+                'final target; --ecms-mode best, the default, tunes its factor to reach it)')
+        return f'ecms: the run {" and ".join(parts) or "leaves the battery bounds"}{hint}'
     if result.status is SolveStatus.INFEASIBLE and result.has_solution:
         return (
             f'{method}: no engine schedule meets the request and the battery target without '
