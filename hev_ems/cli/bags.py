@@ -117,9 +117,9 @@ BAG_SPECS = (
             description='NEDC from half charge with a noisy preview (sigma 0.1 at the far '
                         'end of the horizon, seed 1).'),
     BagSpec(name='nedc-recharge-from-low.mcap', initial_energy_frac=0.25,
-            description='From 0.25 towards the default target 0.5, which the first horizons '
-                        'cannot reach: their plans end short of the target (terminal slack) '
-                        'and the battery climbs back over the cycle.'),
+            description='From 0.25 with the default target 0.5 (price mode): the price '
+                        "estimator's feedback on the low battery raises lambda, so the plans "
+                        'charge and the battery climbs back over the cycle.'),
     BagSpec(name='nedc-price-short-noisy-preview.mcap', changes=(('horizon_steps', 30),),
             preview_steps=30, preview_noise=0.1, seed=1,
             description='The default price terminal condition with a short, noisy preview: '
@@ -251,7 +251,7 @@ def readme(summaries: Sequence[BagSummary]) -> str:
         'make bags                                  # regenerate all of them (and this file)',
         'hev-ems bag info bags/nedc-charge-sustaining.mcap        # topics, counts, parameters',
         'hev-ems replay bags/nedc-charge-sustaining.mcap          # exit 0: outputs reproduced',
-        'hev-ems replay bags/nedc-charge-sustaining.mcap --set threshold_tol=0.3   # exit 1',
+        'hev-ems replay bags/nedc-charge-sustaining.mcap --set target_mode=fixed  # exit 1',
         'hev-ems tune bags/nedc-charge-sustaining.mcap --horizon 30,60,120,300 \\',
         '    --threshold-tol 1e-1,1e-2,1e-3                      # closed-loop sweep vs the MILP',
         'hev_ems_supervisor --ros-args -p use_sim_time:=true &   # a live supervisor, then',
