@@ -124,12 +124,19 @@ class BagPlayer(Node):
         self.answered: set[str] = set()
         self.answer_count = 0
         self.heard = threading.Event()  # any /diagnostics: the answers reach this player
+        self._rejected: dict[str, int] = {}  # the newest heartbeat's rejected[reason] counts
+        self._rejected_before: dict[str, int] = {}
         self.create_subscription(message_class(msgs.TOPIC_TYPES['/diagnostics']),
                                  '/diagnostics', self._on_diagnostics, QOS)
 
     def _on_diagnostics(self, message: Any) -> None:
         self.heard.set()
-        stamp = msgs.diagnostic_values(message).get('input_stamp', '')
+        values = msgs.diagnostic_values(message)
+        if values.get('heartbeat') == 'true':
+            with self._lock:
+                self._rejected = {k[len('rejected['):-1]: int(v) for k, v in values.items()
+                                  if k.startswith('rejected[') and v.isdigit()}
+        stamp = values.get('input_stamp', '')
         if stamp:
             with self._lock:
                 self.answered.add(stamp)
@@ -152,6 +159,12 @@ class BagPlayer(Node):
                 return False
             time.sleep(0.01)
         return True
+
+    def rejections(self) -> dict[str, int]:
+        """Inputs the supervisor rejected since this play began, by reason (its heartbeats)."""
+        with self._lock:
+            now, before = dict(self._rejected), dict(self._rejected_before)
+        return {k: n - before.get(k, 0) for k, n in sorted(now.items()) if n > before.get(k, 0)}
 
     def wait_for_answers(self, steps: int, timeout_s: float, quiet_s: float = QUIET_S) -> int:
         """Wait for the answers to the last steps played; returns the answers counted.
@@ -194,6 +207,7 @@ class BagPlayer(Node):
         with self._lock:  # count this play's answers only
             self.answered.clear()
             self.answer_count = 0
+            self._rejected_before = dict(self._rejected)
         while loops == 0 or done < loops:
             started = time.monotonic()
             last_clock_ns: int | None = None
@@ -278,4 +292,18 @@ def _play(node: BagPlayer, items: Sequence[Played], path: str | Path, rate: floa
     print(f'played {len(items) * loops} messages ({steps} steps) of {path} in '
           f'{time.perf_counter() - started:.1f} s; the supervisor answered '
           f'{node.answers()} of {steps} steps')
+    if node.answers() < steps:
+        _say_why(node.rejections())
     return 0 if steps > 0 and node.answers() >= steps else 1
+
+
+def _say_why(rejected: dict[str, int]) -> None:
+    """A warning line naming the inputs the supervisor rejected (if its heartbeat said so)."""
+    if not rejected:
+        return
+    counts = ', '.join(f'{reason} x{n}' for reason, n in rejected.items())
+    hint = (' (stale inputs: the supervisor runs on its own clock, or its clock is ahead of the '
+            "bag's after an earlier play; start it with use_sim_time:=true, or afresh)"
+            if any('stale' in reason for reason in rejected) else '')
+    print(f'hev-ems: warning: the supervisor rejected inputs during the play: {counts}{hint}',
+          file=sys.stderr)

@@ -101,3 +101,30 @@ def test_waiting_for_the_last_answers_ends_when_they_stop_coming() -> None:
         worker.join()
     finally:
         node.destroy_node()
+
+
+@pytest.mark.usefixtures('ros')
+def test_a_short_play_names_what_the_supervisor_rejected(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from hev_ems import messages as msgs
+    from hev_ems.ros.play import BagPlayer, _say_why
+
+    def heartbeat(stale: int) -> dict:
+        return msgs.diagnostics(0.0, 'ok', 'inputs arriving', {
+            'heartbeat': True, 'rejected[battery_state: stale]': stale,
+            'rejected[gear: bad length]': 1})
+
+    node = BagPlayer()
+    try:
+        node._on_diagnostics(heartbeat(2))
+        assert node.play([], rate=0.0) == 0  # a play begins: what was rejected before is not its
+        node._on_diagnostics(heartbeat(7))
+        assert node.rejections() == {'battery_state: stale': 5}
+    finally:
+        node.destroy_node()
+    _say_why({'battery_state: stale': 5})
+    err = capsys.readouterr().err
+    assert err.startswith('hev-ems: warning: the supervisor rejected inputs during the play: '
+                          'battery_state: stale x5') and 'use_sim_time:=true' in err
+    _say_why({})
+    assert capsys.readouterr().err == ''
