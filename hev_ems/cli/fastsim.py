@@ -280,8 +280,9 @@ def summary_lines(d: dict[str, Any]) -> list[str]:
         *(f'note      {n}' for n in d['notes']),
         f'tractive  FASTSim {d["fastsim_tractive_wh_per_km"]:.2f} Wh/km, hev_ems '
         f'{d["tractive_wh_per_km"]:.2f} Wh/km ({100 * d["tractive_rel_diff"]:+.3f} %)',
-        f'battery   net change {1000 * d["battery_change_kwh"]:+.1f} Wh for every method '
-        f'(E_b {d["eb_start_frac"]:.4f} -> {d["eb_target_frac"]:.4f} of usable)',
+        f'battery   FASTSim\'s net change {1000 * d["battery_change_kwh"]:+.1f} Wh, the target '
+        f'of every method (E_b {d["eb_start_frac"]:.4f} -> {d["eb_target_frac"]:.4f} of '
+        'usable); dE_b: what each ended with',
         f'{"method":<9}{"l/100km":>9}{"at target":>10}{"on FASTSim map":>16}{"starts":>8}'
         f'{"dE_b Wh":>9}{"saving":>9}{"time s":>8}  status',
     ]
