@@ -47,6 +47,18 @@ def test_bags_are_committed_and_listed_in_the_readme() -> None:
         assert f'`{path.name}`' in text
 
 
+def test_the_readme_lists_every_supervisor_parameter() -> None:
+    from dataclasses import fields
+
+    from hev_ems.online.supervisor import SupervisorParams
+
+    text = (REPO / 'README.md').read_text(encoding='utf-8')
+    listed = text[text.index('and apply before the next solve:'):]
+    listed = listed[:listed.index('A `--params-file`')]
+    missing = [f.name for f in fields(SupervisorParams) if f'`{f.name}`' not in listed]
+    assert not missing, f'README: the supervisor parameter list lacks {missing}'
+
+
 @pytest.mark.parametrize('path', BAGS, ids=lambda p: p.name)
 def test_committed_bags_name_every_supervisor_parameter(path: Path) -> None:
     # Else every replay of them warns that today's default stands in: run make bags.
