@@ -9,7 +9,7 @@ import math
 import os
 import sys
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -219,8 +219,14 @@ def check_solver_args(args: argparse.Namespace, command: str, methods: Iterable[
         value = getattr(args, name, None)
         if value != SOLVER_DEFAULTS[name] and not set(readers) & set(runs):
             shown = f'{value:g}' if isinstance(value, float) else value
+            verb = 'reads' if len(readers) == 1 else 'read'
             raise ConfigError(f'{flag} {shown} does not apply: {command} runs '
-                              f'{", ".join(runs)}; only {" and ".join(readers)} read it')
+                              f'{", ".join(runs)}; only {_and(readers)} {verb} it')
+
+
+def _and(names: Sequence[str]) -> str:
+    """'a', 'a and b', 'a, b and c'."""
+    return names[0] if len(names) == 1 else f'{", ".join(names[:-1])} and {names[-1]}'
 
 
 def add_solver_args(p: argparse.ArgumentParser) -> None:

@@ -346,7 +346,7 @@ def _compare_table(report: dict[str, Any]) -> str:
         )
         head = (
             f'{"":<28}{"MILP":>10}{"TB-LP price":>13}{"TB-LP paper":>13}'
-            f'{"| paper: MILP":>14}{"TB-LP":>9}'
+            f'{"| paper, NEDC: MILP":>20}{"TB-LP":>9}'
         )
         lines.append(head)
         lines.append('-' * len(head))
@@ -360,12 +360,12 @@ def _compare_table(report: dict[str, Any]) -> str:
 
         lines.append(
             f'{"Computational time [s]":<28}{t("milp"):>10}{t("tblp-price"):>13}'
-            f'{t("tblp-paper"):>13}{paper["milp_time_s"]:>14.2f}'
+            f'{t("tblp-paper"):>13}{paper["milp_time_s"]:>20.2f}'
             f'{paper["tblp_time_s"]:>9.2f}'
         )
         lines.append(
             f'{"Fuel consumption diff. [%]":<28}{"-":>10}{f("tblp-price"):>13}'
-            f'{f("tblp-paper"):>13}{"-":>14}{paper["fuel_diff_pct"]:>+9.2f}'
+            f'{f("tblp-paper"):>13}{"-":>20}{paper["fuel_diff_pct"]:>+9.2f}'
         )
         gap = m['milp']['mip_gap']
         lines.append(
@@ -462,7 +462,7 @@ def cmd_scan(args: argparse.Namespace) -> int:
             print(line)
         print(
             f'TB-LP total: {total_tblp:.2f} s for {len(rows)} targets '
-            f'(paper: {PAPER_SCAN_TIME_S:g} s)'
+            f'(paper: {PAPER_SCAN_TIME_S:g} s for its scan of NEDC)'
         )
     if not args.no_files:
         from hev_ems.plotting import plot_scan
