@@ -10,7 +10,9 @@ from typing import TextIO
 class Progress:
     """Progress of ``total`` items: ``update()`` after each, ``close()`` at the end.
 
-    On a terminal the bar redraws in place; otherwise it prints a line every 10 %.
+    On a terminal the bar redraws in place; otherwise it prints a line every 10 %. The time
+    left is estimated from the rate since the first item: what comes before it (a start-up, a
+    discovery) says nothing about the rest.
     """
 
     def __init__(
@@ -23,6 +25,7 @@ class Progress:
         self.done = 0
         self.started = time.perf_counter()
         self._last_decile = -1
+        self._first: tuple[int, float] | None = None  # (done, time) at the first update
         self._tty = bool(getattr(self.stream, 'isatty', lambda: False)())
 
     def update(self, n: int = 1, note: str = '') -> None:
@@ -31,13 +34,22 @@ class Progress:
         if not self.enabled:
             return
         frac = self.done / self.total
-        elapsed = time.perf_counter() - self.started
-        eta = elapsed / frac - elapsed if frac > 0 else 0.0
+        now = time.perf_counter()
+        elapsed = now - self.started
+        if self._first is None:
+            self._first = (self.done, now)
+        first_done, first_s = self._first
+        if self.done > first_done:
+            left = f'{(now - first_s) / (self.done - first_done) * (self.total - self.done):5.1f}'
+        elif self.done >= self.total:
+            left = f'{0.0:5.1f}'
+        else:  # one item so far: a guess from it, unless many follow
+            left = f'{elapsed / frac - elapsed:5.1f}' if self.total < 10 else '    ?'
         width = 30
         bar = '#' * int(frac * width) + '-' * (width - int(frac * width))
         text = (
             f'{self.label} [{bar}] {self.done}/{self.total} {100 * frac:3.0f}% '
-            f'{elapsed:5.1f} s elapsed, {eta:5.1f} s left {note}'
+            f'{elapsed:5.1f} s elapsed, {left} s left {note}'
         )
         if self._tty:
             self.stream.write('\r' + text[:160])
