@@ -327,7 +327,9 @@ def test_numbers_from_a_csv_are_plain_in_cli_errors(capsys, tmp_path: Path) -> N
 @pytest.mark.parametrize(('argv', 'message'), [
     ([], 'the following arguments are required: COMMAND'),
     (['nosuch'], "invalid choice: 'nosuch'"),
-    (['solve', '--bogus'], 'unrecognized arguments: --bogus'),
+    (['solve', '--bogus'], 'unrecognized arguments: --bogus (see hev-ems solve --help)'),
+    (['vehicle', 'import-fastsim', 'x', '--out', 'y', '-z'],
+     'unrecognized arguments: -z (see hev-ems vehicle import-fastsim --help)'),
     (['solve', '--eb-start', 'abc'], "argument --eb-start: 'abc' is not a number"),
     (['solve', '--method', 'x'], "argument --method: invalid choice: 'x'"),
     (['bag'], 'the following arguments are required: COMMAND (see hev-ems bag --help)'),

@@ -77,6 +77,7 @@ def weak_vehicle(tmp_path: Path) -> str:
     ('args', 'message'),
     [
         (['--cycle', 'wltp'], "unknown cycle 'wltp'"),
+        (['--cycle', 'wltp'], 'or fastsim:NAME (a FASTSim cycle, e.g. fastsim:udds'),
         (['--cycle', '{tmp}/empty.csv'], 'is empty'),
         (['--cycle', '{tmp}/nan.csv'], "holds 'nan'"),
         (['--cycle', '{tmp}/neg.csv'], 'negative speed'),

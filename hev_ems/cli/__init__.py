@@ -45,14 +45,31 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for module in (offline, studies, study, online, bags, fastsim):
         module.register(sub)
+    _name_programs(parser)
     return parser
+
+
+def _name_programs(parser: argparse.ArgumentParser) -> None:
+    """Give each sub-command's namespace its program (``hev-ems vehicle import-fastsim``).
+
+    Options no sub-command knows are reported by the top parser; the error line then points
+    at the sub-command's ``--help``, where they would be listed.
+    """
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                child.set_defaults(program=child.prog)
+                _name_programs(child)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``hev-ems``; returns the exit status."""
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args, extra = parser.parse_known_args(argv)
+        if extra:
+            raise UsageError(f'unrecognized arguments: {" ".join(extra)} (see '
+                             f'{getattr(args, "program", parser.prog)} --help)')
         status = args.handler(args)
     except SystemExit as done:  # --help and --version print and exit 0
         return done.code if isinstance(done.code, int) else 0 if done.code is None else 1

@@ -322,9 +322,9 @@ def cmd_record(args: argparse.Namespace) -> int:
                                        args.virtual_clock, args.out.parent, quiet=args.json)
     s = summarize_outputs(collector.diagnostics)
     misses = s['deadline_misses'] + total.missed_deadlines
-    if args.json:
-        from hev_ems.report import fuel_mass_g
+    from hev_ems.report import fuel_mass_g
 
+    if args.json:
         print_json({
             'bag': str(args.out), 'cycle': setup.cycle.name,
             'horizon_steps': setup.params.horizon_steps, 'target_mode': setup.params.target_mode,
@@ -341,9 +341,12 @@ def cmd_record(args: argparse.Namespace) -> int:
     else:
         print(f'recorded {args.out} ({args.out.stat().st_size / 1e6:.2f} MB, '
               f'{collector.recorder.count} messages) in {wall:.1f} s')
-        print(f'fuel {total.fuel_j / 1e6:.4f} MJ, final battery {total.final_energy_frac:.4f}, '
-              f'solve time p50 {1e3 * s["solve_time_p50_s"]:.2f} ms / p99 '
-              f'{1e3 * s["solve_time_p99_s"]:.2f} ms, fallbacks {s["fallbacks"]}')
+        timing = ('solve time not measured (virtual clock)' if args.virtual_clock else
+                  f'solve time p50 {1e3 * s["solve_time_p50_s"]:.2f} ms / p99 '
+                  f'{1e3 * s["solve_time_p99_s"]:.2f} ms')
+        print(f'fuel {fuel_mass_g(total.fuel_j, setup.vehicle):.1f} g '
+              f'({total.fuel_j / 1e6:.4f} MJ), final battery {total.final_energy_frac:.4f}, '
+              f'{timing}, fallbacks {s["fallbacks"]}')
     warn_fallbacks(total.steps, s['fallbacks'], misses, setup.params.time_budget_s)
     return 0
 

@@ -114,7 +114,13 @@ def resolve_cycle(spec: str, time_step_s: float | None = None) -> Cycle:
     if spec.strip().lower().startswith(FASTSIM_PREFIX):
         cycle = load_cycle(spec.strip()[len(FASTSIM_PREFIX):])
         return cycle if time_step_s is None else builtin.resample(cycle, time_step_s)
-    return builtin.load_cycle(spec, time_step_s)
+    try:
+        return builtin.load_cycle(spec, time_step_s)
+    except CycleError as err:
+        if str(err).startswith('unknown cycle'):  # and FASTSim's, which only this layer knows
+            raise CycleError(f'{err}, or {FASTSIM_PREFIX}NAME (a FASTSim cycle, e.g. '
+                             f'{FASTSIM_PREFIX}udds or {FASTSIM_PREFIX}hwfet)') from None
+        raise
 
 
 def load_cycle(name: str) -> Cycle:
