@@ -50,6 +50,14 @@ def fuel_l_per_100km(fuel_energy_j: float, vehicle: VehicleParams, distance_m: f
     return litres / (distance_m / M_PER_KM / 100.0)
 
 
+def _integral(result: StrategyResult) -> bool:
+    """Whether the result has an on/off schedule (a relaxation's fractional b_e has no starts)."""
+    if not result.has_solution:
+        return False
+    b_e = np.asarray(result.values['engine_on'], dtype=float)
+    return not bool(np.any((b_e > 1e-9) & (b_e < 1.0 - 1e-9)))
+
+
 def summary(result: StrategyResult, vehicle: VehicleParams, cycle: Cycle) -> dict[str, Any]:
     """The documented JSON keys of ``hev-ems solve --json`` (see README)."""
     cap = vehicle.battery.energy_capacity_j
@@ -65,7 +73,7 @@ def summary(result: StrategyResult, vehicle: VehicleParams, cycle: Cycle) -> dic
         'fuel_j': _num(fuel),
         'solve_time_s': result.solve_time_s,
         'lp_solves': result.lp_solves,
-        'engine_starts': result.engine_starts if result.has_solution else None,
+        'engine_starts': result.engine_starts if _integral(result) else None,
         'eb_final_frac': _num(result.final_energy_j / cap),
         'slack_j': _num(result.slack_j),
         'mip_gap': _num(result.mip_gap),

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import json
 import os
 from pathlib import Path
 
@@ -281,3 +282,14 @@ def test_fastsim_compare_lists_the_cycles_it_takes(capsys, cycle: str) -> None: 
     one_error_line(code, err, f"--cycle {cycle!r}: unknown cycle: give one of FASTSim's hwfet, "
                               'udds (also as fastsim:NAME), a built-in cycle (nedc, ece15')
     assert 'CSV file' in err
+
+
+def test_a_relaxation_reports_no_engine_starts(capsys) -> None:  # noqa: ANN001
+    # Its b_e is fractional: a bound, not a schedule, so starts are not defined.
+    code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--no-files', '--method', 'relaxed',
+                       '--json')
+    assert code == 0 and json.loads(out)['engine_starts'] is None
+    code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--no-files', '--method', 'relaxed')
+    assert 'engine starts   n/a (a fractional b_e' in out
+    code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--no-files', '--json')
+    assert code == 0 and json.loads(out)['engine_starts'] > 0

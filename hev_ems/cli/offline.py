@@ -382,7 +382,9 @@ def _print_summary(d: dict[str, Any]) -> None:
         f'status          {d["status"]}',
         f'fuel            {fmt(d["fuel_g"], ".1f")} g, '
         f'{fmt(d["fuel_l_per_100km"], ".3f")} l/100 km',
-        f'engine starts   {d["engine_starts"]}',
+        f'engine starts   {fmt(d["engine_starts"], "d")}'
+        + (' (a fractional b_e: a bound, not a schedule)'
+           if d['engine_starts'] is None and d['fuel_g'] is not None else ''),
         f'final battery   {fmt(d["eb_final_frac"], ".4f")} of capacity',
         f'solve time      {d["solve_time_s"]:.3f} s',
         f'LP solves       {d["lp_solves"]}',

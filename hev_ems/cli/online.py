@@ -212,7 +212,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument('--out', type=Path, default=DEFAULT_DEMO_OUT,
                    help=f'folder for the PNG, JSON and logs (default {DEFAULT_DEMO_OUT})')
     p.add_argument('--json', action='store_true', help='print one JSON object')
-    p.add_argument('--milp-time-limit', type=positive, default=300.0)
+    p.add_argument('--milp-time-limit', type=positive, default=300.0,
+                   help='time limit of the offline MILP the drive is compared with [s] '
+                        '(default 300)')
     p.add_argument('--step-timeout', type=positive, default=5.0,
                    help='lock-step: a step the supervisor has not answered after this long '
                         'counts as a missed deadline [s] (default 5)')

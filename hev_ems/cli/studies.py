@@ -92,7 +92,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         '--eb-min', type=fraction, default=None, help='E_b,min, only with --all (default 0)'
     )
     add_baseline_args(p)
-    p.add_argument('--json', action='store_true')
+    p.add_argument('--json', action='store_true', help='print one JSON object')
     add_output_args(p, 'the JSON (with --all: the PNG and the JSON)')
     p.set_defaults(handler=cmd_compare)
 
@@ -110,7 +110,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     p.add_argument('--with-milp', action='store_true', help='also solve the MILP per target')
     add_engine_args(p, default='inline')
-    p.add_argument('--json', action='store_true')
+    p.add_argument('--json', action='store_true', help='print one JSON object')
     add_output_args(p, 'the scan PNG and JSON')
     p.set_defaults(handler=cmd_scan)
 
@@ -122,8 +122,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     add_solver_args(p)
     p.add_argument('--points', type=int, default=101, help='thresholds evaluated (default 101)')
     p.add_argument('--with-milp', action='store_true', help='mark the MILP optimum')
-    p.add_argument('--json', action='store_true')
-    p.add_argument('--out', type=Path, default=DEFAULT_OUT)
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.add_argument('--out', type=Path, default=DEFAULT_OUT,
+                   help=f'folder of the two PNGs and the JSON (default {DEFAULT_OUT})')
     p.set_defaults(handler=cmd_jcurve)
 
 
@@ -604,7 +605,7 @@ def cmd_jcurve(args: argparse.Namespace) -> int:
         'objective_price': j_pr.tolist(),
         'feasible_price': ok_pr.tolist(),
         'marks': marks,
-        'files': [str(png1), str(png2)],
+        'files': [str(png1), str(png2), str(args.out / f'{stem}-jcurve.json')],
     }
     with OutputSet(args.out) as files:
         plot_threshold_curve(
@@ -639,7 +640,7 @@ def cmd_jcurve(args: argparse.Namespace) -> int:
         )
         for name, value in marks.items():
             print(f'{name}: J = {value / 1e6:.4f} MJ' if name in shown else f'{name}: no solution')
-        print(f'written: {png1}, {png2}')
+        print(f'written: {", ".join(data["files"])}')
     return 0
 
 
