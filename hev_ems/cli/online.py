@@ -410,6 +410,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         'solve_time_max_s': stats['solve_time_max_s'],
         'time_budget_s': p.time_budget_s,
         'horizon_steps': p.horizon_steps,
+        'strategy': p.strategy,
         'deadline_misses': stats['deadline_misses'] + total.missed_deadlines,
         'missed_steps': total.missed_deadlines,
         'fallbacks': stats['fallbacks'],
@@ -441,8 +442,10 @@ def _table(r: dict[str, Any]) -> str:
         return f'{name:<40}{value}'
 
     lines = [
-        f'hev_ems demo: {r["cycle"]} closed loop over DDS, horizon {r["horizon_steps"]} steps, '
-        f'budget {1e3 * r["time_budget_s"]:.0f} ms',
+        f'hev_ems demo: {r["cycle"]} closed loop over DDS, '
+        + (f'horizon {r["horizon_steps"]} steps' if r['strategy'] == 'tblp' else
+           f'strategy {r["strategy"]} (no horizon)')
+        + f', budget {1e3 * r["time_budget_s"]:.0f} ms',
         '-' * 72,
         row('closed-loop fuel', f'{r["closed_loop_fuel_g"]:.1f} g '
                                 f'({r["closed_loop_fuel_l_per_100km"]:.3f} l/100 km)'),
