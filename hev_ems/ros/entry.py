@@ -156,9 +156,22 @@ def create_node(factory: Callable[[], N], program: str, argv: Sequence[str] | No
     except (HevEmsError, ParameterException) as err:
         # ParameterException: a --ros-args value outside its descriptor's range or of the wrong
         # type (rclpy checks them while the node declares its parameters).
-        print(f'{program}: error: {err}', file=sys.stderr)
+        print(f'{program}: error: {parameter_message(err)}', file=sys.stderr)
         rclpy.try_shutdown()
         return None
+
+
+_OUT_OF_RANGE = re.compile(r'Parameter (\S+) out of range\.? Min: ([^,]+), Max: ([^,]+), '
+                           r'value: ([^:]+)')
+
+
+def parameter_message(err: Exception) -> str:
+    """An error's text; rclpy's range refusal as ``name = value is outside [min, max]``."""
+    found = _OUT_OF_RANGE.search(str(err))
+    if found is None:
+        return str(err)
+    name, low, high, value = (part.strip() for part in found.groups())
+    return f'{name} = {value} is outside [{low}, {high}]'
 
 
 @contextlib.contextmanager

@@ -73,7 +73,8 @@ def test_bad_parameter_exits_2_with_one_line(pair: str) -> None:
     assert proc.returncode == 2, proc.stderr
     assert len(lines) == 1 and lines[0].startswith('hev_ems_vehicle_sim: error: ')
     name, value = pair.split(':=')
-    assert name in lines[0] and value in lines[0]
+    # rclpy's refusal, said as ours: 'qos_depth = -5 is outside [1, 1000]'.
+    assert lines[0].startswith(f'hev_ems_vehicle_sim: error: {name} = {value} is outside [')
 
 
 def test_fastsim_cycle_is_resolved_as_in_the_cli() -> None:
