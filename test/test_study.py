@@ -232,6 +232,28 @@ def test_the_cli_runs_a_spec_and_writes_results_summary_and_plots(
     assert main(['study', str(spec), '--out', str(out), '--scheduler', 'inline']) == 2
 
 
+def test_failed_cases_are_warned_about_and_a_run_of_only_failures_is_an_error(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # kW typed as W: every motor too weak for the cycle.
+    spec = tmp_path / 'weak.yaml'
+    spec.write_text('cycles: [ece15]\nvehicle:\n  set: {chassis.mass_kg: 1500}\n  vary:\n'
+                    '    motor.max_power_w: [35, 25]\n')
+    assert main(['study', str(spec), '--out', str(tmp_path / 'a'), '--scheduler', 'inline',
+                 '--no-plots']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith('hev-ems: error: study: all 2 cases of this run failed')
+    rows = summary.load(tmp_path / 'a' / 'results.parquet')
+    assert [r['status'] for r in rows] == ['error', 'error']  # kept, with their reasons
+    # vehicle.set is stated in each row beside the varied value.
+    assert json.loads(rows[0]['vehicle_overrides']) == {'chassis.mass_kg': 1500.0,
+                                                        'motor.max_power_w': 35.0}
+    spec.write_text('cycles: [ece15]\nvehicle:\n  vary:\n    motor.max_power_w: [35, 25000]\n')
+    assert main(['study', str(spec), '--out', str(tmp_path / 'b'), '--scheduler', 'inline',
+                 '--no-plots']) == 0
+    err = capsys.readouterr().err
+    assert "hev-ems: warning: 1 of 2 cases failed; their reasons are in the 'status'" in err
+
+
 def test_online_cases_over_a_cycle_are_deterministic_and_labelled() -> None:
     study = build_study({'online': {'cycle': 'ece15', 'preview_steps': 60,
                                     'set': {'target_mode': 'reference'},

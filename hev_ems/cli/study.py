@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from hev_ems.cli.common import print_json, warn
-from hev_ems.errors import ConfigError
+from hev_ems.errors import ConfigError, InfeasibleError
 from hev_ems.study.engine import EngineOptions
 
 
@@ -87,13 +87,29 @@ def cmd_study(args: argparse.Namespace) -> int:
                                            encoding='utf-8')
     if quiet:
         print_json(report)
-        return 0
-    print(summary.format_table(table))
-    print(f'{run.ran} cases run ({run.skipped} already done) on {run.engine} in '
-          f'{run.wall_time_s:.1f} s, {run.batches} tasks of {run.batch_size}; '
-          f'{run.failed} failed')
-    if run.unexpected:
-        warn(f"{run.unexpected} cases raised unexpected errors (bugs); see the 'error' column")
-    for name, path in files.items():
-        print(f'{name}: {path}')
+    else:
+        print(summary.format_table(table))
+        print(f'{run.ran} cases run ({run.skipped} already done) on {run.engine} in '
+              f'{run.wall_time_s:.1f} s, {run.batches} tasks of {run.batch_size}; '
+              f'{run.failed} failed')
+        if run.unexpected:
+            warn(f"{run.unexpected} cases raised unexpected errors (bugs); see the 'error' "
+                 'column')
+        for name, path in files.items():
+            print(f'{name}: {path}')
+    return _failures(run.ran, run.failed, run.results)
+
+
+def _failures(ran: int, failed: int, results: Path) -> int:
+    """0, after a warning if some cases of this run failed; an error if all did (as scan).
+
+    Raises:
+        InfeasibleError: every case this run ran failed (nothing was solved).
+    """
+    if ran and failed == ran:
+        raise InfeasibleError(f'study: all {ran} cases of this run failed; their reasons are '
+                              f"in the 'status' and 'error' columns of {results}")
+    if failed:
+        warn(f"{failed} of {ran} cases failed; their reasons are in the 'status' and 'error' "
+             f'columns of {results}')
     return 0

@@ -88,7 +88,8 @@ class Case:
         kind: 'offline' or 'online'.
         cycle: digest of the cycle (a key of :attr:`Study.cycles`; '' for a bag).
         vehicle: digest of the vehicle (a key of :attr:`Study.vehicles`; '' for a bag).
-        overrides: the vehicle's dotted-key overrides, (key, value) pairs.
+        overrides: the vehicle's dotted-key overrides (``vehicle.set`` and the case's own),
+            (key, value) pairs.
         window: battery start, target, min, max fractions (offline).
         method: offline method, or 'online'.
         options: the method's options, (name, value) pairs.
@@ -225,6 +226,10 @@ class _Builder:
         for key in self.fixed:
             _check_dotted(self.base_data, key, 'vehicle.set')
 
+    def stated(self, overrides: Mapping[str, Any]) -> tuple[tuple[str, Any], ...]:
+        """A case's overrides as its results state them: ``vehicle.set`` and its own."""
+        return _pairs({**self.fixed, **overrides})
+
     def vehicle(self, overrides: Mapping[str, Any], where: str) -> str:
         """Validate a vehicle (base + fixed + overrides) and return its digest.
 
@@ -305,7 +310,8 @@ class _Builder:
                 for method in methods:
                     for window in windows:
                         self.add(Case(index=len(self.cases), kind='offline', cycle=cyc.digest,
-                                      vehicle=digest, overrides=_pairs(combo), window=window,
+                                      vehicle=digest, overrides=self.stated(combo),
+                                      window=window,
                                       method=method, options=options.get(method, ())),
                                  f'the grid case {cyc.label!r}, {method}, {_show(combo)}, '
                                  f'battery {window}')
@@ -334,7 +340,8 @@ class _Builder:
                                scalar=True, where=f'{where}.battery')
             for cyc in self.cycle_entries(entry['cycle'], f'{where}.cycle'):
                 self.add(Case(index=len(self.cases), kind='offline', cycle=cyc.digest,
-                              vehicle=digest, overrides=_pairs(overrides), window=windows[0],
+                              vehicle=digest, overrides=self.stated(overrides),
+                              window=windows[0],
                               method=method, options=options.get(method, ())),
                          where if cyc.label == entry['cycle'] else f'{where} ({cyc.label})')
 
@@ -390,7 +397,7 @@ class _Builder:
                 window = (float(dict(drive).get('start', 0.5)), params.target_frac,
                           params.min_energy_frac, params.max_energy_frac)
                 self.add(Case(index=len(self.cases), kind='online', cycle=cycle, vehicle=digest,
-                              overrides=_pairs(overrides), window=window, method='online',
+                              overrides=self.stated(overrides), window=window, method='online',
                               supervisor=_pairs(changes), drive=drive),
                          f'online {_show({**overrides, **changes})}')
 
