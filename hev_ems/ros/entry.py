@@ -118,6 +118,32 @@ def params_files(args: Sequence[str]) -> list[str]:
     return files
 
 
+def _ros_arguments_only(args: Sequence[str], program: str) -> bool:
+    """Whether the command line holds nothing but ROS arguments (else say so, or the usage).
+
+    ``--help`` prints the usage and exits 0; any other argument outside ``--ros-args`` is an
+    error (a node takes its settings as parameters), printed in one line: False.
+    """
+    from rclpy.utilities import remove_ros_args
+
+    try:
+        extra = remove_ros_args(list(args))[1:]
+    except _rclpy.RCLError:  # a bad --ros-args section: rclpy.init reports it, in one line
+        return True
+    if not extra:
+        return True
+    usage = (f'usage: {program} [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] '
+             '[-r __node:=NAME] [-r __ns:=/NAMESPACE]]')
+    if {'-h', '--help'} & set(extra):
+        print(f'{usage}\n\nA ROS 2 node of hev_ems; its settings are ROS parameters (README: '
+              "the nodes; config/supervisor.yaml holds the supervisor's with their defaults).")
+        raise SystemExit(0)
+    print(f'{program}: error: unrecognized arguments: {" ".join(extra)} (a node takes its '
+          f'settings as parameters: {program} --ros-args -p NAME:=VALUE; see {program} --help)',
+          file=sys.stderr)
+    return False
+
+
 def _rcl_message(err: Exception) -> str:
     """An RCLError's text without the C source locations (``, at /project/src/x.c:12``)."""
     return re.sub(r', at \S+:\d+', '', str(err)).strip()
@@ -134,6 +160,8 @@ def create_node(factory: Callable[[], N], program: str, argv: Sequence[str] | No
     invalid, so the executable exits 2 without a traceback.
     """
     args = list(argv) if argv is not None else sys.argv
+    if not _ros_arguments_only(args, program):
+        return None
     install_stop_signals()
     try:
         for path in params_files(args):

@@ -184,3 +184,20 @@ def test_bus_beside_a_silent_supervisor_exits_2_with_one_line() -> None:
     assert proc.returncode == 2, proc.stderr
     assert len(errors) == 1 and 'no supervisor answered the first step' in errors[0]
     assert proc.stdout == ''  # no drive, no totals
+
+
+@pytest.mark.parametrize('module', ['hev_ems.ros.supervisor_node', 'hev_ems.ros.vehicle_sim'])
+def test_node_takes_only_ros_arguments_and_has_a_usage(module: str) -> None:
+    program = 'hev_ems_supervisor' if 'supervisor' in module else 'hev_ems_vehicle_sim'
+
+    def start(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, '-m', module, *args], capture_output=True,
+                              text=True, timeout=60, check=False, env=os.environ.copy())
+
+    shown = start('--help')
+    assert shown.returncode == 0 and shown.stdout.startswith(f'usage: {program} [--ros-args')
+    wrong = start('--horizon', '30')  # a setting that is a parameter, not an option
+    lines = wrong.stderr.strip().splitlines()
+    assert wrong.returncode == 2 and len(lines) == 1, wrong.stderr
+    assert lines[0].startswith(f'{program}: error: unrecognized arguments: --horizon 30 ')
+    assert f'{program} --ros-args -p NAME:=VALUE' in lines[0]
