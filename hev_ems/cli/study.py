@@ -69,8 +69,9 @@ def cmd_study(args: argparse.Namespace) -> int:
     study = load_spec(args.spec)
     quiet = args.json
     if not quiet:
-        print(f'{args.spec}: {len(study.cases)} cases, {len(study.cycles)} cycles, '
-              f'{len(study.vehicles)} vehicles', file=sys.stderr)
+        print(f'{args.spec}: {_count(len(study.cases), "case")}, '
+              f'{_count(len(study.cycles), "cycle")}, {_count(len(study.vehicles), "vehicle")}',
+              file=sys.stderr)
     run = run_study(study, args.out, engine, resume=args.resume, size=args.batch_size,
                     progress=not quiet)
     rows = summary.load(run.results)
@@ -98,6 +99,11 @@ def cmd_study(args: argparse.Namespace) -> int:
         for name, path in files.items():
             print(f'{name}: {path}')
     return _failures(run.ran, run.failed, run.results)
+
+
+def _count(n: int, noun: str) -> str:
+    """'1 case', '2 cases'."""
+    return f'{n} {noun}' if n == 1 else f'{n} {noun}s'
 
 
 def _failures(ran: int, failed: int, results: Path) -> int:

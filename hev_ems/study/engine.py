@@ -128,7 +128,8 @@ class Engine:
         if self._client is None:
             return 'inline (this process)'
         where = 'local cluster' if self._cluster is not None else 'cluster'
-        return f'{where} at {self._client.scheduler.address}, {self.workers} workers'
+        n = self.workers
+        return f'{where} at {self._client.scheduler.address}, {n} worker{"" if n == 1 else "s"}'
 
     def imap_unordered(self, fn: Callable[[T], R], items: Iterable[T]) -> Iterator[R]:
         """``fn(item)`` for every item, yielded as each finishes (any order).
