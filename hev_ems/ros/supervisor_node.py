@@ -90,8 +90,10 @@ class SupervisorNode(LifecycleNode):
         for name, value in defaults.items():
             self.declare_parameter(name, value, rp.descriptor(name))
         # The descriptors check ranges and types only: the choices (QoS reliability, the core's
-        # modes) are checked here, so a bad value at start-up fails instead of being replaced.
-        rp.validate(self._values(), {})
+        # modes) are checked here, so a bad value at start-up fails instead of being replaced;
+        # the vehicle file too, also when a manager configures the node later (no autostart).
+        start = self._values()
+        rp.validate(start, {'vehicle_config': start['vehicle_config']})
         #: Overrides that name no parameter of this node (warned once, then ignored by ROS).
         self.unknown_parameters = rp.unknown_overrides(
             getattr(self, '_parameter_overrides', {}), defaults)

@@ -201,3 +201,15 @@ def test_node_takes_only_ros_arguments_and_has_a_usage(module: str) -> None:
     assert wrong.returncode == 2 and len(lines) == 1, wrong.stderr
     assert lines[0].startswith(f'{program}: error: unrecognized arguments: --horizon 30 ')
     assert f'{program} --ros-args -p NAME:=VALUE' in lines[0]
+
+
+@pytest.mark.parametrize('autostart', [True, False])
+def test_a_bad_vehicle_file_is_refused_at_start_up(tmp_path: Path, autostart: bool) -> None:
+    # Also when a lifecycle manager is to configure the node later (autostart false).
+    text = (Path(__file__).resolve().parents[2] / 'config' / 'vehicle.yaml').read_text()
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(text.replace('mass_kg: 1600', 'mass_kg: -1600', 1))
+    assert bad.read_text() != text
+    with pytest.raises(HevEmsError, match='chassis.mass_kg = -1600'):
+        SupervisorNode(parameter_overrides=[Parameter('autostart', value=autostart),
+                                            Parameter('vehicle_config', value=str(bad))])
