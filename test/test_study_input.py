@@ -114,6 +114,10 @@ def test_a_huge_integer_in_a_vary_list_or_the_battery_is_named() -> None:
     ({'milp': {'gap': math.nan}}, 'method_options.milp.gap = nan must be a finite number'),
     ({'dp': {'grid_points': 10.5}}, 'method_options.dp.grid_points = 10.5 must be an integer'),
     ({'tblp': {'backend': 3}}, 'method_options.tblp.backend = 3 must be a string'),
+    ({'tblp': {'threshold_rule': 'prize'}},
+     "method_options.tblp.threshold_rule = 'prize' is not one of ['paper', 'price']"),
+    ({'ecms': {'mode': 'adaptiv'}},
+     "method_options.ecms.mode = 'adaptiv' is not one of ['best', 'constant', 'adaptive']"),
 ])
 def test_method_options_are_checked_at_spec_load(options: dict[str, Any], message: str) -> None:
     spec = {'cycles': ['ece15'], 'methods': list(options), 'method_options': options}

@@ -622,6 +622,9 @@ def _method_options(value: Any) -> dict[str, tuple[tuple[str, Any], ...]]:
             if allowed[name] is str:
                 if not isinstance(v, str):
                     raise ConfigError(f'{where} = {v!r} must be a string')
+                known = _string_choices().get(name)
+                if known is not None and v not in known:
+                    raise ConfigError(f'{where} = {v!r} is not one of {list(known)}')
                 values[name] = v
             else:
                 values[name] = (_integer if allowed[name] is int else _number)(v, where)
@@ -633,6 +636,18 @@ def _method_options(value: Any) -> dict[str, tuple[tuple[str, Any], ...]]:
         except (HevEmsError, ValueError) as err:
             raise ConfigError(f'method_options.{method}: {err}') from err
     return options
+
+
+def _string_choices() -> dict[str, tuple[str, ...]]:
+    """The allowed values of the string options of ``method_options``."""
+    from hev_ems.algorithms.ecms import EcmsMode
+    from hev_ems.algorithms.tblp import ThresholdRule
+    from hev_ems.backends import BackendName
+
+    choices = {name: tuple(str(m.value) for m in kind) for name, kind in
+               (('threshold_rule', ThresholdRule), ('backend', BackendName), ('mode', EcmsMode))}
+    choices['mode'] = ('best', *choices['mode'])  # the factor found by bisection (the default)
+    return choices
 
 
 def _windows(battery: Mapping[str, Any], scalar: bool = False,
