@@ -397,7 +397,9 @@ class _Builder:
                 window = (float(dict(drive).get('start', 0.5)), params.target_frac,
                           params.min_energy_frac, params.max_energy_frac)
                 self.add(Case(index=len(self.cases), kind='online', cycle=cycle, vehicle=digest,
-                              overrides=self.stated(overrides), window=window, method='online',
+                              # a bag's vehicle is its own: vehicle.set does not apply to it
+                              overrides=self.stated(overrides) if digest else (),
+                              window=window, method='online',
                               supervisor=_pairs(changes), drive=drive),
                          f'online {_show({**overrides, **changes})}')
 
