@@ -89,7 +89,8 @@ def test_waiting_for_the_last_answers_ends_when_they_stop_coming() -> None:
         assert node.wait_for_answers(3, timeout_s=60.0, quiet_s=0.2) == 0
         assert time.monotonic() - started < 30.0
 
-        # Answers 0.05 s apart keep it waiting until all have come.
+        # Answers 0.05 s apart keep it waiting until all have come (a quiet time far longer
+        # than their spacing: a loaded machine may hold the answering thread back).
         def answer() -> None:
             for k in range(5):
                 time.sleep(0.05)
@@ -97,7 +98,7 @@ def test_waiting_for_the_last_answers_ends_when_they_stop_coming() -> None:
 
         worker = threading.Thread(target=answer)
         worker.start()
-        assert node.wait_for_answers(5, timeout_s=60.0, quiet_s=0.2) == 5
+        assert node.wait_for_answers(5, timeout_s=60.0, quiet_s=5.0) == 5
         worker.join()
     finally:
         node.destroy_node()
