@@ -12,6 +12,7 @@ import numpy as np
 from hev_ems.powertrain.config import VehicleParams
 from hev_ems.powertrain.cycles import Cycle
 from hev_ems.powertrain.model import StepMaps
+from hev_ems.powertrain.plant_check import has_fractional_engine
 from hev_ems.results import StrategyResult
 from hev_ems.units import G_PER_KG, L_PER_M3, M_PER_KM
 
@@ -52,10 +53,7 @@ def fuel_l_per_100km(fuel_energy_j: float, vehicle: VehicleParams, distance_m: f
 
 def _integral(result: StrategyResult) -> bool:
     """Whether the result has an on/off schedule (a relaxation's fractional b_e has no starts)."""
-    if not result.has_solution:
-        return False
-    b_e = np.asarray(result.values['engine_on'], dtype=float)
-    return not bool(np.any((b_e > 1e-9) & (b_e < 1.0 - 1e-9)))
+    return result.has_solution and not has_fractional_engine(result.values['engine_on'])
 
 
 def summary(result: StrategyResult, vehicle: VehicleParams, cycle: Cycle) -> dict[str, Any]:

@@ -68,6 +68,11 @@ class EcmsMode(enum.Enum):
     ADAPTIVE = 'adaptive'
 
 
+MODE_CHOICES = ('best', *(m.value for m in EcmsMode))
+"""The modes a caller (CLI, study) picks from: 'best' is the constant factor that
+:func:`best_constant_factor` finds (the default), then the :class:`EcmsMode` values."""
+
+
 @dataclass(frozen=True, kw_only=True, slots=True)
 class EcmsOptions:
     """Parameters of ECMS.

@@ -12,6 +12,7 @@ from typing import Any
 from hev_ems.algorithms.dp import DEFAULT_GRID_POINTS, MAX_GRID_POINTS, DpOptions, dp
 from hev_ems.algorithms.ecms import (
     DEFAULT_FACTOR,
+    MODE_CHOICES,
     EcmsMode,
     EcmsOptions,
     best_constant_factor,
@@ -125,7 +126,7 @@ def add_baseline_args(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         '--ecms-mode',
-        choices=['best', 'constant', 'adaptive'],
+        choices=list(MODE_CHOICES),
         default=None,
         help='ECMS equivalence factor: best constant (found by bisection, '
         'non-causal tuning; default), constant (--ecms-factor) or adaptive (PI)',

@@ -126,6 +126,12 @@ class PlantCheck:
         return out
 
 
+def has_fractional_engine(engine_on: np.ndarray) -> bool:
+    """Whether some step's b_e lies strictly between 0 and 1 (a relaxation, not a schedule)."""
+    level = np.asarray(engine_on, dtype=float)
+    return bool(np.any((level > 1e-9) & (level < 1.0 - 1e-9)))
+
+
 def realise(
     maps: StepMaps,
     values: Mapping[str, np.ndarray],
@@ -156,7 +162,7 @@ def realise(
     """
     dt = maps.time_step_s
     on_level = np.asarray(values['engine_on'], dtype=float)
-    fractional = bool(np.any((on_level > 1e-9) & (on_level < 1.0 - 1e-9)))
+    fractional = has_fractional_engine(on_level)
     engine_on = on_level >= ENGINE_ON_LEVEL
     held = hold_min_on(engine_on, maps.engine_available, maps.min_on_steps, initial_engine_on,
                        initial_engine_hold_steps)

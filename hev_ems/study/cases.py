@@ -207,11 +207,11 @@ def _solver(method: str, options: Mapping[str, Any]) -> Any:
             from hev_ems.algorithms.dp import DEFAULT_GRID_POINTS, DpOptions
 
             return DpOptions(grid_points=int(options.get('grid_points', DEFAULT_GRID_POINTS)))
-        from hev_ems.algorithms.ecms import DEFAULT_FACTOR, EcmsMode, EcmsOptions
+        from hev_ems.algorithms.ecms import DEFAULT_FACTOR, MODE_CHOICES, EcmsMode, EcmsOptions
 
         mode = options.get('mode', 'best')
-        if mode not in ('best', 'constant', 'adaptive'):
-            raise ConfigError(f'mode = {mode!r} is not one of best, constant, adaptive')
+        if mode not in MODE_CHOICES:
+            raise ConfigError(f'mode = {mode!r} is not one of {", ".join(MODE_CHOICES)}')
         factor = float(options.get('factor', DEFAULT_FACTOR))
         return mode, EcmsOptions(mode=EcmsMode.ADAPTIVE if mode == 'adaptive'
                                  else EcmsMode.CONSTANT, factor=factor)

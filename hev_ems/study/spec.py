@@ -642,14 +642,12 @@ def _method_options(value: Any) -> dict[str, tuple[tuple[str, Any], ...]]:
 
 def _string_choices() -> dict[str, tuple[str, ...]]:
     """The allowed values of the string options of ``method_options``."""
-    from hev_ems.algorithms.ecms import EcmsMode
+    from hev_ems.algorithms.ecms import MODE_CHOICES
     from hev_ems.algorithms.tblp import ThresholdRule
     from hev_ems.backends import BackendName
 
-    choices = {name: tuple(str(m.value) for m in kind) for name, kind in
-               (('threshold_rule', ThresholdRule), ('backend', BackendName), ('mode', EcmsMode))}
-    choices['mode'] = ('best', *choices['mode'])  # the factor found by bisection (the default)
-    return choices
+    return {'threshold_rule': tuple(r.value for r in ThresholdRule),
+            'backend': tuple(b.value for b in BackendName), 'mode': MODE_CHOICES}
 
 
 def _windows(battery: Mapping[str, Any], scalar: bool = False,
