@@ -203,3 +203,20 @@ def test_a_bad_fixed_override_is_put_on_vehicle_set(
         'vary': {'battery.energy_capacity_j': [2.88e6, 5.76e6]}}}).startswith('vehicle.set: ')
     assert error({'cycles': ['ece15'], 'vehicle': {
         'vary': {'chassis.mass_kg': [-1]}}}).startswith('vehicle.vary chassis.mass_kg = -1')
+
+
+@pytest.mark.parametrize(('battery', 'message'), [
+    ({'start': [0.5, 0.95], 'max': 0.9},
+     'battery.start = 0.95 is outside the bounds [battery.min, battery.max] = [0, 0.9]'),
+    ({'min': [0.5, 0.6], 'max': 0.55}, 'battery.min = 0.6 is not below battery.max = 0.55'),
+    ({'target': 1.5}, 'battery.target = 1.5 is outside [0, 1]'),
+])
+def test_battery_errors_name_the_spec_keys_not_the_cli_flags(
+        battery: dict[str, Any], message: str) -> None:
+    text = error({'cycles': ['ece15'], 'battery': battery})
+    assert message in text and '--eb' not in text, text
+
+
+def test_a_case_battery_error_names_the_case() -> None:
+    text = error({'cases': [{'cycle': 'ece15', 'method': 'tblp', 'battery': {'start': 1.5}}]})
+    assert 'cases[0].battery.start = 1.5 is outside [0, 1]' in text and '--eb' not in text, text

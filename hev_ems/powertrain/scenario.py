@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from collections.abc import Mapping
 from typing import TypedDict
 
 from hev_ems.errors import ConfigError
@@ -27,12 +28,15 @@ class BatteryWindow:
         target_frac: E_b,target / capacity [-]; None: charge-sustaining (= start).
         min_frac: E_b,min / capacity [-] (Eq. 20).
         max_frac: E_b,max / capacity [-] (Eq. 20).
+        labels: what the errors call each field (default: the command line's flags;
+            a study spec passes its own keys).
     """
 
     start_frac: float = 0.5
     target_frac: float | None = None
     min_frac: float = 0.0
     max_frac: float = 1.0
+    labels: Mapping[str, str] | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         for name in ('start_frac', 'target_frac', 'min_frac', 'max_frac'):
@@ -43,20 +47,25 @@ class BatteryWindow:
                 isinstance(value, (int, float)) and math.isfinite(value) and 0.0 <= value <= 1.0
             ):
                 raise ConfigError(
-                    f'{_flag(name)} = {value} is outside [0, 1] (a fraction of the '
+                    f'{self._label(name)} = {value} is outside [0, 1] (a fraction of the '
                     'usable battery capacity)'
                 )
         if self.min_frac >= self.max_frac:
             raise ConfigError(
-                f'--eb-min = {self.min_frac:g} is not below --eb-max = {self.max_frac:g}'
+                f'{self._label("min_frac")} = {self.min_frac:g} is not below '
+                f'{self._label("max_frac")} = {self.max_frac:g}'
             )
         for name in ('start_frac', 'target'):
             value = self.start_frac if name == 'start_frac' else self.target
             if not self.min_frac <= value <= self.max_frac:
                 raise ConfigError(
-                    f'{_flag(name)} = {value:g} is outside the bounds [--eb-min, --eb-max] = '
+                    f'{self._label(name)} = {value:g} is outside the bounds '
+                    f'[{self._label("min_frac")}, {self._label("max_frac")}] = '
                     f'[{self.min_frac:g}, {self.max_frac:g}]: the bounds cannot hold'
                 )
+
+    def _label(self, name: str) -> str:
+        return (self.labels or FLAGS).get(name, FLAGS[name])
 
     @property
     def target(self) -> float:
@@ -73,11 +82,10 @@ class BatteryWindow:
         }
 
 
-def _flag(name: str) -> str:
-    return {
-        'start_frac': '--eb-start',
-        'target_frac': '--eb-target',
-        'target': '--eb-target',
-        'min_frac': '--eb-min',
-        'max_frac': '--eb-max',
-    }[name]
+FLAGS: Mapping[str, str] = {
+    'start_frac': '--eb-start',
+    'target_frac': '--eb-target',
+    'target': '--eb-target',
+    'min_frac': '--eb-min',
+    'max_frac': '--eb-max',
+}

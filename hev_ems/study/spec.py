@@ -666,11 +666,18 @@ def _windows(battery: Mapping[str, Any], scalar: bool = False,
     for combo in itertools.product(*axes.values()):
         values = dict(zip(axes, combo, strict=True))
         try:
-            w = BatteryWindow(**{BATTERY_KEYS[k]: v for k, v in values.items()})
+            w = BatteryWindow(**{BATTERY_KEYS[k]: v for k, v in values.items()},
+                              labels=_battery_labels(where))
         except ConfigError as err:
             raise ConfigError(f'{where} {_show(values)}: {err}') from err
         windows.append((w.start_frac, w.target, w.min_frac, w.max_frac))
     return windows
+
+
+def _battery_labels(where: str) -> dict[str, str]:
+    """The spec's own names of the battery fields, for BatteryWindow's errors."""
+    labels = {field: f'{where}.{key}' for key, field in BATTERY_KEYS.items()}
+    return {**labels, 'target': labels['target_frac']}
 
 
 def _check_drive(drive: Mapping[str, Any]) -> None:
