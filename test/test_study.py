@@ -199,6 +199,45 @@ def test_resume_after_an_interruption_gives_the_uninterrupted_results(
     assert again.ran == 0 and again.skipped == 16
 
 
+def test_resume_runs_again_the_cases_that_raised_unexpected_errors(
+        tmp_path: Path, heavy_inline: list[dict[str, Any]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from hev_ems.study import runner
+
+    study = build_study(HEAVY)
+    real = runner.run_batch
+    seen: list[int] = []
+
+    def flaky(batch: Any) -> list[dict[str, Any]]:
+        rows = real(batch)
+        for r in rows:
+            if r['case_index'] in (3, 4):  # as a case that ran out of memory
+                r.update(status='error', error='out of memory', error_type='unexpected MemoryError')
+        return rows
+
+    def interrupt(rows: list[dict[str, Any]]) -> None:
+        seen.append(len(rows))
+        if len(seen) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, 'run_batch', flaky)
+    with pytest.raises(KeyboardInterrupt):
+        run_study(study, tmp_path, EngineOptions(scheduler='inline'), size=5, progress=False,
+                  on_batch=interrupt)
+    monkeypatch.setattr(runner, 'run_batch', real)
+    # the 8 cases of the 5000 kg vehicle failed with an hev_ems error: done, not run again
+    assert sum(r['error_type'] not in (None, 'unexpected MemoryError')
+               for r in heavy_inline[:10]) > 0
+    run = run_study(study, tmp_path, EngineOptions(scheduler='inline'), resume=True,
+                    progress=False)
+    assert (run.skipped, run.ran, run.retried, run.unexpected) == (8, 8, 2, 0)
+    # both runs' rows of cases 3 and 4 were on disk; the newer wins in the merge
+    assert results(read_results(tmp_path)) == heavy_inline
+    again = run_study(study, tmp_path, EngineOptions(scheduler='inline'), resume=True,
+                      progress=False)
+    assert (again.ran, again.retried, again.skipped) == (0, 0, 16)
+
+
 def test_the_cli_runs_a_spec_and_writes_results_summary_and_plots(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     trips = tmp_path / 'trips'

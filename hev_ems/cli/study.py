@@ -21,7 +21,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help='results folder: results.parquet, summary.json, PNGs')
     add_engine_args(p, default='local')
     p.add_argument('--resume', action='store_true',
-                   help='skip the cases already in --out (after an interruption)')
+                   help='finish the study in --out (after an interruption): skip its cases, '
+                        'except those that ended in an unexpected error, which run again')
     p.add_argument('--batch-size', type=int, default=None,
                    help='cases per task (default: about 1 s of work per task)')
     p.add_argument('--no-plots', action='store_true', help='write no PNG files')
@@ -80,7 +81,8 @@ def cmd_study(args: argparse.Namespace) -> int:
     if not args.no_plots:
         files.update(summary.plots(rows, args.out))
     report = {'spec': str(args.spec), 'cases': run.total, 'skipped': run.skipped,
-              'ran': run.ran, 'failed': run.failed, 'unexpected_errors': run.unexpected,
+              'ran': run.ran, 'retried': run.retried, 'failed': run.failed,
+              'unexpected_errors': run.unexpected,
               'batches': run.batches, 'batch_size': run.batch_size,
               'wall_time_s': run.wall_time_s, 'engine': run.engine, 'summary': table,
               'files': files}
@@ -90,7 +92,8 @@ def cmd_study(args: argparse.Namespace) -> int:
         print_json(report)
     else:
         print(summary.format_table(table))
-        print(f'{run.ran} cases run ({run.skipped} already done) on {run.engine} in '
+        again = f'; {run.retried} run again after an unexpected error' if run.retried else ''
+        print(f'{run.ran} cases run ({run.skipped} already done{again}) on {run.engine} in '
               f'{run.wall_time_s:.1f} s, {run.batches} tasks of {run.batch_size}; '
               f'{run.failed} failed')
         if run.unexpected:

@@ -109,6 +109,10 @@ def make_batches(study: Study, cases: Sequence[Case], size: int) -> list[Batch]:
     return batches
 
 
+UNEXPECTED = 'unexpected'
+"""How ``error_type`` begins for an error that is not an hev_ems error (a bug)."""
+
+
 def run_batch(batch: Batch) -> list[dict[str, Any]]:
     """Run every case of a batch; one row per case, in the batch's order."""
     worker = socket.gethostname()
@@ -132,7 +136,7 @@ def run_case(case: Case, batch: Batch, worker: str = '') -> dict[str, Any]:
         # it is recorded with its type and location, and the CLI reports it as a bug.
         where = traceback.extract_tb(err.__traceback__)[-1]
         row.update(status='error', error=f'{err} ({where.filename}:{where.lineno})',
-                   error_type=f'unexpected {type(err).__name__}')
+                   error_type=f'{UNEXPECTED} {type(err).__name__}')
     row['wall_time_s'] = time.perf_counter() - started
     row['cpu_time_s'] = time.thread_time() - cpu
     return row

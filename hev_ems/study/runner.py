@@ -13,7 +13,7 @@ from typing import Any
 from hev_ems import __version__
 from hev_ems.errors import ConfigError
 from hev_ems.progress import Progress
-from hev_ems.study.cases import COLUMNS, make_batches, run_batch
+from hev_ems.study.cases import COLUMNS, UNEXPECTED, make_batches, run_batch
 from hev_ems.study.engine import Engine, EngineOptions
 from hev_ems.study.spec import Case, Study, dotted_value
 from hev_ems.study.store import ResultStore
@@ -36,6 +36,8 @@ class StudyRun:
         total: cases in the study.
         skipped: cases already on disk (resume).
         ran: cases run now.
+        retried: of those, cases whose row on disk was an unexpected error (resume runs them
+            again).
         failed: rows of this run with an error.
         unexpected: of those, errors that are not hev_ems errors (bugs).
         batches: tasks submitted.
@@ -48,6 +50,7 @@ class StudyRun:
     total: int
     skipped: int
     ran: int
+    retried: int
     failed: int
     unexpected: int
     batches: int
@@ -119,7 +122,8 @@ def run_study(
         study: the expanded spec.
         out: results folder.
         engine: where to run.
-        resume: skip the cases already in ``out`` (else ``out`` must hold no study).
+        resume: skip the cases already in ``out``, except those whose row is an unexpected
+            error, which run again (else ``out`` must hold no study).
         size: cases per task (default: :func:`batch_size`).
         progress: show a progress bar on stderr.
         on_batch: called with each batch's rows after they are on disk.
@@ -136,8 +140,9 @@ def run_study(
     started = time.perf_counter()
     failed = unexpected = 0
     with Engine(engine) as eng:
-        done = store.open(manifest, resume)  # the folder is made once the cluster is there
+        done, errors = store.open(manifest, resume)  # made once the cluster is there
         todo = [c for c in study.cases if c.case_id not in done]
+        retried = sum(c.case_id in errors for c in todo)
         n = size or batch_size(todo, eng.workers)
         batches = make_batches(study, todo, n)
         bar = Progress(len(todo), f'{len(todo)} cases on {eng.workers} workers',
@@ -146,7 +151,7 @@ def run_study(
             store.write(rows)
             for r in rows:
                 failed += r.get('error') is not None
-                unexpected += str(r.get('error_type') or '').startswith('unexpected')
+                unexpected += str(r.get('error_type') or '').startswith(UNEXPECTED)
             bar.update(len(rows))
             if on_batch is not None:
                 on_batch(rows)
@@ -154,7 +159,8 @@ def run_study(
         description = eng.description
     path = store.merge()
     return StudyRun(total=len(study.cases), skipped=len(study.cases) - len(todo), ran=len(todo),
-                    failed=failed, unexpected=unexpected, batches=len(batches), batch_size=n,
+                    retried=retried, failed=failed, unexpected=unexpected,
+                    batches=len(batches), batch_size=n,
                     wall_time_s=time.perf_counter() - started, engine=description, results=path)
 
 

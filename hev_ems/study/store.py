@@ -1,10 +1,12 @@
 """The one home of pyarrow: a study's results as a Parquet dataset (adapter).
 
-Rows stream to ``DIR/parts/part-<first case>-<n>.parquet`` as batches finish, each part written
-to a temporary name and renamed, so a part on disk is always whole and an interruption loses
-at most the batches in flight. When every case is done the parts are merged into
+Rows stream to ``DIR/parts/part-<run>-<first case>-<n>.parquet`` as batches finish, each part
+written to a temporary name and renamed, so a part on disk is always whole and an interruption
+loses at most the batches in flight. When every case is done the parts are merged into
 ``DIR/results.parquet``, sorted by case index, so the file does not depend on the number of
-workers or on the order in which cases finished. ``--resume`` reads both to skip done cases.
+workers or on the order in which cases finished. ``--resume`` reads both to skip done cases
+and runs the cases whose row is an unexpected error again; of several rows of one case the
+newest run's wins.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from hev_ems.errors import ConfigError
+from hev_ems.study.cases import UNEXPECTED
 
 RESULTS = 'results.parquet'
 PARTS = 'parts'
@@ -40,6 +43,7 @@ class ResultStore:
         self.out = out
         self.columns = dict(columns)
         self.schema = schema(columns)
+        self.run = 1  # this run's number, in its parts' names (set by open)
 
     @property
     def results_path(self) -> Path:
@@ -65,8 +69,8 @@ class ResultStore:
         elif self.out.exists() and any(self.out.iterdir()) and not resume:
             raise ConfigError(f'--out {self.out} is not empty and holds no study')
 
-    def open(self, manifest: Mapping[str, Any], resume: bool) -> set[str]:
-        """Check the folder, create it; the case ids already done.
+    def open(self, manifest: Mapping[str, Any], resume: bool) -> tuple[set[str], set[str]]:
+        """Check the folder, create it; the case ids done, and those to run again.
 
         Raises:
             ConfigError: as :meth:`check`.
@@ -75,19 +79,31 @@ class ResultStore:
         path = self.out / MANIFEST
         (self.out / PARTS).mkdir(parents=True, exist_ok=True)
         _write_atomic(path, (json.dumps(dict(manifest), indent=2) + '\n').encode())
+        self.run = 1 + max((_run_of(f) for f in self._files()), default=0)
         return self.done_ids()
 
-    def done_ids(self) -> set[str]:
-        """Case ids of every row on disk."""
-        ids: set[str] = set()
+    def done_ids(self) -> tuple[set[str], set[str]]:
+        """Case ids on disk that are done, and those to run again.
+
+        A case is run again when its newest row is an unexpected error (a bug, or a resource
+        such as memory). One that ended in an hev_ems error (a vehicle too weak for its
+        cycle, a bad input) is done: it would fail the same way again.
+        """
+        done: set[str] = set()
+        again: set[str] = set()
         for f in self._files():
-            ids.update(pq.read_table(f, columns=['case_id']).column('case_id').to_pylist())
-        return ids
+            table = pq.read_table(f, columns=['case_id', 'error_type'])
+            for case_id, kind in zip(table.column('case_id').to_pylist(),
+                                     table.column('error_type').to_pylist(), strict=True):
+                if case_id not in done and case_id not in again:
+                    unexpected = str(kind or '').startswith(UNEXPECTED)
+                    (again if unexpected else done).add(case_id)
+        return done, again
 
     def write(self, rows: Sequence[Mapping[str, Any]]) -> Path:
         """Write rows as one new part (whole or not at all)."""
         first = min(int(r['case_index']) for r in rows)
-        path = self.out / PARTS / f'part-{first:09d}-{len(rows)}.parquet'
+        path = self.out / PARTS / f'part-{self.run:04d}-{first:09d}-{len(rows)}.parquet'
         table = pa.Table.from_pylist([self._row(r) for r in rows], schema=self.schema)
         tmp = path.with_suffix('.tmp')
         pq.write_table(table, tmp)
@@ -117,10 +133,12 @@ class ResultStore:
         return _unique(table).sort_by('case_index').to_pylist()
 
     def _files(self) -> list[Path]:
-        files = sorted((self.out / PARTS).glob('*.parquet')) if (self.out / PARTS).exists() \
+        """The files on disk, newest run first: parts by run, then the last merge."""
+        parts = list((self.out / PARTS).glob('*.parquet')) if (self.out / PARTS).exists() \
             else []
+        files = sorted(parts, key=lambda f: (-_run_of(f), f.name))
         if self.results_path.exists():
-            files.insert(0, self.results_path)
+            files.append(self.results_path)
         return files
 
     def _row(self, row: Mapping[str, Any]) -> dict[str, Any]:
@@ -142,8 +160,18 @@ def read_results(path: Path) -> list[dict[str, Any]]:
     return pq.read_table(path).to_pylist()
 
 
+def _run_of(part: Path) -> int:
+    """The run that wrote a part: ``part-<run>-<first>-<n>``; 0 for ``part-<first>-<n>``."""
+    fields = part.stem.split('-')
+    return int(fields[1]) if len(fields) == 4 else 0
+
+
 def _unique(table: pa.Table) -> pa.Table:
-    """The first row of each case id (a merge interrupted before it removed its parts)."""
+    """The first row of each case id.
+
+    That is the newest run's (the files are read newest first), or one of the two copies that
+    a merge interrupted before it removed its parts leaves.
+    """
     seen: set[str] = set()
     keep = []
     for i, case_id in enumerate(table.column('case_id').to_pylist()):
