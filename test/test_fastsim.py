@@ -310,12 +310,14 @@ def test_fastsim_csv_dialects(tmp_path, header, grade):
 
 @needs_fastsim
 @pytest.mark.parametrize('name', ['prius', 'sonata'])
-def test_tractive_energy_agrees_on_udds(name):
-    c = compare(name, adapter.load_cycle('udds'), run=None, methods=())  # type: ignore[arg-type]
+@pytest.mark.parametrize('cycle', ['udds', 'hwfet'])
+def test_tractive_energy_agrees_and_the_recost_is_fastsims_fuel(name, cycle):
+    c = compare(name, adapter.load_cycle(cycle), run=None, methods=())  # type: ignore[arg-type]
     assert abs(c.tractive_rel_diff) < 0.02
-    # the re-costing on FASTSim's map reproduces FASTSim's own fuel
+    # the re-costing on FASTSim's map reproduces FASTSim's own fuel, the auxiliary load that
+    # FASTSim's engine carries on HWFET included (without it the Prius was 0.5 % low)
     fs = c.rows[0]
-    assert fs.recost_l_per_100km == pytest.approx(fs.fuel_l_per_100km, rel=5e-3)
+    assert fs.recost_l_per_100km == pytest.approx(fs.fuel_l_per_100km, rel=1e-9)
 
 
 @needs_fastsim

@@ -162,7 +162,7 @@ class FastsimDrive:
         soc_final: SOC at the end [-].
         battery_change_j: chemical energy stored at the end minus at the start [J].
         tractive_power_w: power at the wheels [W].
-        engine_power_w: engine output power [W].
+        engine_power_w: engine output power [W], the auxiliary load it carries included.
         engine_on: engine on per step.
         distance_m: distance driven [m].
         trace_met: whether FASTSim's vehicle followed the speed trace.
@@ -258,7 +258,8 @@ def simulate(spec: str, cycle: Cycle) -> FastsimDrive:
         soc_final=float(soc[-1]),
         battery_change_j=float((soc[-1] - soc[0]) * cap),
         tractive_power_w=col('veh.history.pwr_tractive_watts'),
-        engine_power_w=col(h + 'fc.history.pwr_prop_watts'),
+        # the engine's output: propulsion and the auxiliary load it carries at times (HWFET)
+        engine_power_w=col(h + 'fc.history.pwr_prop_watts') + col(h + 'fc.history.pwr_aux_watts'),
         engine_on=col(h + 'fc.history.fc_on') > 0.5,
         time_s=col('cyc.time_seconds'),
         distance_m=float(col('veh.history.dist_meters')[-1]),
