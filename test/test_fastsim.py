@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from hev_ems.cli import main
-from hev_ems.errors import ConfigError, CycleError
+from hev_ems.errors import ConfigError, CycleError, HevEmsError
 from hev_ems.fastsim import adapter
 from hev_ems.fastsim.compare import compare
 from hev_ems.fastsim.fits import (
@@ -295,6 +295,7 @@ def test_fastsim_cycles_load_through_the_cli_hook():
         ('cycSecs,cycMps,cycGrade', True),
         ('time_seconds,speed_meters_per_second,grade', True),
         ('time,mps', False),
+        ('time_s,mps,grade', True),  # FASTSim's speed column: its grade is rise over run
     ],
 )
 def test_fastsim_csv_dialects(tmp_path, header, grade):
@@ -436,3 +437,32 @@ def test_core_does_not_import_fastsim():
     code = ('import sys; from hev_ems.cli import build_parser; import hev_ems.fastsim.compare; '
             'build_parser(); assert "fastsim" not in sys.modules, "imported"')
     subprocess.run([sys.executable, '-c', code], check=True)
+
+
+def test_a_fastsim_error_is_told_by_its_root_cause():
+    text = (
+        'HEV run_once failed at line [fastsim-core/src/simdrive/mod.rs:173]\ntime step: 1063\n'
+        ' with originating error: [solver step failed at line [fastsim-core/src/simdrive/mod.rs'
+        ':325]\ntime step: 1063\n with originating error: [set_ach_speed failed at line [fastsim'
+        '-core/src/simdrive/mod.rs:448] with cycle speed 27.063492063492063 m^1 s^-1 and '
+        'originating error [fastsim-core/src/simdrive/mod.rs:850]\nfailed to meet speed trace\n'
+        '    prescribed speed: 60.539307586551686 mph\n    achieved speed: 59.994765089570535 '
+        'mph\n]]\n\nStack backtrace:\n   0: <anyhow::kind::Adhoc>::new\n')
+    assert adapter._root_cause(RuntimeError(text)) == (
+        'failed to meet speed trace; prescribed speed: 60.54 mph; achieved speed: 59.99 mph '
+        '(time step 1063)')
+    soc = ('HEV run_once failed at line [fastsim-core/src/simdrive/mod.rs:212]\n'
+           'fastsim-core/src/simdrive/mod.rs:212\nSOC balancing surpassed '
+           'sim_params.soc_balance_iter_err = 5 iterations\n\nStack backtrace:\n  0: x\n')
+    assert adapter._root_cause(RuntimeError(soc)) == (
+        'SOC balancing surpassed sim_params.soc_balance_iter_err = 5 iterations')
+    assert adapter._root_cause(RuntimeError('plain')) == 'plain'
+
+
+@needs_fastsim
+def test_fastsim_failing_a_cycle_says_why(capsys):
+    from hev_ems.powertrain.cycles import nedc
+
+    with pytest.raises(HevEmsError, match=r'FASTSim failed on NEDC: failed to meet speed trace; '
+                                          r'prescribed speed: .* mph; achieved speed: .* mph'):
+        adapter.simulate('prius', nedc())

@@ -212,7 +212,8 @@ def test_resume_runs_again_the_cases_that_raised_unexpected_errors(
         rows = real(batch)
         for r in rows:
             if r['case_index'] in (3, 4):  # as a case that ran out of memory
-                r.update(status='error', error='out of memory', error_type='unexpected MemoryError')
+                r.update(status='error', error='out of memory',
+                         error_type='unexpected MemoryError')
         return rows
 
     def interrupt(rows: list[dict[str, Any]]) -> None:

@@ -7,6 +7,7 @@ it every function here raises :class:`FastsimMissingError` with a one-line hint.
 from __future__ import annotations
 
 import copy
+import re
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -35,6 +36,32 @@ def _first_line(err: Exception, limit: int = 160) -> str:
     text = str(err).strip()
     first = text.splitlines()[0] if text else type(err).__name__
     return first if len(first) <= limit else first[: limit - 3] + '...'
+
+
+def _root_cause(err: Exception, limit: int = 400) -> str:
+    """What a FASTSim run error says at its root, without the chain of call sites.
+
+    FASTSim wraps an error once per call level ('... failed at line [file:line]' and 'with
+    originating error: [...') and appends a Rust backtrace; the innermost message and its
+    detail lines are what a user can act on ('failed to meet speed trace; prescribed speed:
+    60.54 mph; achieved speed: 59.99 mph; ...'), with the time step it happened at.
+    """
+    text = str(err).split('Stack backtrace')[0]
+    lines = [line.strip() for line in text.splitlines()]
+    step = next((line.split(':', 1)[1].strip() for line in lines
+                 if line.startswith('time step:')), None)
+    wrappers = [i for i, line in enumerate(lines)
+                if 'failed at line [' in line or 'originating error' in line]
+    tail = lines[wrappers[-1] + 1:] if wrappers else lines
+    parts = [line.strip('[] ') for line in tail if line.strip('[] ')]
+    parts = [p for p in parts
+             if not p.startswith('time step:') and not re.fullmatch(r'[\w/.-]+\.rs:\d+', p)]
+    if not parts:
+        return _first_line(err, limit)
+    cause = '; '.join(re.sub(r'\d+\.\d{3,}', lambda m: f'{float(m[0]):.2f}', p) for p in parts)
+    if step is not None:
+        cause += f' (time step {step})'
+    return cause if len(cause) <= limit else cause[: limit - 3] + '...'
 
 
 def _fastsim() -> Any:
@@ -243,7 +270,7 @@ def simulate(spec: str, cycle: Cycle) -> FastsimDrive:
             sd = fsim.SimDrive(fsim.Vehicle.from_dict(data), cyc)
             sd.walk()
         except Exception as err:  # FASTSim's errors are plain RuntimeErrors with a backtrace
-            raise HevEmsError(f'FASTSim failed on {cycle.name}: {_first_line(err)}') from err
+            raise HevEmsError(f'FASTSim failed on {cycle.name}: {_root_cause(err)}') from err
         df = sd.to_dataframe()
 
     def col(name: str) -> np.ndarray:

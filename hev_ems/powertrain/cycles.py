@@ -27,7 +27,9 @@ SPEED_COLUMNS_M_S = (
 )
 SPEED_COLUMNS_KMH = ('speed_kmh', 'speed_km_h', 'velocity_kmh', 'v_kmh')
 TIME_COLUMNS = ('time_s', 't_s', 'time', 'time_seconds', 'cycsecs')
-FASTSIM_TIME_COLUMNS = ('time_seconds', 'cycsecs')
+FASTSIM_COLUMNS = ('time_seconds', 'cycsecs', 'speed_meters_per_second', 'cycmps', 'mps')
+"""Time and speed columns of FASTSim's dialects: beside one of them, ``grade`` is FASTSim's
+rise over run, not our radians."""
 GEAR_COLUMNS = ('gear',)
 GRADE_COLUMNS = ('grade', 'grade_rad')
 GRADE_PERCENT_COLUMNS = ('grade_pct', 'grade_percent')
@@ -356,7 +358,8 @@ def read_csv(path: str | Path, time_step_s: float | None = None) -> Cycle:
     ``time_s`` (or ``t_s``, ``time``); the speed as ``speed_m_s`` (or ``velocity_m_s``,
     ``v_m_s``) or ``speed_kmh`` (or ``speed_km_h``, ``velocity_kmh``, ``v_kmh``); FASTSim's
     columns too (``cycSecs``/``cycMps``/``cycGrade``, ``time_seconds``/
-    ``speed_meters_per_second``/``grade``, ``mps``; their grade is rise over run); optional
+    ``speed_meters_per_second``/``grade``, ``mps``; beside any of their time or speed columns
+    ``grade`` is rise over run); optional
     ``gear`` (integer, 0 = disengaged; the gear of row k holds from t_k to t_k+1, the last row's
     is unused); optional grade as ``grade`` / ``grade_rad`` [rad] or ``grade_pct`` [%]. Other
     columns are ignored. Times must be equally spaced unless ``time_step_s`` is given, in which
@@ -426,7 +429,8 @@ def read_csv(path: str | Path, time_step_s: float | None = None) -> Cycle:
     grade_col = _pick(header, GRADE_COLUMNS)
     pct_col = _pick(header, GRADE_PERCENT_COLUMNS)
     rise_col = _pick(header, GRADE_RISE_COLUMNS)
-    if rise_col or (grade_col == 'grade' and time_col in FASTSIM_TIME_COLUMNS):
+    fastsim_dialect = time_col in FASTSIM_COLUMNS or speed_col in FASTSIM_COLUMNS
+    if rise_col or (grade_col == 'grade' and fastsim_dialect):
         grade = np.arctan(column(rise_col or 'grade'))  # FASTSim: rise over run
     elif grade_col:
         grade = column(grade_col)
