@@ -240,6 +240,26 @@ def test_empty_path_or_folder_for_an_input_file(capsys, tmp_path: Path, argv: li
         one_error_line(code, err, message.format(tmp=tmp_path))
 
 
+@pytest.mark.parametrize(('argv', 'expected'), [
+    (['solve', '--cycle', 'ece15', '--out'], 'a folder'),
+    (['compare', '--out'], 'a folder'),
+    (['scan', '--out'], 'a folder'),
+    (['fastsim-compare', '--vehicle', 'prius', '--out'], 'a folder'),
+    (['study', 'spec.yaml', '--out'], 'a folder'),
+    (['demo', '--out'], 'a folder'),
+    (['record', '--out'], 'a file name'),
+    (['vehicle', 'import-fastsim', 'prius', '--out'], 'a file name'),
+    (['solve', '--cycle', 'ece15', '--write-model'], 'a file name'),
+    (['demo', '--bag'], 'a file name'),
+], ids=lambda v: '-'.join(v) if isinstance(v, list) else None)
+def test_an_empty_output_path_is_refused(capsys, argv: list[str],  # noqa: ANN001
+                                         expected: str) -> None:
+    # Path('') is '.': the files used to land in the current folder
+    code, _, err = run(capsys, *argv, '')
+    option = argv[-1]
+    one_error_line(code, err, f"argument {option}: '' is an empty path, expected {expected}")
+
+
 def test_a_builtin_cycle_name_wins_over_a_folder_of_that_name(capsys, monkeypatch,  # noqa: ANN001
                                                               tmp_path: Path) -> None:
     monkeypatch.chdir(tmp_path)

@@ -271,6 +271,55 @@ def test_import_from_a_fastsim_file_and_wrong_inputs(tmp_path, capsys):
 
 
 @needs_fastsim
+def test_import_fastsim_refuses_to_overwrite_its_source(tmp_path, capsys, monkeypatch):
+    import fastsim
+
+    monkeypatch.chdir(tmp_path)
+    text = fastsim.Vehicle.from_resource('2016_TOYOTA_Prius_Two.yaml').to_yaml()
+    (tmp_path / 'copy.yaml').write_text(text)
+    assert main(['vehicle', 'import-fastsim', 'copy.yaml', '--out', './copy.yaml']) == 2
+    assert 'is the FASTSim file being imported' in capsys.readouterr().err
+    assert (tmp_path / 'copy.yaml').read_text() == text
+
+
+@needs_fastsim
+@pytest.mark.parametrize(('source', 'message'), [
+    ('', 'the FASTSim vehicle is empty'),
+    (' ', 'the FASTSim vehicle is empty'),
+    ('folder', 'FASTSim vehicle folder: is a folder, not a vehicle file'),
+    ('nonexist.yaml', 'cannot read FASTSim vehicle file nonexist.yaml: no such file'),
+    ('./nonexist.yaml', 'cannot read FASTSim vehicle file nonexist.yaml: no such file'),
+    ('vehicle.txt', 'FASTSim 3 reads a vehicle from a .yaml or .yml file'),
+])
+def test_what_the_fastsim_vehicle_spec_is_not(tmp_path, monkeypatch, source, message):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / 'folder').mkdir()
+    (tmp_path / 'vehicle.txt').write_text('name: x\n')
+    with pytest.raises(ConfigError) as err:
+        adapter.load_vehicle_object(source)
+    assert message in str(err.value), err.value
+    assert 'shipped' not in str(err.value) or source.strip() == ''
+
+
+@needs_fastsim
+def test_a_shipped_resource_name_with_its_suffix_still_loads(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no such file here: the name is the resource's
+    vehicle = adapter.load_vehicle_object('2016_TOYOTA_Prius_Two.yaml')
+    assert 'Prius' in vehicle.to_dict()['name']
+
+
+def test_a_fastsim_vehicle_given_where_an_hev_ems_one_belongs_points_to_the_import(
+        tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ConfigError, match=r'cannot read prius: .*import-fastsim prius --out'):
+        load_vehicle('prius')
+    (tmp_path / 'fs.yaml').write_text('name: a car\npt_type:\n  HEV: {}\nchassis: {}\n')
+    with pytest.raises(ConfigError, match=r'fs.yaml is a FASTSim 3 vehicle, not an hev_ems one: '
+                                          r'.*import-fastsim fs.yaml --out vehicle.yaml'):
+        load_vehicle('fs.yaml')
+
+
+@needs_fastsim
 def test_unknown_vehicle_names_the_choices():
     with pytest.raises(ConfigError, match='Prius'):
         adapter.resolve_vehicle('no such car')

@@ -25,6 +25,7 @@ from hev_ems.cli.common import (
     check_names,
     float_list,
     info,
+    out_folder,
     positive,
     prepare_folder,
     print_json,
@@ -442,13 +443,6 @@ def loop_count(text: str) -> int:
     return value
 
 
-def folder(text: str) -> Path:
-    """Argparse type: an output folder, not empty (Path('') would be the current folder)."""
-    if not text.strip():
-        raise argparse.ArgumentTypeError(f'{text!r} is an empty path, expected a folder')
-    return Path(text)
-
-
 def tune_axes(args: argparse.Namespace,
               parse_axis: Any) -> tuple[dict[str, list[Any]], dict[str, str]]:
     """The sweep's axes: --horizon, --threshold-tol, then each --axis, in that order.
@@ -619,7 +613,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument('--milp-time-limit', type=positive, default=120.0,
                    help='time limit of the offline MILP [s]; beyond it offline TB-LP is the '
                         'reference (default 120)')
-    p.add_argument('--out', type=folder, default=DEFAULT_OUT,
+    p.add_argument('--out', type=out_folder, default=DEFAULT_OUT,
                    help=f'folder for the PNG and the JSON (default {DEFAULT_OUT})')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.set_defaults(handler=cmd_tune)

@@ -373,6 +373,20 @@ def write_json(path: Path, data: Any) -> None:
     path.write_text(json_text(data), encoding='utf-8')
 
 
+def out_folder(text: str) -> Path:
+    """Argparse type: an output folder, not empty (Path('') would be the current folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f'{text!r} is an empty path, expected a folder')
+    return Path(text)
+
+
+def out_file(text: str) -> Path:
+    """Argparse type: an output file's path, not empty."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f'{text!r} is an empty path, expected a file name')
+    return Path(text)
+
+
 def add_output_args(p: argparse.ArgumentParser, files: str) -> None:
     """--out FOLDER and --no-files, one or the other (--out with --no-files would be ignored).
 
@@ -381,7 +395,7 @@ def add_output_args(p: argparse.ArgumentParser, files: str) -> None:
         files: what the folder receives, for the help ('the trajectory CSV, PNG and JSON').
     """
     group = p.add_mutually_exclusive_group()
-    group.add_argument('--out', type=Path, default=DEFAULT_OUT,
+    group.add_argument('--out', type=out_folder, default=DEFAULT_OUT,
                        help=f'folder for {files} (default {DEFAULT_OUT})')
     group.add_argument('--no-files', action='store_true', help=f'write none of {files}')
 

@@ -18,6 +18,7 @@ from hev_ems.cli.common import (
     add_solver_args,
     cycle_spec,
     info,
+    out_file,
     prepare_file,
     prepare_folder,
     print_json,
@@ -42,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help='build an hev_ems vehicle from a FASTSim 3 HEV (a shipped name or a YAML file)',
     )
     q.add_argument('source', metavar='NAME|FILE.yaml', help='e.g. prius, sonata, or a file')
-    q.add_argument('--out', type=Path, required=True, help='the hev_ems vehicle YAML to write')
+    q.add_argument('--out', type=out_file, required=True, help='the hev_ems vehicle YAML to write')
     add_fit_arg(q)
     add_min_on_arg(q)
     q.set_defaults(handler=cmd_import)
@@ -52,7 +53,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="FASTSim's own controller against MILP, TB-LP, DP and ECMS on the imported vehicle",
     )
     p.add_argument(
-        '--vehicle', required=True, help='FASTSim vehicle: prius, sonata, a name or a file'
+        '--vehicle', required=True,
+        help='FASTSim vehicle: prius, sonata, a part of a shipped name, or a FASTSim 3 vehicle '
+             'file (.yaml; an hev_ems vehicle file is not one)'
     )
     p.add_argument(
         '--cycle',
@@ -64,7 +67,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument(
         '--methods',
         default='milp,tblp,dp,ecms',
-        help='comma-separated hev_ems methods (default milp,tblp,dp,ecms)',
+        help='comma-separated hev_ems methods, any of milp, tblp, dp, ecms (default all four)',
     )
     add_fit_arg(p)
     add_min_on_arg(p)
@@ -121,6 +124,10 @@ def cmd_import(args: argparse.Namespace) -> int:
     from hev_ems.fastsim.vehicle import import_vehicle, report_lines
 
     out: Path = prepare_file(args.out, '--out')
+    source = Path(args.source)
+    if source.is_file() and out.exists() and out.samefile(source):
+        raise ConfigError(f'--out {out} is the FASTSim file being imported: it would be '
+                          'overwritten; choose another name')
     segments = fit_segments_arg(args)
     imported = import_vehicle(
         adapter.vehicle_data(args.source),
@@ -153,7 +160,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     """``hev-ems fastsim-compare``."""
     from hev_ems.fastsim.compare import METHODS, compare
 
-    methods = [m.strip() for m in args.methods.split(',') if m.strip()]
+    methods = list(dict.fromkeys(m.strip() for m in args.methods.split(',') if m.strip()))
     bad = [m for m in methods if m not in METHODS]
     if bad or not methods:
         raise ConfigError(f'--methods {args.methods!r}: choose from {", ".join(METHODS)}')
@@ -167,7 +174,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if not args.no_files:
         from hev_ems.plotting import plot_fastsim_compare
 
-        stem = f'fastsim-{slug(result.vehicle.params.name.split(" (")[0])}-{slug(cycle.name)}'
+        # a file's own name, so that an edited copy does not overwrite the shipped vehicle's
+        source = Path(args.vehicle)
+        name = source.stem if source.is_file() else result.vehicle.params.name.split(' (')[0]
+        stem = f'fastsim-{slug(name)}-{slug(cycle.name)}'
         png, path = args.out / f'{stem}.png', args.out / f'{stem}.json'
         with OutputSet(args.out) as files:
             plot_fastsim_compare(
@@ -276,7 +286,8 @@ def summary_lines(d: dict[str, Any]) -> list[str]:
     lines = [
         f'vehicle   {d["vehicle"]} ({d["fit"]} fit, {d["segments"]} segments per map)',
         f'cycle     {d["cycle"]} ({d["distance_km"]:.2f} km)',
-        f'min on    {d["min_on_time_s"]:g} s, {d["min_on_steps"]} steps, for every method',
+        f'min on    {d["min_on_time_s"]:g} s, {d["min_on_steps"]} '
+        f'{"step" if d["min_on_steps"] == 1 else "steps"}, for every method',
         *(f'note      {n}' for n in d['notes']),
         f'tractive  FASTSim {d["fastsim_tractive_wh_per_km"]:.2f} Wh/km, hev_ems '
         f'{d["tractive_wh_per_km"]:.2f} Wh/km ({100 * d["tractive_rel_diff"]:+.3f} %)',

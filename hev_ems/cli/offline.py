@@ -35,6 +35,7 @@ from hev_ems.cli.common import (
     load_inputs,
     lp_backend,
     milp_backend,
+    out_file,
     prepare_file,
     prepare_folder,
     print_json,
@@ -77,7 +78,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     add_output_args(p, 'the trajectory CSV, PNG and JSON')
     p.add_argument(
         '--write-model',
-        type=Path,
+        type=out_file,
         default=None,
         metavar='FILE.mps|FILE.lp',
         help='also write the solved problem for other solvers (for tblp: the LP '

@@ -16,6 +16,8 @@ from hev_ems.cli.common import (
     add_vehicle_args,
     fraction,
     info,
+    out_file,
+    out_folder,
     positive,
     prepare_file,
     prepare_folder,
@@ -206,10 +208,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser('demo', help='the supervisor and the bus over DDS on this machine, '
                                     'closed loop over a cycle, against the offline optimum')
     add_drive_args(p)
-    p.add_argument('--bag', type=Path, default=None,
+    p.add_argument('--bag', type=out_file, default=None,
                    help='record the run into this .mcap file (make demo: '
                         'demo-output/nedc-demo.mcap)')
-    p.add_argument('--out', type=Path, default=DEFAULT_DEMO_OUT,
+    p.add_argument('--out', type=out_folder, default=DEFAULT_DEMO_OUT,
                    help=f'folder for the PNG, JSON and logs (default {DEFAULT_DEMO_OUT})')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.add_argument('--milp-time-limit', type=positive, default=300.0,
@@ -222,7 +224,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
     p = sub.add_parser('record', help='record a closed-loop drive into a rosbag2 MCAP bag')
     add_drive_args(p)
-    p.add_argument('--out', type=Path, required=True, help='the .mcap file to write')
+    p.add_argument('--out', type=out_file, required=True, help='the .mcap file to write')
     p.add_argument('--transport', choices=['dds', 'none'], default='dds',
                    help='dds: the two nodes over DDS (default); none: in this process, the '
                         'same messages without DDS')

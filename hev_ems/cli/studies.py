@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import math
 from dataclasses import replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,6 +27,7 @@ from hev_ems.cli.common import (
     load_inputs,
     lp_backend,
     milp_backend,
+    out_folder,
     prepare_folder,
     print_json,
     tblp_options,
@@ -123,7 +123,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument('--points', type=int, default=101, help='thresholds evaluated (default 101)')
     p.add_argument('--with-milp', action='store_true', help='mark the MILP optimum')
     p.add_argument('--json', action='store_true', help='print one JSON object')
-    p.add_argument('--out', type=Path, default=DEFAULT_OUT,
+    p.add_argument('--out', type=out_folder, default=DEFAULT_OUT,
                    help=f'folder of the two PNGs and the JSON (default {DEFAULT_OUT})')
     p.set_defaults(handler=cmd_jcurve)
 

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from hev_ems.cli.common import print_json, warn
+from hev_ems.cli.common import out_folder, print_json, warn
 from hev_ems.errors import ConfigError, InfeasibleError
 from hev_ems.study.engine import EngineOptions
 
@@ -17,7 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser('study', help='a grid or list of cases (vehicles x cycles x battery x '
                                      'methods, online drives) on Dask, results in Parquet')
     p.add_argument('spec', type=spec_file, help='the study spec (YAML; see README)')
-    p.add_argument('--out', type=Path, required=True,
+    p.add_argument('--out', type=out_folder, required=True,
                    help='results folder: results.parquet, summary.json, PNGs')
     add_engine_args(p, default='local')
     p.add_argument('--resume', action='store_true',

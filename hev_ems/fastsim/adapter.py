@@ -106,16 +106,35 @@ def resolve_vehicle(spec: str) -> str:
 
 
 def load_vehicle_object(spec: str) -> Any:
-    """A ``fastsim.Vehicle`` from a shipped name (or a part of it) or a FASTSim 3 YAML file."""
+    """A ``fastsim.Vehicle`` from a shipped name (or a part of it) or a FASTSim 3 YAML file.
+
+    Raises:
+        ConfigError: the spec is empty or a folder, a file that is not a FASTSim 3 vehicle,
+            a ``.yaml`` name that is neither a file nor a shipped vehicle, or a name that
+            matches none or several of the shipped vehicles.
+    """
     fsim = _fastsim()
+    if not spec.strip():
+        raise ConfigError('the FASTSim vehicle is empty: give a shipped name (prius, sonata, '
+                          '...) or a FASTSim 3 YAML file')
     path = Path(spec)
-    if path.suffix.lower() in ('.yaml', '.yml') and (path.exists() or path.parent != Path()):
-        if not path.is_file():
-            raise ConfigError(f'cannot read FASTSim vehicle file {path}: no such file')
+    if path.is_dir():
+        raise ConfigError(f'FASTSim vehicle {spec}: is a folder, not a vehicle file')
+    yaml_name = path.suffix.lower() in ('.yaml', '.yml')
+    if path.is_file():
+        if not yaml_name:
+            raise ConfigError(f'FASTSim vehicle file {path}: FASTSim 3 reads a vehicle from a '
+                              '.yaml or .yml file; rename it')
         try:
             return fsim.Vehicle.from_file(str(path))
         except Exception as err:  # FASTSim raises plain exceptions for any bad field
             raise ConfigError(f'{path} is not a FASTSim 3 vehicle: {_first_line(err)}') from err
+    if yaml_name:  # not a file: a shipped resource's own name ('2016_TOYOTA_Prius_Two.yaml')?
+        shipped = {n.lower(): n for n in vehicle_names()}
+        name = shipped.get(path.stem.lower()) if path.parent == Path() else None
+        if name is None:
+            raise ConfigError(f'cannot read FASTSim vehicle file {path}: no such file')
+        return fsim.Vehicle.from_resource(name + '.yaml')
     return fsim.Vehicle.from_resource(resolve_vehicle(spec) + '.yaml')
 
 

@@ -584,8 +584,21 @@ def load_vehicle(path: str | Path | None = None) -> VehicleParams:
         ConfigError: the file cannot be read or holds invalid parameters.
     """
     file = Path(path) if path is not None else default_config_path()
-    data = read_yaml(file)
+    try:
+        data = read_yaml(file)
+    except ConfigError as err:
+        if not file.exists() and not file.suffix:  # 'prius': a FASTSim name, perhaps
+            raise ConfigError(f'{err} ({FASTSIM_HINT.format(source=file)})') from err
+        raise
     try:
         return vehicle_from_dict(data)
     except ConfigError as err:
+        if isinstance(data, Mapping) and 'pt_type' in data:  # FASTSim 3's layout
+            raise ConfigError(f'{file} is a FASTSim 3 vehicle, not an hev_ems one: '
+                              f'{FASTSIM_HINT.format(source=file)}') from err
         raise ConfigError(f'{file}: {err}') from err
+
+
+FASTSIM_HINT = 'to use a FASTSim vehicle, import it: hev-ems vehicle import-fastsim {source} ' \
+    '--out vehicle.yaml'
+"""How the errors of a vehicle file point a user holding a FASTSim vehicle to the import."""
