@@ -269,19 +269,40 @@ def plot_fastsim_compare(
     path: Path,
     labels: Sequence[str],
     fuel_l_per_100km: Sequence[float],
+    at_target_l_per_100km: Sequence[float],
     recost_l_per_100km: Sequence[float],
+    battery_miss_wh: Sequence[float],
     tractive_j_per_km: tuple[float, float],
     title: str,
 ) -> Path:
-    """FASTSim against hev_ems: fuel per method (own model and FASTSim's map), tractive energy."""
+    """FASTSim against hev_ems: fuel per method (own model and FASTSim's map), tractive energy.
+
+    The first row is FASTSim's own simulation. A method that ends off FASTSim's net battery
+    change (ECMS) shows its fuel as driven, a mark at its fuel valued at the target (what the
+    table's saving uses) and the miss under its name.
+    """
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.5), gridspec_kw={'width_ratios': [3, 1]})
     x = np.arange(len(labels))
-    ax0.bar(x - 0.2, fuel_l_per_100km, 0.4, label='own model')
-    ax0.bar(x + 0.2, recost_l_per_100km, 0.4, label="engine on FASTSim's map")
-    ax0.set_xticks(x, labels)
+    colors = ['tab:gray'] + ['tab:blue'] * (len(labels) - 1)
+    ax0.bar(x[:1] - 0.2, fuel_l_per_100km[:1], 0.4, color='tab:gray',
+            label="FASTSim's own simulation")
+    ax0.bar(x[1:] - 0.2, fuel_l_per_100km[1:], 0.4, color=colors[1:],
+            label='hev_ems, own model (as driven)')
+    ax0.bar(x + 0.2, recost_l_per_100km, 0.4, color='tab:orange',
+            label="engine power costed on FASTSim's map")
+    miss = [i for i, m in enumerate(battery_miss_wh) if abs(m) > 0.5]
+    if miss:
+        ax0.scatter(x[miss] - 0.2, [at_target_l_per_100km[i] for i in miss], marker='_', s=400,
+                    linewidths=2.5, color='black', zorder=3,
+                    label="own model, valued at FASTSim's battery change")
+    names = [f'{name}\n(ends {battery_miss_wh[i]:+.0f} Wh)' if i in miss else name
+             for i, name in enumerate(labels)]
+    ax0.set_xticks(x, names)
     ax0.set_ylabel('fuel [l/100 km]')
+    top = max(v for v in (*fuel_l_per_100km, *recost_l_per_100km) if np.isfinite(v))
+    ax0.set_ylim(0.0, 1.45 * top)  # room for the legend above the bars
     ax0.set_title(title, fontsize=10)
-    ax0.legend(fontsize=8)
+    ax0.legend(fontsize=8, loc='upper center', ncol=2)
     ax1.bar([0, 1], [t / 3600.0 for t in tractive_j_per_km], color=['tab:gray', 'tab:blue'])
     ax1.set_xticks([0, 1], ['FASTSim', 'hev_ems'])
     ax1.set_ylabel('tractive energy [Wh/km]')

@@ -184,7 +184,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
                 files.path(png.name),
                 [r.label for r in result.rows],
                 [r.fuel_l_per_100km for r in result.rows],
+                [r.at_target_l_per_100km for r in result.rows],
                 [r.recost_l_per_100km for r in result.rows],
+                [(r.battery_change_j - result.rows[0].battery_change_j) / (J_PER_KWH / 1e3)
+                 for r in result.rows],
                 (result.fastsim_tractive_j_per_km, result.tractive_j_per_km),
                 f'{data["vehicle"]} on {cycle.name} ({args.fit} fit, K = {data["segments"]})',
             )
