@@ -320,6 +320,28 @@ def test_a_fastsim_vehicle_given_where_an_hev_ems_one_belongs_points_to_the_impo
 
 
 @needs_fastsim
+@pytest.mark.parametrize(('edit', 'message'), [
+    (lambda h: h['res'].__setitem__('energy_capacity_joules', 1000.0),
+     'res.energy_capacity_joules x (res.max_soc - res.min_soc) = 1000 J x (0.95 - 0.25)'),
+    (lambda h: h['em'].__setitem__('pwr_out_max_watts', 0.0),
+     'the FASTSim vehicle field em.pwr_out_max_watts = 0 must be positive'),
+    (lambda h: h['fc']['eff_interp_from_pwr_out']['data'].__setitem__('values', [1.2] * 12),
+     'fc.eff_interp_from_pwr_out[0] = 1.2: efficiencies must lie in (0, 1]'),
+], ids=['capacity', 'motor-power', 'engine-efficiency'])
+def test_import_errors_name_the_fastsim_fields(tmp_path, capsys, edit, message):
+    import fastsim
+    import yaml
+
+    data = yaml.safe_load(fastsim.Vehicle.from_resource('2016_TOYOTA_Prius_Two.yaml').to_yaml())
+    edit(data['pt_type']['HEV'])
+    src = tmp_path / 'edited.yaml'
+    src.write_text(yaml.safe_dump(data))
+    assert main(['vehicle', 'import-fastsim', str(src), '--out', str(tmp_path / 'o.yaml')]) == 2
+    err = capsys.readouterr().err
+    assert message in err and 'np.float64' not in err, err
+
+
+@needs_fastsim
 def test_unknown_vehicle_names_the_choices():
     with pytest.raises(ConfigError, match='Prius'):
         adapter.resolve_vehicle('no such car')

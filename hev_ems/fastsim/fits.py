@@ -89,7 +89,8 @@ def evaluate(segments: Sequence[AffineSegment], x: np.ndarray) -> np.ndarray:
 
 
 def sample_curve(
-    grid: Sequence[float], values: Sequence[float], scale: float
+    grid: Sequence[float], values: Sequence[float], scale: float,
+    name: str = 'an efficiency curve',
 ) -> tuple[np.ndarray, np.ndarray]:
     """Sample an efficiency curve eta(x / scale) at :data:`SAMPLES` points of x in [0, scale].
 
@@ -97,6 +98,7 @@ def sample_curve(
         grid: output power fractions of the curve [-], increasing from 0.
         values: efficiency at each fraction [-].
         scale: output power at fraction 1 [W].
+        name: what the errors call the curve (FASTSim's field).
 
     Returns:
         (x, eta): output power [W] and efficiency [-].
@@ -104,9 +106,15 @@ def sample_curve(
     g = np.asarray(grid, dtype=float)
     v = np.asarray(values, dtype=float)
     if g.ndim != 1 or g.shape != v.shape or g.size < 2 or np.any(np.diff(g) <= 0.0):
-        raise ConfigError(f'an efficiency curve needs increasing fractions, got {list(g)}')
-    if np.any(v <= 0.0) or np.any(v > 1.0):
-        raise ConfigError(f'efficiencies must lie in (0, 1], got {list(v)}')
+        raise ConfigError(f'{name} needs increasing power fractions, got '
+                          f'{[float(f) for f in g.ravel()]}')
+    wrong = np.flatnonzero(~((v > 0.0) & (v <= 1.0)))
+    if wrong.size:
+        raise ConfigError(f'{name}[{wrong[0]}] = {float(v[wrong[0]]):g}: efficiencies must '
+                          'lie in (0, 1]')
+    if not (math.isfinite(scale) and scale > 0.0):
+        raise ConfigError(f'{name}: the power it is scaled by is {scale:g} W; it must be '
+                          'positive')
     x = np.linspace(0.0, float(g[-1]), SAMPLES) * scale
     return x, np.interp(x / scale, g, v)
 

@@ -169,6 +169,14 @@ def _get(data: Mapping[str, Any], path: str) -> Any:
     return node
 
 
+def _positive(data: Mapping[str, Any], path: str, where: str) -> float:
+    """A number of a FASTSim component that must be positive (a power, a capacity)."""
+    value = _number(data, path)
+    if not value > 0.0:
+        raise ConfigError(f'the FASTSim vehicle field {where}.{path} = {value:g} must be positive')
+    return value
+
+
 def _number(data: Mapping[str, Any], path: str) -> float:
     value = _get(data, path)
     if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
@@ -423,10 +431,11 @@ def import_vehicle(
     )
 
     fc = hev['fc']
-    p_fc = _number(fc, 'pwr_out_max_watts')
+    p_fc = _positive(fc, 'pwr_out_max_watts', 'fc')
     if thermal_note(fc):
         notes.append(thermal_note(fc))
-    x, eta = sample_curve(*_curve(fc, 'eff_interp_from_pwr_out'), p_fc)
+    x, eta = sample_curve(*_curve(fc, 'eff_interp_from_pwr_out'), p_fc,
+                          name='fc.eff_interp_from_pwr_out')
     fuel = fuel_curve(x, eta, float(fc.get('pwr_idle_fuel_watts') or 0.0))
     eng_seg = fit_segments(x, fuel, rule, k)
     e = 1.0 / eng_seg[0].slope
@@ -455,9 +464,9 @@ def import_vehicle(
     ]
 
     em = hev['em']
-    p_em = _number(em, 'pwr_out_max_watts')
+    p_em = _positive(em, 'pwr_out_max_watts', 'em')
     grid, values = _curve(em, 'eff_interp_achieved')
-    x, eta = sample_curve(grid, values, p_em)
+    x, eta = sample_curve(grid, values, p_em, name='em.eff_interp_achieved')
     elec = loss_curve(x, eta)
     mot_seg = fit_segments(x, elec, rule, k)
     eta_m = 1.0 / mot_seg[0].slope
@@ -485,7 +494,7 @@ def import_vehicle(
     )
 
     res = hev['res']
-    cap = _number(res, 'energy_capacity_joules')
+    cap = _positive(res, 'energy_capacity_joules', 'res')
     low, high = _number(res, 'min_soc'), _number(res, 'max_soc')
     aux = _number(data, 'pwr_aux_base_watts')
     if k == 1:
@@ -507,15 +516,21 @@ def import_vehicle(
         bat_seg = [right[0], left[0], *extra]
         both = (f'discharge efficiency {eta_d:.4f}, charge {eta_c:.4f}'
                 f'{_extra_note(extra, "internal")}')
-    battery = BatteryParams(
-        energy_capacity_j=cap * (high - low),
-        charge_efficiency=eta_c,
-        discharge_efficiency=eta_d,
-        auxiliary_power_w=aux,
-        internal_segments=tuple(
-            BatterySegment(slope=s.slope, intercept_w=s.intercept) for s in extra
-        ),
-    )
+    try:
+        battery = BatteryParams(
+            energy_capacity_j=cap * (high - low),
+            charge_efficiency=eta_c,
+            discharge_efficiency=eta_d,
+            auxiliary_power_w=aux,
+            internal_segments=tuple(
+                BatterySegment(slope=s.slope, intercept_w=s.intercept) for s in extra
+            ),
+        )
+    except ConfigError as err:  # name FASTSim's fields, which the user edits
+        raise ConfigError(
+            f'{err} (from FASTSim: the usable energy res.energy_capacity_joules x (res.max_soc '
+            f'- res.min_soc) = {cap:g} J x ({high:g} - {low:g}); the efficiencies from '
+            'res.eff_interp; pwr_aux_base_watts)') from err
     fits.append(
         _component_fit(
             'battery', bat_seg, x, chem, eta,
