@@ -537,3 +537,16 @@ def test_fastsim_failing_a_cycle_says_why(capsys):
     with pytest.raises(HevEmsError, match=r'FASTSim failed on NEDC: failed to meet speed trace; '
                                           r'prescribed speed: .* mph; achieved speed: .* mph'):
         adapter.simulate('prius', nedc())
+
+
+@needs_fastsim
+def test_a_cycle_that_does_not_start_at_rest_is_warned_about(tmp_path, capsys):
+    udds = adapter.load_cycle('udds')
+    speed = udds.speed_m_s.copy()
+    speed[0] = 0.5  # FASTSim starts at rest whatever the first speed is
+    path = tmp_path / 'moving.csv'
+    path.write_text('time_s,speed_m_s\n' + ''.join(f'{k},{v}\n' for k, v in enumerate(speed)))
+    assert main(['fastsim-compare', '--vehicle', 'prius', '--cycle', str(path), '--methods',
+                 'tblp', '--no-files']) == 0
+    err = capsys.readouterr().err
+    assert 'warning: moving starts at 0.5 m/s: FASTSim starts every drive at rest' in err

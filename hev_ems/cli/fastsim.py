@@ -22,6 +22,7 @@ from hev_ems.cli.common import (
     prepare_file,
     prepare_folder,
     print_json,
+    warn,
     write_json,
 )
 from hev_ems.cli.offline import add_baseline_args, check_baseline_args, run_method, slug
@@ -168,6 +169,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if not args.no_files:
         prepare_folder(args.out)
     cycle = compare_cycle(args.cycle)
+    if cycle.speed_m_s[0] > 0.0:
+        warn(f'{cycle.name} starts at {cycle.speed_m_s[0]:g} m/s: FASTSim starts every drive at '
+             'rest and does not use the first speed, hev_ems starts at it, so the two drives '
+             'differ in the first step')
     result = compare(args.vehicle, cycle, runner(args), methods, FitRule(args.fit),
                      fit_segments_arg(args), args.min_on_time)
     data = as_dict(result)
