@@ -550,3 +550,11 @@ def test_a_cycle_that_does_not_start_at_rest_is_warned_about(tmp_path, capsys):
                  'tblp', '--no-files']) == 0
     err = capsys.readouterr().err
     assert 'warning: moving starts at 0.5 m/s: FASTSim starts every drive at rest' in err
+
+
+@needs_fastsim
+def test_a_fastsim_cycle_name_without_its_prefix_says_how_to_write_it(capsys):
+    assert main(['solve', '--cycle', 'udds', '--no-files']) == 2
+    assert "'udds' is a FASTSim cycle: write fastsim:udds" in capsys.readouterr().err
+    assert main(['solve', '--cycle', 'fastsim:nope', '--no-files']) == 2
+    assert "unknown FASTSim cycle 'nope': give one of hwfet, udds" in capsys.readouterr().err

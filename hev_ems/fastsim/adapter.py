@@ -74,6 +74,14 @@ def _fastsim() -> Any:
     return fastsim
 
 
+def _fastsim_available() -> bool:
+    try:
+        _fastsim()
+    except FastsimMissingError:
+        return False
+    return True
+
+
 def vehicle_names() -> list[str]:
     """FASTSim's shipped vehicles (resource names without '.yaml')."""
     return sorted(Path(str(p)).stem for p in _fastsim().Vehicle.list_resources())
@@ -164,6 +172,10 @@ def resolve_cycle(spec: str, time_step_s: float | None = None) -> Cycle:
         return builtin.load_cycle(spec, time_step_s)
     except CycleError as err:
         if str(err).startswith('unknown cycle'):  # and FASTSim's, which only this layer knows
+            key = spec.strip().lower().removesuffix('.csv')
+            if _fastsim_available() and key in cycle_names():
+                raise CycleError(f'{spec!r} is a FASTSim cycle: write {FASTSIM_PREFIX}{key}'
+                                 ) from None
             raise CycleError(f'{err}, or {FASTSIM_PREFIX}NAME (a FASTSim cycle, e.g. '
                              f'{FASTSIM_PREFIX}udds or {FASTSIM_PREFIX}hwfet)') from None
         raise
@@ -180,7 +192,7 @@ def load_cycle(name: str) -> Cycle:
     names = cycle_names()
     key = name.strip().lower().removesuffix('.csv')
     if key not in names:
-        raise CycleError(f'unknown FASTSim cycle {name!r}: give one of {names}')
+        raise CycleError(f'unknown FASTSim cycle {name!r}: give one of {", ".join(names)}')
     data = _fastsim().Cycle.from_resource(key + '.csv').to_dict(data_fmt='yaml')
     t = np.asarray(data['time_seconds'], dtype=float)
     steps = np.diff(t)

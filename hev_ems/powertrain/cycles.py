@@ -527,5 +527,6 @@ def load_cycle(spec: str, time_step_s: float | None = None) -> Cycle:
     if path.suffix.lower() == '.csv' or path.exists():
         return read_csv(path, time_step_s)
     raise CycleError(
-        f'unknown cycle {spec!r}: give one of {sorted(BUILTIN_CYCLES)} or a CSV file path'
+        f'unknown cycle {spec!r}: give one of {", ".join(sorted(BUILTIN_CYCLES))} or a CSV file '
+        'path'
     )
