@@ -14,7 +14,7 @@ import numpy as np  # noqa: E402
 from hev_ems.powertrain.cycles import Cycle  # noqa: E402
 from hev_ems.powertrain.model import StepMaps  # noqa: E402
 from hev_ems.results import StrategyResult  # noqa: E402
-from hev_ems.units import KMH_PER_M_S, W_PER_KW  # noqa: E402
+from hev_ems.units import J_PER_KWH, KMH_PER_M_S, W_PER_KW  # noqa: E402
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:
@@ -246,23 +246,39 @@ def plot_lines(
 def plot_pareto(
     path: Path, points: Sequence[Mapping[str, float]], keys: Sequence[str], title: str
 ) -> Path:
-    """Fuel against the first size key, coloured by the second; the front drawn as a line."""
+    """Fuel against the first size key, coloured by the second; the front drawn as a line.
+
+    Keys in J and W are shown in kWh and kW, as the rest of the study's plots.
+    """
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    x = np.array([p[keys[0]] for p in points], dtype=float)
+    (xlabel, xscale), colour = _size_axis(keys[0]), _size_axis(keys[1]) if len(keys) > 1 else None
+    x = np.array([p[keys[0]] for p in points], dtype=float) * xscale
     y = np.array([p['fuel_g'] for p in points], dtype=float)
-    c = np.array([p[keys[1]] for p in points], dtype=float) if len(keys) > 1 else None
+    c = None
+    if colour is not None:
+        c = np.array([p[keys[1]] for p in points], dtype=float) * colour[1]
     sc = ax.scatter(x, y, c=c, cmap='viridis', s=25)
-    if c is not None:
-        fig.colorbar(sc, ax=ax, label=keys[1])
+    if colour is not None:
+        fig.colorbar(sc, ax=ax, label=colour[0])
     front = np.array([bool(p['front']) for p in points])
     order = np.argsort(x[front])
     ax.plot(x[front][order], y[front][order], 'r-', marker='s', mfc='none', label='Pareto front')
-    ax.set_xlabel(keys[0])
+    ax.set_xlabel(xlabel)
     ax.set_ylabel('fuel over all cycles [g]')
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     return _save(fig, path)
+
+
+def _size_axis(key: str) -> tuple[str, float]:
+    """A varied vehicle key's axis label and the factor from its SI unit to the one shown."""
+    name = key.removeprefix('vehicle.')
+    for suffix, unit, factor in (('_j', 'kWh', 1.0 / J_PER_KWH), ('_w', 'kW', 1.0 / W_PER_KW),
+                                 ('_kg', 'kg', 1.0), ('_m2', 'm2', 1.0)):
+        if name.endswith(suffix):
+            return f'{name.removesuffix(suffix)} [{unit}]', factor
+    return name, 1.0
 
 
 def plot_fastsim_compare(

@@ -64,3 +64,8 @@ class Progress:
         if self.enabled and self._tty:
             self.stream.write('\n')
             self.stream.flush()
+
+
+def count(n: int, noun: str) -> str:
+    """'1 case', '2 cases'."""
+    return f'{n} {noun}' if n == 1 else f'{n} {noun}s'

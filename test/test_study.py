@@ -321,3 +321,13 @@ def test_an_online_case_over_a_bag_is_the_tune_drive(ece_bag: Path) -> None:
         drive.fuel_j, drive.final_energy_frac, drive.fallbacks)
     with pytest.raises(ConfigError, match='start and the preview come from the bag'):
         build_study({'online': {'bag': str(ece_bag), 'start': 0.4}})
+
+
+def test_the_pareto_axes_show_kwh_and_kw_as_the_other_plots() -> None:
+    from hev_ems.plotting import _size_axis
+
+    label, factor = _size_axis('vehicle.battery.energy_capacity_j')
+    assert label == 'battery.energy_capacity [kWh]' and factor * 2.88e6 == pytest.approx(0.8)
+    assert _size_axis('vehicle.motor.max_power_w') == ('motor.max_power [kW]', 1e-3)
+    assert _size_axis('vehicle.chassis.mass_kg') == ('chassis.mass [kg]', 1.0)
+    assert _size_axis('vehicle.gearbox.efficiency') == ('gearbox.efficiency', 1.0)

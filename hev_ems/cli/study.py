@@ -9,6 +9,7 @@ from pathlib import Path
 
 from hev_ems.cli.common import out_folder, print_json, warn
 from hev_ems.errors import ConfigError, InfeasibleError
+from hev_ems.progress import count
 from hev_ems.study.engine import EngineOptions
 
 
@@ -70,8 +71,8 @@ def cmd_study(args: argparse.Namespace) -> int:
     study = load_spec(args.spec)
     quiet = args.json
     if not quiet:
-        print(f'{args.spec}: {_count(len(study.cases), "case")}, '
-              f'{_count(len(study.cycles), "cycle")}, {_count(len(study.vehicles), "vehicle")}',
+        print(f'{args.spec}: {count(len(study.cases), "case")}, '
+              f'{count(len(study.cycles), "cycle")}, {count(len(study.vehicles), "vehicle")}',
               file=sys.stderr)
     run = run_study(study, args.out, engine, resume=args.resume, size=args.batch_size,
                     progress=not quiet)
@@ -102,11 +103,6 @@ def cmd_study(args: argparse.Namespace) -> int:
         for name, path in files.items():
             print(f'{name}: {path}')
     return _failures(run.ran, run.failed, run.results)
-
-
-def _count(n: int, noun: str) -> str:
-    """'1 case', '2 cases'."""
-    return f'{n} {noun}' if n == 1 else f'{n} {noun}s'
 
 
 def _failures(ran: int, failed: int, results: Path) -> int:

@@ -12,7 +12,7 @@ from typing import Any
 
 from hev_ems import __version__
 from hev_ems.errors import ConfigError
-from hev_ems.progress import Progress
+from hev_ems.progress import Progress, count
 from hev_ems.study.cases import COLUMNS, UNEXPECTED, make_batches, run_batch
 from hev_ems.study.engine import Engine, EngineOptions
 from hev_ems.study.spec import Case, Study, dotted_value
@@ -145,7 +145,7 @@ def run_study(
         retried = sum(c.case_id in errors for c in todo)
         n = size or batch_size(todo, eng.workers)
         batches = make_batches(study, todo, n)
-        bar = Progress(len(todo), f'{len(todo)} cases on {eng.workers} workers',
+        bar = Progress(len(todo), f'{count(len(todo), "case")} on {count(eng.workers, "worker")}',
                        enabled=progress and bool(todo))
         for rows in eng.imap_unordered(run_batch, batches):
             store.write(rows)
