@@ -78,7 +78,7 @@ def test_the_issue_spec_expands_to_24_cases(tmp_path: Path) -> None:
     ({'cycles': ['nedc'], 'method_options': {'dp': {'grid': 11}}},
      "method_options.dp: unknown option 'grid'"),
     ({'cycles': ['nedc'], 'online': {'cycle': 'ece15', 'vary': {'horizon': [10]}}},
-     "online: 'horizon' is not a supervisor parameter"),
+     "online: 'horizon' is not a parameter of the supervisor algorithm"),
     ({'cycles': ['nedc'], 'online': {'cycle': 'ece15', 'vary': {'horizon_steps': [0]}}},
      'horizon_steps = 0 is outside'),
     ([1, 2], 'the spec must be a mapping'),

@@ -68,8 +68,10 @@ def test_axes_take_any_supervisor_parameter_with_its_type() -> None:
     assert tuning.parse_axis('threshold_tol=1e-1, 1e-3') == ('threshold_tol', [0.1, 0.001])
     assert tuning.parse_axis('target_mode=fixed,reference') == ('target_mode',
                                                                 ['fixed', 'reference'])
-    with pytest.raises(ConfigError, match='not a supervisor parameter'):
+    with pytest.raises(ConfigError, match='horizon: not a parameter of the supervisor algorithm'):
         tuning.parse_axis('horizon=30')
+    with pytest.raises(ConfigError, match="autostart: .*the node's own autostart"):
+        tuning.parse_axis('autostart=true,false')
     with pytest.raises(ConfigError, match="'3.5' is not an integer"):
         tuning.parse_axis('horizon_steps=3.5')
     with pytest.raises(ConfigError, match='must be NAME=V1,V2'):

@@ -606,7 +606,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument('--threshold-tol', type=float_list, default=None,
                    help='TB-LP tolerances, comma-separated (default 1e-1,1e-2,1e-3)')
     p.add_argument('--axis', action='append', default=[], metavar='NAME=V1,V2',
-                   help='one more axis: any supervisor parameter, e.g. target_mode=fixed,'
+                   help='one more axis: any parameter of the supervisor algorithm '
+                        '(SupervisorParams), e.g. target_mode=fixed,'
                         'reference (repeatable, each parameter once; horizon_steps/'
                         'threshold_tol instead of the two above)')
     add_engine_args(p, default='local')

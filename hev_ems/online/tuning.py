@@ -146,7 +146,9 @@ def parse_axis(text: str) -> tuple[str, list[Any]]:
         raise ConfigError(f'--axis {text!r} must be NAME=V1,V2,... (e.g. horizon_steps=60,120)')
     known = sorted(f.name for f in fields(SupervisorParams))
     if name not in known:
-        raise ConfigError(f'--axis {name}: not a supervisor parameter; known: {known}')
+        raise ConfigError(f'--axis {name}: not a parameter of the supervisor algorithm '
+                          f"(SupervisorParams; the node's own autostart and vehicle_config are "
+                          f"not swept: a drive runs the bag's vehicle); known: {', '.join(known)}")
     out: list[Any] = []
     for part in (v.strip() for v in values.split(',')):
         try:

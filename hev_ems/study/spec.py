@@ -362,8 +362,10 @@ class _Builder:
         for key in list(fixed) + list(axes):
             if key not in SupervisorParams.__dataclass_fields__:  # type: ignore[attr-defined]
                 known = [f.name for f in fields(SupervisorParams)]
-                raise ConfigError(f'online: {key!r} is not a supervisor parameter; known: '
-                                  f'{known}')
+                raise ConfigError(f'online: {key!r} is not a parameter of the supervisor '
+                                  "algorithm (SupervisorParams; the node's own autostart and "
+                                  "vehicle_config are not: vary the vehicle under 'vehicle'); "
+                                  f"known: {', '.join(known)}")
         self.sup_keys += [k for k in axes if k not in self.sup_keys]
         combos = [dict(zip(axes, c, strict=True)) for c in itertools.product(*axes.values())]
         if 'bag' in online:
