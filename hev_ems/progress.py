@@ -69,3 +69,16 @@ class Progress:
 def count(n: int, noun: str) -> str:
     """'1 case', '2 cases'."""
     return f'{n} {noun}' if n == 1 else f'{n} {noun}s'
+
+
+def duration(seconds: float) -> str:
+    """A duration as a person reads it: '0.4 s', '42 s', '3.5 min', '2.1 h', '116 days'."""
+    if seconds < 10.0:
+        return f'{seconds:.1f} s'
+    if seconds < 60.0:
+        return f'{seconds:.0f} s'
+    if seconds < 3600.0:
+        return f'{seconds / 60.0:.1f} min'
+    if seconds < 86400.0:
+        return f'{seconds / 3600.0:.1f} h'
+    return f'{seconds / 86400.0:.0f} days'

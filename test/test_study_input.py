@@ -220,3 +220,20 @@ def test_battery_errors_name_the_spec_keys_not_the_cli_flags(
 def test_a_case_battery_error_names_the_case() -> None:
     text = error({'cases': [{'cycle': 'ece15', 'method': 'tblp', 'battery': {'start': 1.5}}]})
     assert 'cases[0].battery.start = 1.5 is outside [0, 1]' in text and '--eb' not in text, text
+
+
+def test_the_study_says_its_rough_cpu_time_and_warns_when_it_is_large(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from hev_ems.cli import study as study_cmd
+    from hev_ems.study.runner import COST_S, rough_cpu_s
+
+    cases = build_study({'cycles': ['nedc', 'ece15'], 'methods': ['tblp', 'milp']})
+    nedc, ece = 1180, 195
+    assert rough_cpu_s(cases) == pytest.approx(
+        (COST_S['tblp'] + COST_S['milp']) * (nedc + ece) / nedc)
+    monkeypatch.setattr(study_cmd, 'LARGE_CPU_S', 0.0)
+    assert study_cli(tmp_path, 'cycles: [ece15]\nmethods: [tblp]\n') == 0
+    err = capsys.readouterr().err
+    assert 'spec.yaml: 1 case, 1 cycle, 1 vehicle; roughly 0.0 s of CPU' in err
+    assert 'warning: this study is roughly 0.0 s of CPU time: check the axes of' in err

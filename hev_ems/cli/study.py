@@ -9,8 +9,11 @@ from pathlib import Path
 
 from hev_ems.cli.common import out_folder, print_json, warn
 from hev_ems.errors import ConfigError, InfeasibleError
-from hev_ems.progress import count
+from hev_ems.progress import count, duration
 from hev_ems.study.engine import EngineOptions
+
+LARGE_CPU_S = 86400.0
+"""A study estimated above this much CPU time [s] is warned about before it starts."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -60,7 +63,7 @@ def spec_file(text: str) -> Path:
 def cmd_study(args: argparse.Namespace) -> int:
     """``hev-ems study``: every check before any work, then the run, then the summary."""
     from hev_ems.study import summary
-    from hev_ems.study.runner import run_study
+    from hev_ems.study.runner import rough_cpu_s, run_study
     from hev_ems.study.spec import load_spec
 
     engine = engine_options(args)
@@ -70,10 +73,15 @@ def cmd_study(args: argparse.Namespace) -> int:
         raise FileNotFoundError(2, 'no such file', str(args.spec))
     study = load_spec(args.spec)
     quiet = args.json
+    cpu_s = rough_cpu_s(study)
     if not quiet:
         print(f'{args.spec}: {count(len(study.cases), "case")}, '
-              f'{count(len(study.cycles), "cycle")}, {count(len(study.vehicles), "vehicle")}',
+              f'{count(len(study.cycles), "cycle")}, {count(len(study.vehicles), "vehicle")}; '
+              f'roughly {duration(cpu_s)} of CPU (typical times per method, not measured)',
               file=sys.stderr)
+    if cpu_s > LARGE_CPU_S:
+        warn(f'this study is roughly {duration(cpu_s)} of CPU time: check the axes of '
+             f'{args.spec} (Ctrl-C stops it and keeps what is done; --resume goes on)')
     run = run_study(study, args.out, engine, resume=args.resume, size=args.batch_size,
                     progress=not quiet)
     rows = summary.load(run.results)

@@ -96,6 +96,24 @@ def cases_hash(study: Study) -> str:
     return h.hexdigest()[:16]
 
 
+NEDC_STEPS = 1180
+"""The length COST_S is given for; an online case over a bag counts as that long."""
+
+
+def rough_cpu_s(study: Study) -> float:
+    """A rough CPU time of every case of a study [s], to say before it starts.
+
+    COST_S per method, scaled by the length of each case's cycle. Not a measurement: a MILP's
+    time in particular varies by orders of magnitude with the vehicle and the bounds.
+    """
+    total = 0.0
+    for c in study.cases:
+        data = study.cycles.get(c.cycle)
+        steps = data.cycle.steps if data is not None else NEDC_STEPS
+        total += COST_S.get(c.method, 1.0) * steps / NEDC_STEPS
+    return total
+
+
 def batch_size(cases: Sequence[Case], workers: int) -> int:
     """Cases per task: about TASK_TARGET_S of work, and enough tasks to balance the workers."""
     if not cases:
