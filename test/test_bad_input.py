@@ -118,7 +118,7 @@ def test_scan_of_a_cycle_that_burns_no_fuel(capsys, tmp_path: Path,  # noqa: ANN
     code, out, _ = run(capsys, 'scan', '--cycle', zero_cycle, '--targets=-0.01,0', '--with-milp',
                        '--json', '--out', str(tmp_path))
     assert code == 0
-    for text in (out, (tmp_path / 'scan.json').read_text()):
+    for text in (out, (tmp_path / 'zero-scan.json').read_text()):
         rows = strict_json(text)['rows']
         assert rows[0]['milp']['fuel_g'] == 0.0 and rows[0]['fuel_diff_pct'] == 0.0
         assert rows[1]['milp']['status'] == 'infeasible' and rows[1]['fuel_diff_pct'] is None

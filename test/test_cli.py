@@ -123,7 +123,7 @@ def test_scan_and_compare(capsys, tmp_path: Path) -> None:  # noqa: ANN001
     code, out, err = run(capsys, 'scan', '--cycle', 'ece15', '--targets=-0.05,0,0.05',
                          '--with-milp', '--out', str(tmp_path))
     assert code == 0
-    assert 'TB-LP total' in out and (tmp_path / 'scan.png').stat().st_size > 0
+    assert 'TB-LP total' in out and (tmp_path / 'ece-15-scan.png').stat().st_size > 0
     assert 'scan [' in err  # the progress bar
     code, out, _ = run(capsys, 'compare', '--cycle', 'ece15', '--json', '--out', str(tmp_path))
     data = json.loads(out)

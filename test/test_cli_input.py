@@ -46,8 +46,8 @@ def computing(*args: object, **kwargs: object) -> None:
 # --- 1. an output name taken by a folder ----------------------------------------------------
 @pytest.mark.parametrize(('argv', 'module', 'name', 'taken'), [
     (['solve'], 'offline', 'run_method', 'ece-15-tblp.json'),
-    (['scan', '--targets=0'], 'studies', 'tblp', 'scan.json'),
-    (['compare'], 'studies', 'solve_milp', 'compare.json'),
+    (['scan', '--targets=0'], 'studies', 'tblp', 'ece-15-scan.json'),
+    (['compare'], 'studies', 'solve_milp', 'ece-15-compare.json'),
 ], ids=['solve', 'scan', 'compare'])
 def test_output_name_taken_by_a_folder_is_checked_before_computing(
         capsys, monkeypatch, tmp_path: Path, argv: list[str], module: str, name: str,  # noqa: ANN001
@@ -109,7 +109,7 @@ def test_scan_without_a_feasible_target_is_an_error_after_the_table(capsys,  # n
     one_error_line(code, err, 'scan: no target can be met without slack, Delta E_b = '
                               '+0.45 (infeasible), +0.4 (infeasible)')
     assert out.count('infeasible') == 2 and 'TB-LP total' in out
-    assert (tmp_path / 'scan.json').exists()  # written before the error, as solve does
+    assert (tmp_path / 'ece-15-scan.json').exists()  # written before the error, as solve does
 
 
 def test_scan_with_some_infeasible_targets_warns(capsys) -> None:  # noqa: ANN001

@@ -43,6 +43,7 @@ from hev_ems.cli.offline import (
 )
 from hev_ems.cli.study import add_engine_args, engine_options
 from hev_ems.errors import ConfigError, InfeasibleError
+from hev_ems.fastsim.adapter import resolve_cycle
 from hev_ems.powertrain.scenario import BatteryWindow
 from hev_ems.problems import Formulation, relaxed, scheduled
 from hev_ems.progress import Progress
@@ -148,7 +149,10 @@ def cmd_compare(args: argparse.Namespace) -> int:
             raise ConfigError(f'the {case} case (E_b,min = {eb_min:g}): {err}') from err
     if not args.no_files:
         prepare_folder(args.out)
-        check_names(args.out, ['compare.json'])
+    # named after the cycle, as compare --all's files: another cycle's do not overwrite them
+    name = f'{slug(resolve_cycle(args.cycle, args.dt).name)}-compare.json'
+    if not args.no_files:
+        check_names(args.out, [name])
     report: dict[str, Any] = {'cycle': args.cycle, 'cases': {}}
     progress = Progress(len(cases) * 3, 'compare', enabled=not args.json)
     for case, window in cases.items():
@@ -190,7 +194,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     else:
         print(_compare_table(report))
     if not args.no_files:
-        path = args.out / 'compare.json'
+        path = args.out / name
         with OutputSet(args.out) as files:
             write_json(files.path(path.name), report)
         if not args.json:
@@ -399,7 +403,9 @@ def cmd_scan(args: argparse.Namespace) -> int:
     engine = engine_options(args)  # refuses --workers with scan's default, inline
     if not args.no_files:
         prepare_folder(args.out)
-        check_names(args.out, ['scan.png', 'scan.json'])
+    stem = f'{slug(resolve_cycle(args.cycle, args.dt).name)}-scan'  # another cycle's is kept
+    if not args.no_files:
+        check_names(args.out, [f'{stem}.png', f'{stem}.json'])
     base = load_inputs(args)
     rows: list[dict[str, Any]] = []
     progress = Progress(len(args.targets), 'scan', enabled=not args.json)
@@ -471,7 +477,7 @@ def cmd_scan(args: argparse.Namespace) -> int:
         fuel = {'TB-LP': [_nan(r['tblp']['fuel_g']) for r in rows]}
         if args.with_milp:
             fuel['MILP'] = [_nan(r['milp']['fuel_g']) for r in rows]
-        png = args.out / 'scan.png'
+        png = args.out / f'{stem}.png'
         with OutputSet(args.out) as files:
             plot_scan(
                 files.path(png.name),
@@ -479,9 +485,9 @@ def cmd_scan(args: argparse.Namespace) -> int:
                 fuel,
                 f'{base.cycle.name}: fuel against the battery target',
             )
-            write_json(files.path('scan.json'), report)
+            write_json(files.path(f'{stem}.json'), report)
         if not args.json:
-            print(f'written: {png}, {args.out / "scan.json"}')
+            print(f'written: {png}, {args.out / f"{stem}.json"}')
     missed = [
         f'{row["delta_eb_frac"]:+g} ({row["tblp"]["status"]})'
         for row in rows
