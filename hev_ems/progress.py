@@ -40,16 +40,16 @@ class Progress:
             self._first = (self.done, now)
         first_done, first_s = self._first
         if self.done > first_done:
-            left = f'{(now - first_s) / (self.done - first_done) * (self.total - self.done):5.1f}'
+            left = _span((now - first_s) / (self.done - first_done) * (self.total - self.done))
         elif self.done >= self.total:
-            left = f'{0.0:5.1f}'
+            left = _span(0.0)
         else:  # one item so far: a guess from it, unless many follow
-            left = f'{elapsed / frac - elapsed:5.1f}' if self.total < 10 else '    ?'
+            left = _span(elapsed / frac - elapsed) if self.total < 10 else '    ? s'
         width = 30
         bar = '#' * int(frac * width) + '-' * (width - int(frac * width))
         text = (
             f'{self.label} [{bar}] {self.done}/{self.total} {100 * frac:3.0f}% '
-            f'{elapsed:5.1f} s elapsed, {left} s left {note}'
+            f'{_span(elapsed)} elapsed, {left} left {note}'
         )
         if self._tty:
             self.stream.write('\r' + text[:160])
@@ -81,4 +81,10 @@ def duration(seconds: float) -> str:
         return f'{seconds / 60.0:.1f} min'
     if seconds < 86400.0:
         return f'{seconds / 3600.0:.1f} h'
-    return f'{seconds / 86400.0:.0f} days'
+    days = seconds / 86400.0
+    return f'{days:.1f} days' if days < 10.0 else f'{days:.0f} days'
+
+
+def _span(seconds: float) -> str:
+    """A bar's time: seconds up to 100 s ('  9.5 s'), then as :func:`duration` ('3.5 min')."""
+    return f'{seconds:5.1f} s' if seconds < 100.0 else f'{duration(seconds):>7}'

@@ -34,3 +34,11 @@ def test_a_short_run_guesses_from_its_first_item(monkeypatch: pytest.MonkeyPatch
     first, last = out.getvalue().splitlines()
     assert '1/2' in first and '  2.0 s left' in first
     assert '2/2' in last and '  0.0 s left' in last
+
+
+def test_long_times_read_as_minutes_hours_and_days() -> None:
+    from hev_ems.progress import _span, duration
+
+    assert [duration(s) for s in (0.42, 42.0, 210.0, 7560.0, 90000.0, 1e7)] == [
+        '0.4 s', '42 s', '3.5 min', '2.1 h', '1.0 days', '116 days']
+    assert _span(9.5) == '  9.5 s' and _span(4000.0) == '  1.1 h'
