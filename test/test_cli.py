@@ -130,6 +130,10 @@ def test_scan_and_compare(capsys, tmp_path: Path) -> None:  # noqa: ANN001
     assert set(data['cases']) == {'inactive', 'active'}
     for case in data['cases'].values():
         assert case['methods']['tblp-price']['fuel_diff_pct'] >= -0.02
+    # the files are named after the cycle, and the JSON file holds what was printed
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        'ece-15-compare.json', 'ece-15-scan.json', 'ece-15-scan.png']
+    assert json.loads((tmp_path / 'ece-15-compare.json').read_text()) == data
 
 
 @pytest.mark.parametrize('method', ['dp', 'ecms'])

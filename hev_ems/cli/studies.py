@@ -150,9 +150,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     if not args.no_files:
         prepare_folder(args.out)
     # named after the cycle, as compare --all's files: another cycle's do not overwrite them
-    name = f'{slug(resolve_cycle(args.cycle, args.dt).name)}-compare.json'
+    json_name = f'{slug(resolve_cycle(args.cycle, args.dt).name)}-compare.json'
     if not args.no_files:
-        check_names(args.out, [name])
+        check_names(args.out, [json_name])
     report: dict[str, Any] = {'cycle': args.cycle, 'cases': {}}
     progress = Progress(len(cases) * 3, 'compare', enabled=not args.json)
     for case, window in cases.items():
@@ -194,7 +194,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     else:
         print(_compare_table(report))
     if not args.no_files:
-        path = args.out / name
+        path = args.out / json_name
         with OutputSet(args.out) as files:
             write_json(files.path(path.name), report)
         if not args.json:
