@@ -249,3 +249,54 @@ def test_hypothesis_backends_agree_and_trajectories_are_physical(
                 e = res.values['battery_energy_j']
                 assert np.all(e[1:] >= b['min_energy_j'] - tol)
                 assert np.all(e[1:] <= b['max_energy_j'] + tol)
+
+
+# --- the simulated vehicle's battery never holds less than nothing or more than its capacity --
+def _bus(energy_frac: float, cycle: Cycle) -> tuple[object, float]:
+    from hev_ems.online.simulation import BusSimulator
+    from hev_ems.powertrain.config import load_vehicle
+
+    vehicle = load_vehicle()
+    cap = vehicle.battery.energy_capacity_j
+    return BusSimulator(vehicle=vehicle, cycle=cycle, initial_energy_j=energy_frac * cap), cap
+
+
+def test_an_empty_battery_cuts_the_motor_and_counts_what_it_cannot_supply() -> None:
+    cruise = Cycle(name='cruise', time_step_s=1.0, speed_m_s=np.full(6, 15.0), gear=None,
+                   grade_rad=np.zeros(5))
+    bus, cap = _bus(0.0, cruise)
+    rec = bus.apply(False, 20e3)  # electric drive from an empty battery
+    assert rec.battery_limited and rec.motor_power_w <= 1e-6 and bus.energy_j >= 0.0
+    assert rec.unmet_power_w > 0.0  # the engine is off: the request goes unmet
+    rec = bus.apply(True, 20e3)  # the engine on: it takes over what the motor may not deliver
+    assert rec.battery_limited and bus.energy_j >= 0.0 and rec.engine_power_w > 0.0
+    assert rec.unmet_power_w == pytest.approx(0.0, abs=1e-6)
+    stop = Cycle(name='stop', time_step_s=1.0, speed_m_s=np.zeros(4), gear=None,
+                 grade_rad=np.zeros(3))
+    bus, _ = _bus(0.0, stop)
+    rec = bus.apply(False, 0.0)  # at standstill nothing can feed the auxiliaries
+    aux = bus.vehicle.battery.auxiliary_power_w
+    assert bus.energy_j == 0.0 and rec.battery_limited
+    assert rec.unmet_power_w == pytest.approx(aux / bus.vehicle.battery.discharge_efficiency,
+                                              rel=0.05)
+
+
+def test_a_full_battery_takes_no_more_charge() -> None:
+    cruise = Cycle(name='cruise', time_step_s=1.0, speed_m_s=np.full(4, 15.0), gear=None,
+                   grade_rad=np.zeros(3))
+    bus, cap = _bus(1.0, cruise)
+    rec = bus.apply(True, -20e3)  # charging while the engine drives
+    assert rec.battery_limited and bus.energy_j <= cap
+    assert bus.energy_j == pytest.approx(cap, rel=1e-9)
+
+
+def test_a_drive_started_on_an_empty_battery_stays_physical() -> None:
+    from hev_ems.online.closed_loop import DriveSetup, drive
+    from hev_ems.online.supervisor import SupervisorParams
+    from hev_ems.powertrain.config import load_vehicle
+    from hev_ems.powertrain.cycles import ece15
+
+    result = drive(DriveSetup(vehicle=load_vehicle(), cycle=ece15(), params=SupervisorParams(),
+                              initial_energy_frac=0.0))
+    assert min(result.battery_energy_j) >= 0.0  # it was -10.8 kJ before the bus's limits
+    assert result.unmet_energy_j > 1e3

@@ -34,7 +34,7 @@ from hev_ems.online.supervisor import INTEGER_TEXT, SupervisorParams, parameter_
 from hev_ems.powertrain.config import load_vehicle
 from hev_ems.powertrain.model import check_drivable, step_maps
 from hev_ems.progress import Progress
-from hev_ems.results import energy_price, fuel_at_target_j
+from hev_ems.results import SLACK_TOLERANCE_J, energy_price, fuel_at_target_j
 
 DEFAULT_DEMO_OUT = Path('demo-output')
 
@@ -151,6 +151,14 @@ def warn_fallbacks(steps: int, fallbacks: int, deadline_misses: int | None,
     missed = ('' if deadline_misses is None else f' and {deadline_misses} missed the deadline '
               f'(time_budget_s = {time_budget_s:g} s)')
     warn(f'{fallbacks} of {steps} steps fell back (setpoints not from the plan){missed}')
+
+
+def warn_unmet(unmet_energy_j: float) -> None:
+    """Warn when a drive left more of the demand unmet than a study's 'degraded' allows."""
+    if unmet_energy_j > SLACK_TOLERANCE_J:
+        warn(f'the drive left {unmet_energy_j:.4g} J of the demand unmet (unmet_energy_j): a '
+             'request beyond the powertrain, or a battery at its limit (an empty one cannot '
+             'drive the motor or feed the auxiliaries)')
 
 
 def add_drive_args(p: argparse.ArgumentParser) -> None:
@@ -352,6 +360,7 @@ def cmd_record(args: argparse.Namespace) -> int:
               f'({total.fuel_j / 1e6:.4f} MJ), final battery {total.final_energy_frac:.4f}, '
               f'{timing}, fallbacks {s["fallbacks"]}')
     warn_fallbacks(total.steps, s['fallbacks'], misses, setup.params.time_budget_s)
+    warn_unmet(total.unmet_energy_j)
     return 0
 
 
@@ -431,6 +440,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     else:
         print(_table(report))
     warn_fallbacks(total.steps, report['fallbacks'], report['deadline_misses'], p.time_budget_s)
+    warn_unmet(total.unmet_energy_j)
     return 0
 
 

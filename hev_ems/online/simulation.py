@@ -5,6 +5,10 @@ motor
 follows its setpoint within its limits, the engine (when the supervisor turns it on) supplies the
 rest of the request within its limits, the brakes absorb any surplus, and what neither can
 deliver is counted as unmet demand. Fuel and battery energy integrate with the model's losses.
+The battery cannot hold less than nothing or more than its capacity: where a step's setpoints
+would take it past 0 or the capacity, its management system limits the motor's power just
+enough (the engine, when on, supplies the rest of the request; what is left is unmet), and
+auxiliary energy that an empty battery cannot supply at all counts as unmet too.
 
 Preview: perfect (the cycle itself), or noisy: the prediction j steps ahead of speed and power
 request is multiplied by (1 + sigma sqrt(j / H) e_j), e_j standard normal, drawn from a generator
@@ -25,7 +29,7 @@ from hev_ems.errors import ConfigError
 from hev_ems.online.supervisor import Horizon, rule_plan
 from hev_ems.powertrain.config import VehicleParams
 from hev_ems.powertrain.cycles import Cycle
-from hev_ems.powertrain.model import StepMaps, simulate, step_maps
+from hev_ems.powertrain.model import PlantTrajectory, StepMaps, simulate, step_maps
 
 PREVIEW_RANGES: dict[str, tuple[float, float]] = {
     'steps': (1, 3600),
@@ -68,7 +72,8 @@ class StepRecord:
     """What the plant did in one step.
 
     ``start_fuel_j`` is the start's fuel if the engine started in this step (off before it, or
-    at the start of the drive) [J].
+    at the start of the drive) [J]; ``battery_limited``: the battery's energy limits cut the
+    motor's setpoint in this step.
     """
 
     engine_on: bool
@@ -79,6 +84,7 @@ class StepRecord:
     unmet_power_w: float
     brake_power_w: float
     start_fuel_j: float = 0.0
+    battery_limited: bool = False
 
 
 @dataclass
@@ -161,9 +167,12 @@ class BusSimulator:
     def apply(self, engine_on: bool, motor_power_w: float) -> StepRecord:
         """Drive the current step with these setpoints and advance."""
         k = self.step
-        traj = simulate(self.maps.window(k, k + 1), np.array([engine_on]),
-                        np.array([motor_power_w]), self.energy_j)
-        self.energy_j = float(traj.battery_energy_j[-1])
+        window = self.maps.window(k, k + 1)
+        traj, short_j = self._within_battery(window, engine_on, float(motor_power_w))
+        limited = bool(traj.motor_power_w[0] != np.clip(
+            motor_power_w, window.motor_min_power_w[0], window.motor_max_power_w[0]))
+        capacity = self.vehicle.battery.energy_capacity_j
+        self.energy_j = min(max(float(traj.battery_energy_j[-1]), 0.0), capacity)
         started = bool(traj.engine_on[0]) and not (self.records and self.records[-1].engine_on)
         rec = StepRecord(
             engine_on=bool(traj.engine_on[0]),
@@ -171,9 +180,10 @@ class BusSimulator:
             engine_power_w=float(traj.engine_power_w[0]),
             fuel_power_w=float(traj.fuel_power_w[0]),
             battery_energy_j=self.energy_j,
-            unmet_power_w=float(traj.unmet_power_w[0]),
+            unmet_power_w=float(traj.unmet_power_w[0]) + short_j / self.maps.time_step_s,
             brake_power_w=float(traj.brake_power_w[0]),
             start_fuel_j=self.maps.start_fuel_j if started else 0.0,
+            battery_limited=limited or short_j > 0.0,
         )
         self.records.append(rec)
         self.step += 1
@@ -207,9 +217,52 @@ class BusSimulator:
         return float(sum(r.fuel_power_w for r in self.records) * self.maps.time_step_s
                      + sum(r.start_fuel_j for r in self.records))
 
+    def _within_battery(self, window: StepMaps, engine_on: bool,
+                        motor_power_w: float) -> tuple[PlantTrajectory, float]:
+        """The step with the motor's setpoint cut so the battery stays in [0, capacity].
+
+        The end energy falls as the motor's power rises (more drawn, less regenerated), so the
+        largest power that keeps it at or above 0 (the smallest that keeps it at or below the
+        capacity) is found by bisection. Returns the step and the energy [J] the battery still
+        could not supply at the motor's lowest power (an empty battery at standstill cannot
+        feed the auxiliaries).
+        """
+        def run(p_m: float) -> PlantTrajectory:
+            return simulate(window, np.array([engine_on]), np.array([p_m]), self.energy_j)
+
+        traj = run(motor_power_w)
+        capacity = self.vehicle.battery.energy_capacity_j
+        end = float(traj.battery_energy_j[-1])
+        if 0.0 <= end <= capacity:
+            return traj, 0.0
+        low, high = float(window.motor_min_power_w[0]), float(window.motor_max_power_w[0])
+        p_cmd = min(max(motor_power_w, low), high)
+        if end < 0.0:
+            edge = run(low)
+            if float(edge.battery_energy_j[-1]) < 0.0:
+                return edge, -float(edge.battery_energy_j[-1])
+            ok, bad = low, p_cmd  # ok keeps E >= 0; the limit lies between
+        else:
+            ok, bad = high, p_cmd  # ok keeps E <= capacity (the most discharging power)
+        for _ in range(60):
+            mid = 0.5 * (ok + bad)
+            e_mid = float(run(mid).battery_energy_j[-1])
+            if (e_mid >= 0.0) if end < 0.0 else (e_mid <= capacity):
+                ok = mid
+            else:
+                bad = mid
+            if abs(ok - bad) <= 1e-9 * max(1.0, abs(ok)):
+                break
+        return run(ok), 0.0
+
+    @property
+    def battery_limited_steps(self) -> int:
+        """Steps in which the battery's energy limits cut the motor's setpoint."""
+        return sum(r.battery_limited for r in self.records)
+
     @property
     def unmet_energy_j(self) -> float:
-        """Energy of the request that was not delivered [J]."""
+        """Energy not delivered [J]: of the request, and auxiliaries an empty battery lacked."""
         return float(sum(r.unmet_power_w for r in self.records) * self.maps.time_step_s)
 
     def trajectory(self) -> dict[str, np.ndarray]:
