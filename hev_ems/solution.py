@@ -39,8 +39,8 @@ class LpSolution:
         backend: name of the backend.
         mip_gap: relative MIP gap (MILP only, else nan).
         dual_bound: best MIP dual bound [J] (MILP only, else nan).
-        energy_price: marginal objective per joule of final battery energy, the multiplier of the
-            terminal condition [-] (nan when unknown).
+        energy_price: marginal fuel per joule of final battery energy, the multiplier of the
+            terminal condition without the tie-break delta [-] (nan when unknown).
     """
 
     status: SolveStatus

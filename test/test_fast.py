@@ -14,7 +14,7 @@ from hev_ems.algorithms.tblp import TblpOptions, ThresholdRule, tblp
 from hev_ems.backends.fast import FastBackend
 from hev_ems.backends.highs import HighsBackend
 from hev_ems.errors import SolverError
-from hev_ems.powertrain.config import VehicleParams
+from hev_ems.powertrain.config import VehicleParams, load_vehicle
 from hev_ems.powertrain.cycles import Cycle, hilly_nedc, synthetic
 from hev_ems.powertrain.model import step_maps, transmitted_w
 from hev_ems.problems import milp, relaxed, scheduled
@@ -174,3 +174,17 @@ def test_hypothesis_fast_equals_highs(case, convex, vehicle: VehicleParams) -> N
     sched = rng.random(maps.steps) < rng.random()
     prob = scheduled(maps, sched, initial_energy_j=e0, target_energy_j=e1)
     assert_same(fb.solve(prob), hb.solve(prob), maps, e1)
+
+
+@pytest.mark.parametrize('cycle', [hilly_nedc(), synthetic(1)], ids=['nedc-hilly', 'synthetic-1'])
+@pytest.mark.parametrize('target', [0.35, 0.5, 0.6])
+def test_both_backends_report_the_fuels_energy_price(cycle: Cycle, target: float) -> None:
+    # HiGHS's row dual prices the objective, 1e-6 (the tie-break) below the fuel's price that
+    # the fast backend reports: online the two drifted apart from the first step
+    vehicle = load_vehicle()
+    cap = vehicle.battery.energy_capacity_j
+    problem = relaxed(step_maps(vehicle, cycle), initial_energy_j=0.5 * cap,
+                      target_energy_j=target * cap)
+    fast, highs = FastBackend().solve(problem), HighsBackend().solve(problem)
+    assert fast.energy_price > 1.0
+    assert highs.energy_price == pytest.approx(fast.energy_price, rel=1e-9, abs=1e-9)

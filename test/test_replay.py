@@ -122,6 +122,24 @@ def test_replay_cli_exit_codes(ece_bag: Path, capsys: pytest.CaptureFixture[str]
     assert err.count('\n') == 1 and 'horizon_steps = 0 is outside' in err
 
 
+def test_replay_states_each_sides_fuel_and_reproduces_the_drives_own(
+        ece_bag: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from hev_ems.online.closed_loop import drive
+
+    setup = setup_of(ece_bag)
+    own = drive(setup, clock=VirtualClock())  # the drive the bag was recorded from
+    m = replay_bag(ece_bag)
+    assert m.fuel_recorded_j == pytest.approx(own.fuel_j, rel=1e-12)
+    assert m.final_energy_recorded_frac == pytest.approx(own.final_energy_frac, rel=1e-12)
+    assert (m.fuel_replayed_j, m.final_energy_replayed_frac) == (
+        m.fuel_recorded_j, m.final_energy_recorded_frac)
+    assert main(['replay', str(ece_bag), '--set', 'target_mode=fixed']) == 1
+    out = capsys.readouterr().out
+    assert 'fuel on the plant [MJ] (*)' in out and 'motor_power differences (> 1 mW)' in out
+    other = replay(setup_of(ece_bag, {'target_mode': 'fixed'}), recorded(BagReader(ece_bag)))
+    assert other.fuel_replayed_j != other.fuel_recorded_j
+
+
 def outputs_of(path: Path) -> list[tuple[str, Any]]:
     """Every message a rebuilt runtime publishes for a bag's inputs."""
     runtime = setup_of(path).runtime(VirtualClock())

@@ -16,7 +16,7 @@ import highspy
 import numpy as np
 
 from hev_ems.errors import ConfigError, SolverError
-from hev_ems.problems import EnergyProblem, Kind, LinearProgram
+from hev_ems.problems import TIE_BREAK_PRICE, EnergyProblem, Kind, LinearProgram
 from hev_ems.solution import LpSolution, SolveStatus
 
 _MS = highspy.HighsModelStatus
@@ -192,7 +192,11 @@ class HighsBackend:
             values = {name: x[sl].copy() for name, sl in lp.columns.items()}
             objective = float(info.objective_function_value) + problem.start_cost_j()
             if problem.kind is not Kind.MILP and sol.dual_valid:
-                price = float(np.asarray(sol.row_dual)[lp.rows['terminal'].start])
+                # The row's dual prices the objective, whose -delta E_N tie-break makes it
+                # delta less than the fuel's price per joule, the price the fast backend (its
+                # event price) and the TB-LP rules mean; both backends report that one.
+                price = float(np.asarray(sol.row_dual)[lp.rows['terminal'].start]) + \
+                    TIE_BREAK_PRICE
         mip = problem.kind is Kind.MILP
         return LpSolution(
             status=status,

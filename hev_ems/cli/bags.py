@@ -398,8 +398,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
                     'wall_time_s': wall, 'driven_s': driven_s})
     else:
         print(f'replay of {args.file} ({setup.cycle.name}, {m.steps_recorded} steps'
-              + (f', overrides {overrides}' if overrides else '') + ')')
+              + (', overrides ' + ', '.join(f'{k}={v}' for k, v in overrides.items())
+                 if overrides else '') + ')')
         print(m.table())
+        if overrides and not m.ok:
+            sets = ' '.join(f'--set {k}={v}' for k, v in overrides.items())
+            print('the overrides give other plans, replayed on the recorded inputs (open loop); '
+                  f'for their own closed-loop drive: hev-ems record ... {sets}')
         speed = driven_s / wall if wall > 0 else math.inf
         print(f'{wall:.2f} s wall for {driven_s:g} s of driving ({speed:.0f}x real time)')
     # On the virtual clock of a replay no deadline is measured.

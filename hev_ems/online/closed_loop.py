@@ -379,6 +379,11 @@ class Mismatch:
     first_difference: str = ''
     fallbacks_recorded: int = 0
     fallbacks_replayed: int = 0
+    tolerance_w: float = MOTOR_POWER_TOLERANCE_W
+    fuel_recorded_j: float = math.nan
+    fuel_replayed_j: float = math.nan
+    final_energy_recorded_frac: float = math.nan
+    final_energy_replayed_frac: float = math.nan
 
     @property
     def ok(self) -> bool:
@@ -395,15 +400,40 @@ class Mismatch:
         ]
         lines = [f'{"":<34}{"recorded":>12}{"replayed":>12}']
         lines += [f'{name:<34}{a:>12}{b:>12}' for name, a, b in rows]
+        lines.append(f'{"fuel on the plant [MJ] (*)":<34}{self.fuel_recorded_j / 1e6:>12.4f}'
+                     f'{self.fuel_replayed_j / 1e6:>12.4f}')
+        lines.append(f'{"final battery on the plant (*)":<34}'
+                     f'{self.final_energy_recorded_frac:>12.4f}'
+                     f'{self.final_energy_replayed_frac:>12.4f}')
         lines.append(f'{"engine_on differences":<34}{self.engine_on_differences:>24}')
-        lines.append(f'{"motor_power differences (> tol)":<34}{self.motor_power_differences:>24}')
+        tol = f'motor_power differences (> {1e3 * self.tolerance_w:g} mW)'
+        lines.append(f'{tol:<34}{self.motor_power_differences:>24}')
         lines.append(f'{"largest motor_power difference [W]":<34}'
                      f'{self.max_motor_power_difference_w:>24.6g}')
         if self.first_difference_step is not None:
             lines.append(f'first difference at step {self.first_difference_step}: '
                          f'{self.first_difference}')
+        lines.append("(*) each step's setpoints applied to the exact plant over the bag's cycle "
+                     'from its start energy; the replayed ones open loop, on the recorded inputs')
         lines.append('MATCH' if self.ok else 'MISMATCH')
         return '\n'.join(lines)
+
+
+def _on_the_plant(setup: DriveSetup, engine_on: list[bool],
+                  motor_power_w: list[float]) -> tuple[float, float]:
+    """Fuel [J] and final battery fraction of setpoints applied to the bus's plant.
+
+    One pair of setpoints per step from the start of the bag's cycle (as many as there are, at
+    most the cycle's steps).
+    """
+    bus = BusSimulator(vehicle=setup.vehicle, cycle=setup.cycle,
+                       initial_energy_j=setup.initial_energy_frac
+                       * setup.vehicle.battery.energy_capacity_j)
+    for on, p_m in zip(engine_on, motor_power_w, strict=False):
+        if bus.done:
+            break
+        bus.apply(on, p_m)
+    return bus.fuel_j, bus.battery_fraction()
 
 
 def replay(
@@ -481,7 +511,10 @@ def replay(
         rec_engine = [x for x, keep in zip(rec_engine, first, strict=True) if keep]
         rec_motor = [x for x, keep in zip(rec_motor, first, strict=True) if keep]
     m = Mismatch(steps_recorded=len(rec_engine), steps_replayed=len(out_engine),
-                 fallbacks_recorded=rec_fallbacks, fallbacks_replayed=out_fallbacks)
+                 fallbacks_recorded=rec_fallbacks, fallbacks_replayed=out_fallbacks,
+                 tolerance_w=tolerance_w)
+    m.fuel_recorded_j, m.final_energy_recorded_frac = _on_the_plant(setup, rec_engine, rec_motor)
+    m.fuel_replayed_j, m.final_energy_replayed_frac = _on_the_plant(setup, out_engine, out_motor)
     for k, (a, b) in enumerate(zip(rec_engine, out_engine, strict=False)):
         if a != b:
             m.engine_on_differences += 1
