@@ -313,3 +313,25 @@ def test_a_relaxation_reports_no_engine_starts(capsys) -> None:  # noqa: ANN001
     assert 'engine starts   n/a (a fractional b_e' in out
     code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--no-files', '--json')
     assert code == 0 and json.loads(out)['engine_starts'] > 0
+
+
+@pytest.mark.parametrize(('targets', 'message'), [
+    ('0.1,,0.2', "argument --targets: '0.1,,0.2' has an empty item"),
+    ('0.1,0.1', "argument --targets: '0.1,0.1' lists 0.1 twice"),
+    ('0.4,0.6', '--targets (Delta E_b = 0.6): E_b,target = --eb-start 0.5 + 0.6 = 1.1 is '
+                'outside [0, 1]'),
+])
+def test_scan_targets_are_checked_and_named(capsys, targets: str,  # noqa: ANN001
+                                            message: str) -> None:
+    code, _, err = run(capsys, 'scan', '--cycle', 'ece15', '--no-files', f'--targets={targets}')
+    one_error_line(code, err, message)
+    assert '--eb-target' not in err
+
+
+def test_scan_shows_where_each_run_ends(capsys) -> None:  # noqa: ANN001
+    # with a tight window every target ends where the at-least condition lets it: the column
+    # shows it (the fuel alone looked as if the targets were ignored)
+    code, out, _ = run(capsys, 'scan', '--cycle', 'ece15', '--no-files', '--targets=-0.02,0.02')
+    assert code == 0 and 'E_b,N' in out.splitlines()[0]
+    assert '0.4800' in out and '0.5200' in out
+    assert 'paper' not in out  # the paper's scan time is of NEDC

@@ -93,15 +93,23 @@ def time_step(text: str) -> float:
 
 
 def float_list(text: str) -> list[float]:
-    """Argparse type: comma-separated floats."""
+    """Argparse type: comma-separated floats, each once (a trailing comma is allowed)."""
+    parts = text.split(',')
+    if parts and not parts[-1].strip():
+        parts = parts[:-1]
+    if any(not part.strip() for part in parts):
+        raise argparse.ArgumentTypeError(f'{text!r} has an empty item (two commas in a row?)')
     try:
-        values = [float(part) for part in text.split(',') if part.strip()]
+        values = [float(part) for part in parts]
     except ValueError as err:
         raise argparse.ArgumentTypeError(
             f'{text!r} is not a comma-separated list of numbers'
         ) from err
     if not values or not all(math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(f'{text!r} must list finite numbers')
+    twice = next((v for i, v in enumerate(values) if v in values[:i]), None)
+    if twice is not None:
+        raise argparse.ArgumentTypeError(f'{text!r} lists {twice:g} twice')
     return values
 
 

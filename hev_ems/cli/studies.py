@@ -44,7 +44,7 @@ from hev_ems.cli.offline import (
 from hev_ems.cli.study import add_engine_args, engine_options
 from hev_ems.errors import ConfigError, InfeasibleError
 from hev_ems.fastsim.adapter import resolve_cycle
-from hev_ems.powertrain.scenario import BatteryWindow
+from hev_ems.powertrain.scenario import FLAGS, BatteryWindow
 from hev_ems.problems import Formulation, relaxed, scheduled
 from hev_ems.progress import Progress
 from hev_ems.report import summary
@@ -414,14 +414,16 @@ def cmd_scan(args: argparse.Namespace) -> int:
     for delta in args.targets:
         target = args.eb_start + delta
         try:
+            target_label = f'E_b,target = --eb-start {args.eb_start:g} + {delta:g}'
             window = BatteryWindow(
                 start_frac=args.eb_start,
                 target_frac=target,
                 min_frac=args.eb_min,
                 max_frac=args.eb_max,
+                labels={**FLAGS, 'target_frac': target_label, 'target': target_label},
             )
         except ConfigError as err:
-            raise ConfigError(f'target Delta E_b = {delta:g}: {err}') from err
+            raise ConfigError(f'--targets (Delta E_b = {delta:g}): {err}') from err
         inputs = Inputs(vehicle=base.vehicle, cycle=base.cycle, maps=base.maps, window=window)
         cases.append((len(cases), inputs, args))
     solved: dict[int, tuple[StrategyResult, StrategyResult | None]] = {}
@@ -453,24 +455,27 @@ def cmd_scan(args: argparse.Namespace) -> int:
     if args.json:
         print_json(report)
     else:
-        head = f'{"Delta E_b":>10}{"TB-LP fuel [g]":>16}{"status":>12}{"time [s]":>10}'
+        head = (f'{"Delta E_b":>10}{"TB-LP fuel [g]":>16}{"E_b,N":>8}{"status":>12}'
+                f'{"time [s]":>10}')
         if args.with_milp:
             head += f'{"MILP fuel [g]":>15}{"diff [%]":>10}'
         print(head)
         for row in rows:
             t = row['tblp']
             line = (
-                f'{row["delta_eb_frac"]:>+10.3f}{_g(t["fuel_g"]):>16}{t["status"]:>12}'
+                f'{row["delta_eb_frac"]:>+10.3f}{_g(t["fuel_g"]):>16}'
+                f'{_frac(t["eb_final_frac"]):>8}{t["status"]:>12}'
                 f'{t["solve_time_s"]:>10.3f}'
             )
             if args.with_milp:
                 d = row['fuel_diff_pct']
                 line += f'{_g(row["milp"]["fuel_g"]):>15}{"n/a" if d is None else f"{d:+.3f}":>10}'
             print(line)
-        print(
-            f'TB-LP total: {total_tblp:.2f} s for {len(rows)} targets '
-            f'(paper: {PAPER_SCAN_TIME_S:g} s for its scan of NEDC)'
-        )
+        # the paper's scan (Fig. 12) is of NEDC, its number of targets not stated: a time to
+        # compare with only for that cycle
+        paper = (f' (paper: {PAPER_SCAN_TIME_S:g} s for its whole scan of NEDC, Fig. 12)'
+                 if base.cycle.name == 'NEDC' else '')
+        print(f'TB-LP total: {total_tblp:.2f} s for {len(rows)} targets{paper}')
     if not args.no_files:
         from hev_ems.plotting import plot_scan
 
@@ -520,6 +525,11 @@ def _scan_target(
         **inputs.bounds,
     )
     return i, res, ref
+
+
+def _frac(value: float | None) -> str:
+    """A battery fraction for a table ('n/a' when there is none)."""
+    return 'n/a' if value is None or not math.isfinite(value) else f'{value:.4f}'
 
 
 def _g(value: float | None, spec: str = '.2f') -> str:
