@@ -265,6 +265,17 @@ def test_fallbacks_and_deadline_misses_warn(capsys, monkeypatch, tmp_path: Path)
 def test_a_drive_without_fallbacks_does_not_warn(capsys, tmp_path: Path) -> None:  # noqa: ANN001
     code, out, err = run(capsys, *RECORD, '--out', str(tmp_path / 'ok.mcap'))
     assert code == 0 and 'fallbacks 0' in out and warnings(err) == []
+    code, out, err = run(capsys, *RECORD, '--out', str(tmp_path / 'ok.mcap'), '--json')
+    data = json.loads(out)  # not measured on the virtual clock: null, not 0.0
+    assert data['solve_time_p50_s'] is None and data['solve_time_p99_s'] is None
+
+
+def test_a_drive_from_an_empty_battery_warns_of_unmet_demand(capsys,  # noqa: ANN001
+                                                             tmp_path: Path) -> None:
+    code, out, err = run(capsys, *RECORD, '--out', str(tmp_path / 'e.mcap'), '--initial-frac',
+                         '0', '--json')
+    assert code == 0 and json.loads(out)['unmet_energy_j'] > 1e3
+    assert len(warnings(err)) == 1 and 'of the demand unmet' in warnings(err)[0]
 
 
 def test_demo_warns_about_a_short_preview_and_fallbacks(capsys, monkeypatch,  # noqa: ANN001

@@ -346,7 +346,9 @@ def cmd_record(args: argparse.Namespace) -> int:
             'final_energy_frac': total.final_energy_frac, 'steps': s['steps'],
             'fallbacks': s['fallbacks'],
             'deadline_misses': misses,
-            'solve_time_p50_s': s['solve_time_p50_s'], 'solve_time_p99_s': s['solve_time_p99_s'],
+            # not measured on the virtual clock: null, as every number that does not exist
+            'solve_time_p50_s': None if args.virtual_clock else s['solve_time_p50_s'],
+            'solve_time_p99_s': None if args.virtual_clock else s['solve_time_p99_s'],
             'unmet_energy_j': total.unmet_energy_j, 'messages': collector.recorder.count,
             'wall_time_s': wall,
         })
