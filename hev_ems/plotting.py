@@ -10,6 +10,7 @@ import matplotlib
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from hev_ems.powertrain.cycles import Cycle  # noqa: E402
 from hev_ems.powertrain.model import StepMaps  # noqa: E402
@@ -235,6 +236,8 @@ def plot_lines(
         ax.plot(x, y, marker='o', label=label)
     if logx:
         ax.set_xscale('log')
+    elif all(float(v).is_integer() for x, _ in series.values() for v in x):
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # steps: no 12.5
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)

@@ -357,7 +357,8 @@ def gap_series(cases: Sequence[CaseResult], offline: Offline
     varied = [n for n in names if len({repr(c.value(n)) for c in cases}) > 1]  # label by these
     series: dict[str, tuple[list[float], list[float]]] = {}
     for c in cases:
-        label = ', '.join(f'{n} {_fmt(c.value(n))}' for n in varied if n != x) or 'gap'
+        label = ', '.join(f'{n} {_fmt(c.value(n))}' for n in varied if n != x) or \
+            'gap* (final battery priced)'
         xs, ys = series.setdefault(label, ([], []))
         xs.append(float(c.value(x)))
         ys.append(gaps_pct(c, offline)[1])
