@@ -256,11 +256,6 @@ class BusSimulator:
         return run(ok), 0.0
 
     @property
-    def battery_limited_steps(self) -> int:
-        """Steps in which the battery's energy limits cut the motor's setpoint."""
-        return sum(r.battery_limited for r in self.records)
-
-    @property
     def unmet_energy_j(self) -> float:
         """Energy not delivered [J]: of the request, and auxiliaries an empty battery lacked."""
         return float(sum(r.unmet_power_w for r in self.records) * self.maps.time_step_s)
