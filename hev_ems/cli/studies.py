@@ -44,7 +44,7 @@ from hev_ems.cli.offline import (
 from hev_ems.cli.study import add_engine_args, engine_options
 from hev_ems.errors import ConfigError, InfeasibleError
 from hev_ems.fastsim.adapter import resolve_cycle
-from hev_ems.powertrain.scenario import FLAGS, BatteryWindow
+from hev_ems.powertrain.scenario import BatteryWindow
 from hev_ems.problems import Formulation, relaxed, scheduled
 from hev_ems.progress import Progress
 from hev_ems.report import summary
@@ -420,7 +420,7 @@ def cmd_scan(args: argparse.Namespace) -> int:
                 target_frac=target,
                 min_frac=args.eb_min,
                 max_frac=args.eb_max,
-                labels={**FLAGS, 'target_frac': target_label, 'target': target_label},
+                labels={'target_frac': target_label, 'target': target_label},
             )
         except ConfigError as err:
             raise ConfigError(f'--targets (Delta E_b = {delta:g}): {err}') from err
