@@ -302,10 +302,9 @@ def plot_fastsim_compare(
     """
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.5), gridspec_kw={'width_ratios': [3, 1]})
     x = np.arange(len(labels))
-    colors = ['tab:gray'] + ['tab:blue'] * (len(labels) - 1)
     ax0.bar(x[:1] - 0.2, fuel_l_per_100km[:1], 0.4, color='tab:gray',
             label="FASTSim's own simulation")
-    ax0.bar(x[1:] - 0.2, fuel_l_per_100km[1:], 0.4, color=colors[1:],
+    ax0.bar(x[1:] - 0.2, fuel_l_per_100km[1:], 0.4, color='tab:blue',
             label='hev_ems, own model (as driven)')
     ax0.bar(x + 0.2, recost_l_per_100km, 0.4, color='tab:orange',
             label="engine power costed on FASTSim's map")
