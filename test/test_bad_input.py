@@ -423,3 +423,11 @@ def test_interrupted_record_keeps_the_older_bag(capsys, monkeypatch, tmp_path: P
     no_partial_files(tmp_path)
     code, out, _ = run(capsys, 'replay', str(bag))
     assert code == 0 and 'MATCH' in out
+
+
+def test_jcurve_no_files_writes_nothing(capsys, monkeypatch, tmp_path: Path) -> None:  # noqa: ANN001
+    monkeypatch.chdir(tmp_path)
+    code, out, _ = run(capsys, 'jcurve', '--cycle', 'ece15', '--points', '5', '--no-files',
+                       '--json')
+    assert code == 0 and strict_json(out)['files'] == []
+    assert list(tmp_path.iterdir()) == []  # not even the default hev-ems-output/

@@ -12,7 +12,6 @@ import numpy as np
 from hev_ems.algorithms.reference import solve_milp
 from hev_ems.algorithms.tblp import ThresholdRule, engine_advantage_w, tblp
 from hev_ems.cli.common import (
-    DEFAULT_OUT,
     SOLVER_DEFAULTS,
     Inputs,
     OutputSet,
@@ -27,7 +26,6 @@ from hev_ems.cli.common import (
     load_inputs,
     lp_backend,
     milp_backend,
-    out_folder,
     prepare_folder,
     print_json,
     tblp_options,
@@ -124,8 +122,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument('--points', type=int, default=101, help='thresholds evaluated (default 101)')
     p.add_argument('--with-milp', action='store_true', help='mark the MILP optimum')
     p.add_argument('--json', action='store_true', help='print one JSON object')
-    p.add_argument('--out', type=out_folder, default=DEFAULT_OUT,
-                   help=f'folder of the two PNGs and the JSON (default {DEFAULT_OUT})')
+    add_output_args(p, 'the two PNGs and the JSON')
     p.set_defaults(handler=cmd_jcurve)
 
 
@@ -549,7 +546,8 @@ def cmd_jcurve(args: argparse.Namespace) -> int:
     if args.threshold_rule != SOLVER_DEFAULTS['threshold_rule']:
         raise ConfigError(f'--threshold-rule {args.threshold_rule} does not apply: jcurve marks '
                           'the plans of both rules')
-    prepare_folder(args.out)
+    if not args.no_files:
+        prepare_folder(args.out)
     inputs = load_inputs(args)
     backend = lp_backend(args)
     b = inputs.bounds
@@ -621,28 +619,30 @@ def cmd_jcurve(args: argparse.Namespace) -> int:
         'objective_price': j_pr.tolist(),
         'feasible_price': ok_pr.tolist(),
         'marks': marks,
-        'files': [str(png1), str(png2), str(args.out / f'{stem}-jcurve.json')],
+        'files': [] if args.no_files else [str(png1), str(png2),
+                                           str(args.out / f'{stem}-jcurve.json')],
     }
-    with OutputSet(args.out) as files:
-        plot_threshold_curve(
-            files.path(png1.name),
-            th,
-            j_th,
-            ok_th,
-            shown,
-            'threshold b_th on b_e^rlx',
-            f'{inputs.cycle.name}: J(b_th)',
-        )
-        plot_threshold_curve(
-            files.path(png2.name),
-            prices,
-            j_pr,
-            ok_pr,
-            shown,
-            'battery-energy price lambda [-]',
-            f'{inputs.cycle.name}: J(lambda), price rule',
-        )
-        write_json(files.path(f'{stem}-jcurve.json'), data)
+    if not args.no_files:
+        with OutputSet(args.out) as files:
+            plot_threshold_curve(
+                files.path(png1.name),
+                th,
+                j_th,
+                ok_th,
+                shown,
+                'threshold b_th on b_e^rlx',
+                f'{inputs.cycle.name}: J(b_th)',
+            )
+            plot_threshold_curve(
+                files.path(png2.name),
+                prices,
+                j_pr,
+                ok_pr,
+                shown,
+                'battery-energy price lambda [-]',
+                f'{inputs.cycle.name}: J(lambda), price rule',
+            )
+            write_json(files.path(f'{stem}-jcurve.json'), data)
     if args.json:
         print_json(data)
     else:
@@ -656,7 +656,8 @@ def cmd_jcurve(args: argparse.Namespace) -> int:
         )
         for name, value in marks.items():
             print(f'{name}: J = {value / 1e6:.4f} MJ' if name in shown else f'{name}: no solution')
-        print(f'written: {", ".join(data["files"])}')
+        if data['files']:
+            print(f'written: {", ".join(data["files"])}')
     return 0
 
 
