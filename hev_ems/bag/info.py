@@ -59,7 +59,7 @@ def format_info(info: dict[str, Any]) -> str:
     """
     rows: list[tuple[str, str]] = [
         ('Files', Path(info['path']).name),
-        ('Bag size', _size(info['size_bytes'])),
+        ('Bag size', file_size(info['size_bytes'])),
         ('Storage id', 'mcap'),
         ('ROS Distro', info['ros_distro'] or 'unknown'),
         ('Writer', info['library']),
@@ -89,7 +89,8 @@ def format_info(info: dict[str, Any]) -> str:
                      for label, value in rows)
 
 
-def _size(size_bytes: int) -> str:
+def file_size(size_bytes: int) -> str:
+    """A file size as `bag info` and `record` print it (1024-based: 186.0 KiB)."""
     if size_bytes < 1024:
         return f'{size_bytes} B'
     value = size_bytes / 1024

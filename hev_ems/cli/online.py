@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from hev_ems.bag.info import file_size
 from hev_ems.cli.common import (
     OutputSet,
     add_vehicle_args,
@@ -353,7 +354,7 @@ def cmd_record(args: argparse.Namespace) -> int:
             'wall_time_s': wall,
         })
     else:
-        print(f'recorded {args.out} ({args.out.stat().st_size / 1e6:.2f} MB, '
+        print(f'recorded {args.out} ({file_size(args.out.stat().st_size)}, '
               f'{collector.recorder.count} messages) in {wall:.1f} s')
         timing = ('solve time not measured (virtual clock)' if args.virtual_clock else
                   f'solve time p50 {1e3 * s["solve_time_p50_s"]:.2f} ms / p99 '
