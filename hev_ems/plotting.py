@@ -100,7 +100,7 @@ def plot_threshold_curve(
         ax.set_xlabel(xlabel)
         ax.set_ylabel('J [MJ]')
         ax.grid(alpha=0.3)
-    axes[1].legend(fontsize=8, loc='upper left')
+    axes[1].legend(fontsize=8, loc='center right')  # clear of the clipped marks at the top
     return _save(fig, path)
 
 
