@@ -165,7 +165,8 @@ def plot_battery_traces(
     ax.set_ylabel('E_b / capacity [-]')
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    # beside the axes: inside, it covered the upper bound's line
+    ax.legend(fontsize=8, loc='upper left', bbox_to_anchor=(1.01, 1.0))
     return _save(fig, path)
 
 
