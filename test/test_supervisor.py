@@ -243,7 +243,7 @@ def test_input_rule_counts_stale_missing_and_unequal() -> None:
         a.offer_horizon(kind, [1.0, 2.0, 3.0] if kind is Kind.GEAR else [1.0, 2.0], now_s=20.0)
     a.offer_battery(0.5, stamp_s=20.0, now_s=20.0)
     horizon, _ = a.ready(20.0)
-    assert horizon is None and a.rejected['velocity: unequal horizon lengths'] == 1
+    assert horizon is None and a.rejected['gear: unequal horizon lengths'] == 1  # the odd one
     for kind in (Kind.VELOCITY, Kind.GEAR, Kind.POWER_REQUEST):
         a.offer_horizon(kind, [1.0, 2.0], now_s=21.0)
     horizon, _ = a.ready(21.0)

@@ -200,7 +200,12 @@ class InputAssembler:
             for kind in lengths:
                 del self._pending[kind]
             described = ', '.join(f'{k.value} {n}' for k, n in lengths.items())
-            notes.append(self.reject(Kind.VELOCITY, 'unequal horizon lengths', described))
+            # the odd one out is blamed (all differ: the velocity, as the reference)
+            sizes = list(lengths.values())
+            common = max(sizes, key=sizes.count)
+            odd = next((k for k, n in lengths.items() if n != common), Kind.VELOCITY) \
+                if sizes.count(common) > 1 else Kind.VELOCITY
+            notes.append(self.reject(odd, 'unequal horizon lengths', described))
             return None, notes
         items = self._pending
         self._pending = {}

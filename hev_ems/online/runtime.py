@@ -102,6 +102,21 @@ class SupervisorRuntime:
         self.resets += 1
         self.last_reset = reason
 
+    def continue_counts(self, old: SupervisorRuntime, reason: str) -> None:
+        """Carry an earlier runtime's counters over to this one, counted as a reset.
+
+        A change of strategy or vehicle rebuilds the runtime; the ``*_total`` counters of
+        ``/diagnostics`` still only ever grow, and the rebuild is a reset with its reason.
+        """
+        self.steps, self.fallbacks = old.steps, old.fallbacks
+        self.deadline_misses, self.sets_replaced = old.deadline_misses, old.sets_replaced
+        self.repeats_answered, self.clock_jumps = old.repeats_answered, old.clock_jumps
+        self.resets, self.last_reset = old.resets + 1, reason
+        self.assembler.rejected.update(old.assembler.rejected)
+        self.assembler.accepted.update(old.assembler.accepted)
+        self.assembler.superseded.update(old.assembler.superseded)
+        self.assembler.incomplete_steps = old.assembler.incomplete_steps
+
     def clock_jumped(self, from_s: float, to_s: float,
                      keep_sent_after_s: float | None = None) -> str:
         """The ROS clock jumped backwards: count it and reset; returns the line to log."""

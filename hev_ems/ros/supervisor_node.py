@@ -104,6 +104,9 @@ class SupervisorNode(LifecycleNode):
         self._lock = threading.Lock()
         self._cv = threading.Condition(self._lock)
         self._pending: dict[str, Any] = {}
+        #: The parameter values the runtime was built and set with (a change that could not
+        #: be applied is not among them, though ROS stores it).
+        self._applied: dict[str, Any] = {}
         self._jobs: collections.deque[Job] = collections.deque()
         self._worker: threading.Thread | None = None
         self._running = False
@@ -165,7 +168,8 @@ class SupervisorNode(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Load the vehicle and parameters, build and warm the solver, create the topics."""
         try:
-            runtime = self._build(self._values())
+            applied = self._values()
+            runtime = self._build(applied)
         except HevEmsError as err:
             self.configure_error = str(err)
             self.get_logger().error(f'configure failed: {err}')
@@ -173,7 +177,7 @@ class SupervisorNode(LifecycleNode):
         values = self._values()
         out_qos, in_qos = rp.qos_of(values, 'output'), rp.qos_of(values, 'input')
         with self._lock:
-            self.runtime = runtime
+            self.runtime, self._applied = runtime, applied
             self._pubs = {t: self._publisher(t, out_qos) for t in SETPOINTS}
             if self._diagnostics.qos_profile != out_qos:
                 # Only on a change: a subscriber matched to the old one (a waiting bus) would
@@ -356,23 +360,47 @@ class SupervisorNode(LifecycleNode):
         for p in params:
             if p.name == 'heartbeat_rate_hz':
                 self._heartbeat.timer_period_ns = round(1e9 / float(p.value))
+                self.get_logger().info(f'heartbeat_rate_hz = {p.value!r} applied')
             elif p.name in rp.AT_CONFIGURE and self.state != 'unconfigured':
                 self.get_logger().info(f'{p.name} = {p.value!r} takes effect at the next '
                                        'configure (cleanup, then configure)')
+            elif p.name == 'time_step_s' and self.state == 'active':
+                # the bus checks the step against its own only when it starts
+                self.get_logger().warning(
+                    f'time_step_s = {p.value!r} s: the horizons must come at this step; a bus '
+                    'that steps otherwise is not told (restart it with the same step)')
 
-    def _apply_pending(self) -> None:
-        """Worker thread, before a solve (the lock is held)."""
+    def _apply_pending(self) -> list[tuple[str, dict[str, Any]]]:
+        """Worker thread, before a solve (the lock is held).
+
+        Returns the diagnostics to publish with the step: an error when the changes could not
+        be applied (the vehicle file unreadable by now); the node then keeps its previous
+        settings, so it still answers.
+        """
         changes, self._pending = self._pending, {}
+        changes = {k: v for k, v in changes.items()
+                   if k not in rp.AT_CONFIGURE and k != 'heartbeat_rate_hz'}  # applied apart
         if not changes or self.runtime is None:
-            return
-        values = {**self._values(), **changes}
-        if {'vehicle_config', 'strategy'} & set(changes):
-            self.runtime = self._build(values)
-        else:
-            self.runtime.supervisor.set_params(params_of(values))
-            self.runtime.set_max_input_age(float(values['max_input_age_s']))
-            self.runtime.assembler.sync_window_s = float(values['input_sync_window_s'])
+            return []
+        values = {**self._values(), **self._applied, **changes}
+        try:
+            if {'vehicle_config', 'strategy'} & set(changes):
+                runtime = self._build(values)
+                runtime.continue_counts(self.runtime, f'parameters changed: {sorted(changes)}')
+                self.runtime = runtime
+            else:
+                self.runtime.supervisor.set_params(params_of(values))
+                self.runtime.set_max_input_age(float(values['max_input_age_s']))
+                self.runtime.assembler.sync_window_s = float(values['input_sync_window_s'])
+        except Exception as err:  # noqa: BLE001 - the node keeps answering with what it has
+            message = (f'parameters {sorted(changes)} not applied, the previous settings stay: '
+                       f'{err}')
+            self.get_logger().error(message)
+            return [('/diagnostics', msgs.diagnostics(
+                self.now_s(), 'error', message, {'error': 'parameters not applied'}))]
+        self._applied = values
         self.get_logger().info(f'parameters applied: {sorted(changes)}')
+        return []
 
     # --- the worker ---------------------------------------------------------------------------
     def _work(self) -> None:
@@ -383,12 +411,12 @@ class SupervisorNode(LifecycleNode):
                 if not self._running:
                     return
                 job = self._jobs.popleft()
-                self._apply_pending()
+                notes = self._apply_pending()
                 runtime = self.runtime
             if runtime is None:
                 continue
             try:
-                outputs = runtime.step(job, self.now_s())
+                outputs = notes + runtime.step(job, self.now_s())
             except Exception:  # a bug must not stop the node for good; it is logged in full
                 self.get_logger().error('supervisor step failed:\n' + traceback.format_exc())
                 outputs = [('/diagnostics', msgs.diagnostics(

@@ -58,6 +58,10 @@ class Bus(Node):
         with self.lock:
             return msgs.diagnostic_values(self.got['/diagnostics'][-1])
 
+    def diags(self) -> list[dict[str, str]]:
+        with self.lock:
+            return [msgs.diagnostic_values(m) for m in self.got['/diagnostics']]
+
 
 @pytest.fixture
 def graph(request: pytest.FixtureRequest) -> Iterator[tuple[SupervisorNode, Bus]]:
@@ -152,7 +156,7 @@ def test_malformed_inputs_are_rejected_and_counted(graph) -> None:  # noqa: ANN0
     items = inputs(300)
     items[1] = ('horizon/gear', msgs.int_array(nedc_maps().gear[300:340], 'gear'))
     send_all(bus, items)
-    wait(lambda: sup.runtime.assembler.rejected['velocity: unequal horizon lengths'] >= 1)
+    wait(lambda: sup.runtime.assembler.rejected['gear: unequal horizon lengths'] >= 1)
     time.sleep(0.2)
     assert bus.count('/diagnostics') == before
     assert int(bus.last_diag()['rejected_total']) >= len(BAD)
@@ -176,6 +180,32 @@ def test_parameter_change_applies_next_step_and_bad_one_is_refused(graph) -> Non
     bad = sup.set_parameters([Parameter('vehicle_config', value='/no/such.yaml')])
     assert not bad[0].successful and 'cannot read' in bad[0].reason
     assert sup.get_parameter('target_frac').value == 0.5
+
+
+def test_a_vehicle_file_gone_before_it_is_read_keeps_the_node_answering(  # noqa: ANN001
+        graph, tmp_path) -> None:
+    """The file is checked when set and read before the next solve: gone by then, the worker
+    thread died of it and the node stopped answering for good while its heartbeat said ok."""
+    import shutil
+
+    from hev_ems.powertrain.config import default_config_path
+
+    sup, bus = graph
+    send_all(bus, inputs(600))
+    wait(lambda: bus.count('/diagnostics') >= 1)
+    steps = int(bus.last_diag()['steps_total'])
+    copy = tmp_path / 'vehicle.yaml'
+    shutil.copy(default_config_path(), copy)
+    assert sup.set_parameters([Parameter('vehicle_config', value=str(copy))])[0].successful
+    copy.unlink()
+    send_all(bus, inputs(601))
+    wait(lambda: any(d.get('error') == 'parameters not applied' for d in bus.diags()))
+    wait(lambda: int(bus.last_diag().get('steps_total', 0)) == steps + 1)  # still answering
+    assert bus.last_diag()['fallback'] == 'none'
+    assert sup.set_parameters([Parameter('strategy', value='ecms')])[0].successful
+    send_all(bus, inputs(602))
+    wait(lambda: int(bus.last_diag().get('steps_total', 0)) == steps + 2)  # rebuilt: kept
+    assert int(bus.last_diag()['resets_total']) >= 1
 
 
 @pytest.mark.parametrize('graph', [[Parameter('use_sim_time', value=True),
