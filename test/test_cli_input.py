@@ -335,3 +335,12 @@ def test_scan_shows_where_each_run_ends(capsys) -> None:  # noqa: ANN001
     assert code == 0 and 'E_b,N' in out.splitlines()[0]
     assert '0.4800' in out and '0.5200' in out
     assert 'paper' not in out  # the paper's scan time is of NEDC
+
+
+@pytest.mark.parametrize('method', ['dp', 'ecms'])
+def test_an_exact_final_energy_is_refused_where_it_would_be_ignored(capsys,  # noqa: ANN001
+                                                                    method: str) -> None:
+    # dp and ecms end at or above the target: 'exact' used to run as at-least, 'optimal'
+    code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--method', method, '--no-files',
+                       '--final-energy', 'exact')
+    one_error_line(code, err, f'--final-energy exact does not apply to {method}')

@@ -273,6 +273,11 @@ def cmd_solve(args: argparse.Namespace) -> int:
             f'{" or ".join(WRITE_SUFFIXES)}'
         )
     check_baseline_args(args, 'solve --method ' + args.method, [args.method])
+    if args.method in ('dp', 'ecms') and args.final_energy == FinalEnergy.EXACT.value:
+        # they end at or above the target; an exact request was silently run as at-least
+        raise ConfigError(f'--final-energy exact does not apply to {args.method}: it ends at '
+                          'or above the target (at-least); an exact final energy is for tblp, '
+                          'milp and relaxed')
     if args.write_model is not None:
         prepare_file(args.write_model, '--write-model')
     out: Path = args.out
