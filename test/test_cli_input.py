@@ -344,3 +344,38 @@ def test_an_exact_final_energy_is_refused_where_it_would_be_ignored(capsys,  # n
     code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--method', method, '--no-files',
                        '--final-energy', 'exact')
     one_error_line(code, err, f'--final-energy exact does not apply to {method}')
+
+
+@pytest.fixture
+def inefficient_vehicle(tmp_path: Path) -> Path:
+    """The default vehicle with a 0.5 / 0.5 battery and a 0.3 motor: its battery energy costs
+    more fuel per joule than the final-energy shortfall's k_T = 10 J/J."""
+    import yaml
+
+    from hev_ems.powertrain.config import default_config_path
+
+    data = yaml.safe_load(default_config_path().read_text())
+    data['battery'].update(charge_efficiency=0.5, discharge_efficiency=0.5)
+    n = len(data['motor']['speed_table_rad_s'])
+    data['motor'].update(motor_efficiency=[0.3] * n, generator_efficiency=[0.3] * n)
+    path = tmp_path / 'inefficient.yaml'
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.mark.parametrize('method', ['tblp', 'relaxed'])
+def test_a_target_given_up_only_for_a_cheap_shortfall_says_so(  # noqa: ANN001
+        capsys, inefficient_vehicle: Path, method: str) -> None:
+    code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--vehicle', str(inefficient_vehicle),
+                       '--method', method, '--no-files')
+    # the relaxed LP used to call its 200 kJ shortfall optimal (exit 0)
+    one_error_line(code, err, 'but the relaxed LP meets the target with --k-eps 10000')
+    code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--vehicle', str(inefficient_vehicle),
+                       '--method', method, '--no-files', '--k-eps', '10000', '--json')
+    assert code == 0 and json.loads(out)['status'] == 'optimal'
+
+
+def test_an_unreachable_target_gets_no_penalty_hint(capsys) -> None:  # noqa: ANN001
+    code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--eb-target', '0.95', '--no-files')
+    one_error_line(code, err, 'the target or bounds cannot be met')
+    assert '--k-eps' not in err

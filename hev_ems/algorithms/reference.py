@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Any
@@ -20,7 +21,8 @@ from hev_ems.problems import (
     milp,
     relaxed,
 )
-from hev_ems.results import LpRecord, StrategyResult, realised
+from hev_ems.results import SLACK_TOLERANCE_J, LpRecord, StrategyResult, realised
+from hev_ems.solution import SolveStatus
 
 
 def _run(
@@ -53,8 +55,11 @@ def _run(
         dual_bound_j=sol.dual_bound,
         backend=backend.name,
     )
-    if problem.kind is Kind.RELAXED:
-        return result  # a bound, not a trajectory
+    if problem.kind is Kind.RELAXED:  # a bound, not a trajectory
+        if result.status is SolveStatus.OPTIMAL and result.slack_j > SLACK_TOLERANCE_J:
+            # as every other method: a result that needs slack does not meet the problem
+            return dataclasses.replace(result, status=SolveStatus.INFEASIBLE)
+        return result
     return realised(
         result,
         problem.maps,

@@ -43,7 +43,14 @@ from hev_ems.cli.common import (
     write_json,
 )
 from hev_ems.errors import ConfigError, InfeasibleError
-from hev_ems.problems import EnergyProblem, FinalEnergy, Formulation, scheduled
+from hev_ems.problems import (
+    MAX_SLACK_PENALTY,
+    TERMINAL_SLACK_WEIGHT,
+    EnergyProblem,
+    FinalEnergy,
+    Formulation,
+    scheduled,
+)
 from hev_ems.report import summary, write_csv
 from hev_ems.results import SLACK_TOLERANCE_J, StrategyResult
 from hev_ems.solution import SolveStatus
@@ -311,7 +318,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     else:
         _print_summary(data)
     if result.status in (SolveStatus.INFEASIBLE, SolveStatus.NOT_REALIZABLE):
-        raise InfeasibleError(_no_solution(result, args.method, ecms_mode(args)))
+        raise InfeasibleError(_no_solution(result, args.method, ecms_mode(args))
+                              + _penalty_hint(result, args.method, inputs, args))
     return 0
 
 
@@ -372,6 +380,31 @@ def _no_solution(result: StrategyResult, method: str, mode: str = 'best') -> str
     if result.status is SolveStatus.INFEASIBLE:
         return f'{method}: the problem is infeasible: the battery target or bounds cannot be met'
     return f'{method}: no solution ({result.status.value})'
+
+
+def _penalty_hint(result: StrategyResult, method: str, inputs: Inputs,
+                  args: argparse.Namespace) -> str:
+    """'; ...' when the target was missed only because its shortfall was priced too low.
+
+    The final-energy shortfall costs k_T = k_eps / 10 J of fuel per J. A vehicle whose battery
+    energy costs more fuel than that (low efficiencies) gives up the target although it could
+    reach it; the relaxed LP with a 100 times larger k_eps tells (a few ms).
+    """
+    if method not in ('tblp', 'relaxed') or result.status is not SolveStatus.INFEASIBLE \
+            or not result.has_solution or args.k_eps >= MAX_SLACK_PENALTY:
+        return ''
+    short_j = float(result.values['terminal_slack_j'][0])
+    if short_j <= SLACK_TOLERANCE_J:
+        return ''
+    larger = min(100.0 * args.k_eps, MAX_SLACK_PENALTY)
+    probe = solve_relaxed(inputs.maps, lp_backend(args), slack_penalty=larger,
+                          final_energy=FinalEnergy(args.final_energy), **inputs.bounds)
+    if not probe.has_solution or probe.slack_j > SLACK_TOLERANCE_J:
+        return ''
+    return (f'; but the relaxed LP meets the target with --k-eps {larger:g}: the shortfall was '
+            f'priced at k_T = k_eps / 10 = {args.k_eps * TERMINAL_SLACK_WEIGHT:g} J of fuel per '
+            "J, less than this vehicle's battery energy costs; rerun with --k-eps "
+            f'{larger:g}')
 
 
 def slug(name: str) -> str:
