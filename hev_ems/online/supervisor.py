@@ -208,7 +208,8 @@ class SupervisorParams:
                 raise ConfigError(f'{name} = {value} is outside [{low:g}, {high:g}]')
         for name, choices in CHOICES.items():
             if getattr(self, name) not in choices:
-                raise ConfigError(f'{name} = {getattr(self, name)!r} is not one of {choices}')
+                raise ConfigError(f'{name} = {getattr(self, name)!r}; allowed: '
+                                  f'{", ".join(choices)}')
         if not self.min_energy_frac < self.max_energy_frac:
             raise ConfigError(f'max_energy_frac = {self.max_energy_frac} is not above '
                               f'min_energy_frac = {self.min_energy_frac}')
