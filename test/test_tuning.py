@@ -143,7 +143,8 @@ def test_sweep_rejects_bad_grids(ece_bag: Path) -> None:
         tuning.sweep(meta, {'horizon_steps': [], 'threshold_tol': [0.1]})
     with pytest.raises(ConfigError, match='lists a value twice'):
         tuning.sweep(meta, {'horizon_steps': [30, 30]})
-    with pytest.raises(ConfigError, match="target_mode = 'bogus'; allowed: price, fixed, reference"):
+    with pytest.raises(ConfigError,
+                       match="target_mode = 'bogus'; allowed: price, fixed, reference"):
         tuning.sweep(meta, {'target_mode': ['bogus']})
     # the terminal mode and the price gains are ordinary axes
     assert tuning.check_grid(meta, {'target_mode': ['fixed', 'price'],
