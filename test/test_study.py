@@ -331,3 +331,35 @@ def test_the_pareto_axes_show_kwh_and_kw_as_the_other_plots() -> None:
     assert _size_axis('vehicle.motor.max_power_w') == ('motor.max_power [kW]', 1e-3)
     assert _size_axis('vehicle.chassis.mass_kg') == ('chassis.mass [kg]', 1.0)
     assert _size_axis('vehicle.gearbox.efficiency') == ('gearbox.efficiency', 1.0)
+
+
+def test_a_merge_interrupted_while_removing_parts_keeps_the_newest_rows(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import hev_ems.study.store as store_module
+    from hev_ems.study.runner import columns
+    from hev_ems.study.store import ResultStore
+
+    study = build_study({'cycles': ['ece15'], 'methods': ['tblp']})
+    store = ResultStore(tmp_path, columns(study))
+    manifest = {'hev_ems_version': 'x', 'cases': 1, 'cases_hash': 'h'}
+    row = run_inline(study)[0]
+    store.open(manifest, resume=False)
+    store.write([{**row, 'status': 'error', 'error_type': 'unexpected MemoryError'}])
+    store.open(manifest, resume=True)  # a second run, which solves the case
+    store.write([row])
+    unlinked: list[str] = []
+    real_unlink = Path.unlink
+
+    def unlink_once(self: Path, *args: Any, **kwargs: Any) -> None:
+        if unlinked:
+            raise KeyboardInterrupt  # the merge stops after its first removal
+        unlinked.append(self.name)
+        real_unlink(self, *args, **kwargs)
+
+    monkeypatch.setattr(store_module.Path, 'unlink', unlink_once)
+    with pytest.raises(KeyboardInterrupt):
+        store.merge()
+    monkeypatch.setattr(store_module.Path, 'unlink', real_unlink)
+    assert unlinked[0].startswith('part-0001-')  # the older part went first
+    assert [r['status'] for r in store.read()] == [row['status']]
+    assert store.done_ids() == ({row['case_id']}, set())

@@ -119,7 +119,9 @@ class ResultStore:
         tmp = self.out / (RESULTS + '.tmp')
         pq.write_table(table, tmp)
         os.replace(tmp, self.results_path)
-        for f in files:
+        # oldest first: interrupted here, the parts left are newer than every row they would
+        # shadow in results.parquet (an older run's error row must not win over the merge)
+        for f in reversed(files):
             if f.parent.name == PARTS:
                 f.unlink()
         return self.results_path
