@@ -41,7 +41,6 @@ from hev_ems.cli.offline import (
 )
 from hev_ems.cli.study import add_engine_args, engine_options
 from hev_ems.errors import ConfigError, InfeasibleError
-from hev_ems.fastsim.adapter import resolve_cycle
 from hev_ems.powertrain.scenario import BatteryWindow
 from hev_ems.problems import Formulation, relaxed, scheduled
 from hev_ems.progress import Progress
@@ -146,15 +145,16 @@ def cmd_compare(args: argparse.Namespace) -> int:
             raise ConfigError(f'the {case} case (E_b,min = {eb_min:g}): {err}') from err
     if not args.no_files:
         prepare_folder(args.out)
+    loaded = {case: load_inputs(args, window) for case, window in cases.items()}
     # named after the cycle, as compare --all's files: another cycle's do not overwrite them
-    json_name = f'{slug(resolve_cycle(args.cycle, args.dt).name)}-compare.json'
+    json_name = f'{slug(loaded["inactive"].cycle.name)}-compare.json'
     if not args.no_files:
         check_names(args.out, [json_name])
     report: dict[str, Any] = {'cycle': args.cycle, 'cases': {}}
     progress = Progress(len(cases) * 3, 'compare', enabled=not args.json)
     for case, window in cases.items():
         eb_min = window.min_frac
-        inputs = load_inputs(args, window)
+        inputs = loaded[case]
         runs: dict[str, StrategyResult] = {}
         runs['milp'] = solve_milp(
             inputs.maps,
@@ -400,10 +400,10 @@ def cmd_scan(args: argparse.Namespace) -> int:
     engine = engine_options(args)  # refuses --workers with scan's default, inline
     if not args.no_files:
         prepare_folder(args.out)
-    stem = f'{slug(resolve_cycle(args.cycle, args.dt).name)}-scan'  # another cycle's is kept
+    base = load_inputs(args)
+    stem = f'{slug(base.cycle.name)}-scan'  # named after the cycle: another cycle's is kept
     if not args.no_files:
         check_names(args.out, [f'{stem}.png', f'{stem}.json'])
-    base = load_inputs(args)
     rows: list[dict[str, Any]] = []
     progress = Progress(len(args.targets), 'scan', enabled=not args.json)
     total_tblp = 0.0
