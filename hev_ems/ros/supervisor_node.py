@@ -382,7 +382,7 @@ class SupervisorNode(LifecycleNode):
                    if k not in rp.AT_CONFIGURE and k != 'heartbeat_rate_hz'}  # applied apart
         if not changes or self.runtime is None:
             return []
-        values = {**self._values(), **self._applied, **changes}
+        values = {**self._applied, **changes}  # _applied holds every parameter (configure)
         try:
             if {'vehicle_config', 'strategy'} & set(changes):
                 runtime = self._build(values)
