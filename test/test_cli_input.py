@@ -127,6 +127,13 @@ def test_scan_rejects_eb_target(capsys) -> None:  # noqa: ANN001
     assert code == 0 and '--eb-target' not in out
 
 
+def test_jcurve_help_does_not_offer_the_threshold_rule_it_refuses(capsys) -> None:  # noqa: ANN001
+    code, out, _ = run(capsys, 'jcurve', '--help')
+    assert code == 0 and '--threshold-rule' not in out and '--threshold-tol' in out
+    code, out, _ = run(capsys, 'solve', '--help')
+    assert code == 0 and '--threshold-rule' in out
+
+
 # --- 3. options that would be ignored --------------------------------------------------------
 @pytest.mark.parametrize(('argv', 'message'), [
     (['compare', '--eb-min', '0.3'], '--eb-min 0.3 applies only with --all'),

@@ -237,8 +237,14 @@ def _and(names: Sequence[str]) -> str:
     return names[0] if len(names) == 1 else f'{", ".join(names[:-1])} and {names[-1]}'
 
 
-def add_solver_args(p: argparse.ArgumentParser) -> None:
-    """TB-LP and backend options (which methods read them: ``SOLVER_READERS``)."""
+def add_solver_args(p: argparse.ArgumentParser, *, threshold_rule: bool = True) -> None:
+    """TB-LP and backend options (which methods read them: ``SOLVER_READERS``).
+
+    Args:
+        p: the sub-command's parser.
+        threshold_rule: list ``--threshold-rule`` in the help; False for a command that
+            refuses it with a reason (jcurve marks the plans of both rules).
+    """
     g = p.add_argument_group('solver')
     g.add_argument(
         '--backend',
@@ -251,7 +257,7 @@ def add_solver_args(p: argparse.ArgumentParser) -> None:
         choices=[r.value for r in ThresholdRule],
         default=SOLVER_DEFAULTS['threshold_rule'],
         help='price (default: threshold on the battery-energy price) or paper '
-        '(Algorithm 1: largest feasible b_th)',
+        '(Algorithm 1: largest feasible b_th)' if threshold_rule else argparse.SUPPRESS,
     )
     g.add_argument(
         '--threshold-tol',

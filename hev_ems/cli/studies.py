@@ -117,7 +117,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     add_vehicle_args(p)
     add_battery_args(p)
-    add_solver_args(p)
+    add_solver_args(p, threshold_rule=False)
     p.add_argument('--points', type=int, default=101, help='thresholds evaluated (default 101)')
     p.add_argument('--with-milp', action='store_true', help='mark the MILP optimum')
     p.add_argument('--json', action='store_true', help='print one JSON object')
