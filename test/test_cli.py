@@ -128,6 +128,7 @@ def test_scan_and_compare(capsys, tmp_path: Path) -> None:  # noqa: ANN001
     code, out, _ = run(capsys, 'compare', '--cycle', 'ece15', '--json', '--out', str(tmp_path))
     data = json.loads(out)
     assert set(data['cases']) == {'inactive', 'active'}
+    assert data['cycle'] == 'ECE-15'  # the cycle's name, as in compare --all (not the spec)
     for case in data['cases'].values():
         assert case['methods']['tblp-price']['fuel_diff_pct'] >= -0.02
     # the files are named after the cycle, and the JSON file holds what was printed
@@ -150,6 +151,7 @@ def test_compare_all(capsys, tmp_path: Path) -> None:  # noqa: ANN001
     code, out, _ = run(capsys, 'compare', '--all', '--cycle', 'ece15', '--json', '--out',
                        str(tmp_path))
     assert code == 0
+    assert json.loads(out)['cycle'] == 'ECE-15'
     rows = {r['method']: r for r in json.loads(out)['rows']}
     assert set(rows) == {'MILP', 'TB-LP (price rule)', 'TB-LP (paper rule)', 'DP',
                          'ECMS (best constant factor)', 'ECMS (adaptive, causal)',

@@ -150,7 +150,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     json_name = f'{slug(loaded["inactive"].cycle.name)}-compare.json'
     if not args.no_files:
         check_names(args.out, [json_name])
-    report: dict[str, Any] = {'cycle': args.cycle, 'cases': {}}
+    report: dict[str, Any] = {'cycle': loaded['inactive'].cycle.name, 'cases': {}}
     progress = Progress(len(cases) * 3, 'compare', enabled=not args.json)
     for case, window in cases.items():
         eb_min = window.min_frac
