@@ -137,6 +137,17 @@ def test_scan_and_compare(capsys, tmp_path: Path) -> None:  # noqa: ANN001
     assert json.loads((tmp_path / 'ece-15-compare.json').read_text()) == data
 
 
+def test_solve_json_states_the_problem(capsys) -> None:  # noqa: ANN001
+    code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--json', '--no-files',
+                       '--eb-start', '0.45', '--eb-target', '0.5', '--eb-min', '0.3',
+                       '--eb-max', '0.9', '--final-energy', 'exact')
+    assert code == 0
+    data = json.loads(out)
+    assert (data['eb_start_frac'], data['eb_target_frac'], data['eb_min_frac'],
+            data['eb_max_frac'], data['final_energy']) == (0.45, 0.5, 0.3, 0.9, 'exact')
+    assert data['eb_final_frac'] == pytest.approx(0.5, abs=1e-6)
+
+
 @pytest.mark.parametrize('method', ['dp', 'ecms'])
 def test_solve_baselines(capsys, method: str) -> None:  # noqa: ANN001
     code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--method', method, '--json',

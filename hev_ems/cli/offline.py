@@ -296,6 +296,11 @@ def cmd_solve(args: argparse.Namespace) -> int:
         check_names(out, [f'{stem}.csv', f'{stem}.png', f'{stem}.json'])
     result = run_method(args.method, inputs, args)
     data = summary(result, inputs.vehicle, inputs.cycle)
+    # The problem solved, so that a JSON file alone says what its numbers are for.
+    window = inputs.window
+    data.update(eb_start_frac=window.start_frac, eb_target_frac=window.target,
+                eb_min_frac=window.min_frac, eb_max_frac=window.max_frac,
+                final_energy=args.final_energy)
     if not result.has_solution:
         raise InfeasibleError(_no_solution(result, args.method, ecms_mode(args)))
     files: dict[str, str] = {}
