@@ -15,8 +15,9 @@ def main() -> int:
     # Every optimal result must pass the plant check (issue 9): a failure stops that benchmark.
     os.environ['HEV_EMS_STRICT_PLANT_CHECK'] = '1'
     status = 0
+    # convex.py: issue 11's goals on the convex car with start costs (about 4-10 min, the MILPs)
     for script in ('offline.py', 'online.py', 'baselines.py', 'vs_fastsim.py', 'study.py',
-                   'faults.py'):
+                   'faults.py', 'convex.py'):
         print(f'\n=== bench/{script} {" ".join(args)}', flush=True)
         status |= subprocess.call([sys.executable, str(HERE / script), *args])
     return status
