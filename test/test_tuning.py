@@ -49,12 +49,16 @@ def test_table_series_and_report() -> None:
     cases = [case(1010.0 + h, 500.0, h, t) for h in (30, 60) for t in (0.1, 0.01)]
     text = tuning.table(cases, OFFLINE)
     assert text.count('\n') == 8 and 'MILP 0.0 g (MILP optimal' in text
-    assert 'horizon_steps threshold_tol' in text and '1e-01' in text and 'price 3 J/J' in text
+    assert 'horizon_steps threshold_tol' in text and ' 0.1 ' in text and 'price 3 J/J' in text
     x, series = tuning.gap_series(cases, OFFLINE)
     assert x == 'horizon_steps'
-    assert sorted(series) == ['threshold_tol 1e-01', 'threshold_tol 1e-02']
-    assert series['threshold_tol 1e-01'][0] == [30.0, 60.0]
-    assert series['threshold_tol 1e-02'][1] == pytest.approx([4.0, 7.0])
+    assert sorted(series) == ['threshold_tol 0.01', 'threshold_tol 0.1']
+    assert series['threshold_tol 0.1'][0] == [30.0, 60.0]
+    assert series['threshold_tol 0.01'][1] == pytest.approx([4.0, 7.0])
+    # values that one significant digit would merge stay apart (rows and plot lines)
+    close = [case(1010.0, 500.0, 60, t) for t in (1.5e-3, 1e-3, 2.0, 2.4)]
+    assert len(tuning.gap_series(close, OFFLINE)[1]) == 4
+    assert all(f' {t:g} ' in tuning.table(close, OFFLINE) for t in (1.5e-3, 1e-3, 2.0, 2.4))
     noted = tuning.Offline(**{**tuning.report(cases, OFFLINE)['offline'], 'note': 'MILP timed out',
                               'milp_gap': math.inf})
     assert 'note: MILP timed out' in tuning.table(cases, noted)

@@ -335,7 +335,7 @@ def table(cases: Sequence[CaseResult], offline: Offline) -> str:
 
 
 def _fmt(value: Any) -> str:
-    return f'{value:.0e}' if isinstance(value, float) else str(value)
+    return f'{value:g}' if isinstance(value, float) else str(value)
 
 
 def gap_series(cases: Sequence[CaseResult], offline: Offline
