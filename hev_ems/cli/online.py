@@ -27,6 +27,7 @@ from hev_ems.cli.common import (
     warn,
     write_json,
 )
+from hev_ems.cli.offline import slug
 from hev_ems.errors import ConfigError
 from hev_ems.messages import diagnostic_values
 from hev_ems.online.closed_loop import DriveSetup, VirtualClock, drive, summarize_outputs
@@ -433,11 +434,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
         'wall_time_s': time.perf_counter() - started,
         'bag': str(args.bag) if args.bag else None,
     }
-    png = out / f'{setup.cycle.name.lower()}-demo.png'
+    # named after the cycle, as every other command's files: another cycle's do not replace them
+    stem = slug(setup.cycle.name)
+    png = out / f'{stem}-demo.png'
     report['png'] = str(png)
+    report['json'] = str(out / f'{stem}-demo.json')
     with OutputSet(out) as files:
         _plot(files.path(png.name), setup, collector, maps, milp, report, total.final_energy_j)
-        write_json(files.path('demo.json'), report)
+        write_json(files.path(f'{stem}-demo.json'), report)
     if args.json:
         print_json(report)
     else:
@@ -481,6 +485,7 @@ def _table(r: dict[str, Any]) -> str:
         row('wall time (closed loop / all)', f'{r["closed_loop_wall_time_s"]:.1f} s / '
                                              f'{r["wall_time_s"]:.1f} s'),
         row('figure', r['png']),
+        row('summary', r['json']),
     ]
     if r['bag']:
         lines.append(row('bag', r['bag']))

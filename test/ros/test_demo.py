@@ -36,6 +36,9 @@ def test_demo_json_over_dds(tmp_path: Path) -> None:
     assert data['milp_fuel_g'] <= data['closed_loop_fuel_corrected_g'] * (1.0 + 1e-3)
     assert data['final_battery_frac'] == pytest.approx(0.5, abs=0.02)
     assert Path(data['png']).stat().st_size > 0
+    # the summary file is named after the cycle, as the figure, and holds what was printed
+    assert data['json'] == str(tmp_path / 'ece-15-demo.json')
+    assert json.loads(Path(data['json']).read_text()) == data
     assert bag.stat().st_size > 0
     from hev_ems import messages as msgs
     from hev_ems.bag import BagReader
