@@ -331,3 +331,26 @@ def test_the_demo_counts_a_step_answered_twice_once() -> None:
     assert tap.motor_power_w == [1e3, -2e3, -2e3]
     assert [d['input_stamp'] for d in tap.diagnostics] == ['0.000000000', '1.000000000',
                                                            '2.000000000']
+
+
+def test_bags_regenerate_refuses_to_write_over_somebodys_files(capsys, monkeypatch,  # noqa: ANN001
+                                                               tmp_path: Path) -> None:
+    monkeypatch.setattr(bags, 'regenerate', computing)
+    mine = tmp_path / 'project'
+    mine.mkdir()
+    (mine / 'README.md').write_text('# my project\n')
+    code, _, err = run(capsys, 'bags', 'regenerate', str(mine))
+    one_error_line(code, err, f'{mine / "README.md"} exists and is not the bags README')
+    assert (mine / 'README.md').read_text() == '# my project\n'
+    code, _, err = run(capsys, 'bags', 'regenerate', '')
+    one_error_line(code, err, "argument dir: '' is an empty path, expected a folder")
+    afile = tmp_path / 'e1.mcap'
+    afile.write_bytes(b'')
+    code, _, err = run(capsys, 'bags', 'regenerate', str(afile))
+    one_error_line(code, err, f'{afile} is a file, not a folder')
+    # its own README (the committed bags folder) is rewritten
+    ours = tmp_path / 'bags'
+    ours.mkdir()
+    (ours / 'README.md').write_text(bags.README_TITLE + '\n\nolder\n')
+    with pytest.raises(AssertionError, match='computed before'):
+        run(capsys, 'bags', 'regenerate', str(ours))

@@ -42,7 +42,7 @@ from hev_ems.cli.online import (
     with_set,
 )
 from hev_ems.cli.study import add_engine_args, engine_options
-from hev_ems.errors import ConfigError
+from hev_ems.errors import ConfigError, OutputError
 from hev_ems.online.closed_loop import (
     DriveSetup,
     Mismatch,
@@ -193,6 +193,10 @@ def write_bag(path: Path, spec: BagSpec, quiet: bool = False) -> BagSummary:
         size_bytes=path.stat().st_size, messages=messages, params=asdict(setup.params))
 
 
+README_TITLE = '# Recorded drives'
+"""The first line of the bags README (``bags regenerate`` rewrites only its own)."""
+
+
 def regenerate(directory: Path, specs: Sequence[BagSpec] = BAG_SPECS,
                quiet: bool = False) -> list[BagSummary]:
     """Write every spec's bag into ``directory`` and its README.md."""
@@ -210,7 +214,7 @@ def readme(summaries: Sequence[BagSummary]) -> str:
     """bags/README.md: what each bag holds and how to use it (no wall-clock numbers)."""
     defaults = asdict(SupervisorParams())
     lines = [
-        '# Recorded drives',
+        README_TITLE,
         '',
         'Written by `make bags` (`hev-ems bags regenerate bags/`); do not edit by hand. Each bag',
         'is one closed-loop drive of the default vehicle, recorded in process without DDS',
@@ -572,7 +576,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     bags_sub.required = True
     q = bags_sub.add_parser('regenerate', help='rewrite the committed bags and their README '
                                                '(virtual clock, in process: byte-identical)')
-    q.add_argument('dir', type=Path)
+    q.add_argument('dir', type=out_folder)
     q.set_defaults(handler=cmd_regenerate)
 
     p = sub.add_parser('replay', help="feed a bag's inputs to a rebuilt supervisor and "
@@ -628,7 +632,17 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 def cmd_regenerate(args: argparse.Namespace) -> int:
     """``hev-ems bags regenerate DIR``."""
     started = time.perf_counter()
-    summaries = regenerate(args.dir)
+    folder: Path = args.dir
+    prepare_folder(folder, 'bags regenerate')
+    names = [spec.name for spec in BAG_SPECS] + ['README.md']
+    check_names(folder, names, 'bags regenerate')
+    # The README is rewritten; one that this command did not write is somebody's work.
+    readme_file = folder / 'README.md'
+    if readme_file.is_file() and not readme_file.read_text(
+            encoding='utf-8', errors='replace').startswith(README_TITLE):
+        raise OutputError(f'{readme_file} exists and is not the bags README ({README_TITLE!r}); '
+                          'regenerate into the bags folder or an empty one')
+    summaries = regenerate(folder)
     for s in summaries:
         print(f'{args.dir / s.spec.name}: {s.size_bytes / 1e6:.2f} MB, {s.messages} messages, '
               f'{s.steps} steps, fuel {s.fuel_g:.2f} g, final battery {s.final_energy_frac:.4f},'
