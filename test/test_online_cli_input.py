@@ -253,13 +253,35 @@ def test_fallbacks_and_deadline_misses_warn(capsys, monkeypatch, tmp_path: Path)
     code, out, err = run(capsys, *RECORD, '--out', str(bag), '--json')
     assert code == 0 and json.loads(out)['fallbacks'] == 195
     assert warnings(err) == [
-        'hev-ems: warning: 195 of 195 steps fell back (setpoints not from the plan) and 195 '
-        'missed the deadline (time_budget_s = 0.1 s)']
+        'hev-ems: warning: 195 of 195 steps fell back (setpoints not from the plan); 195 were '
+        'answered over the time budget (time_budget_s = 0.1 s)']
     monkeypatch.setattr(closed_loop, 'VirtualClock', SteppingClock)  # the replay's clock
     code, out, err = run(capsys, 'replay', str(bag))
     assert code == 0 and 'MATCH' in out
     assert warnings(err) == [
         'hev-ems: warning: 195 of 195 steps fell back (setpoints not from the plan)']
+
+
+def test_late_and_unanswered_steps_are_told_apart(capsys) -> None:  # noqa: ANN001
+    # Over DDS an answer after the bus's timeout is both over the budget and a held step:
+    # the two are named apart and never added (223 "misses" in 195 steps, found 2026-12-24).
+    online.warn_fallbacks(195, 39, 184, 0.001, 184, 0.003)
+    assert warnings(capsys.readouterr().err) == [
+        'hev-ems: warning: 39 of 195 steps fell back (setpoints not from the plan); 184 were '
+        'answered over the time budget (time_budget_s = 0.001 s); 184 were not answered within '
+        '0.003 s, and the bus held the previous setpoints']
+    online.warn_fallbacks(195, 0, 0, 0.1, 194, 0.001)  # the timeout, not the budget, missed
+    assert warnings(capsys.readouterr().err) == [
+        'hev-ems: warning: 0 of 195 steps fell back (setpoints not from the plan); 194 were not '
+        'answered within 0.001 s, and the bus held the previous setpoints']
+
+
+def test_record_refuses_a_virtual_clock_over_dds(capsys, tmp_path: Path,  # noqa: ANN001
+                                                 no_compute: None) -> None:
+    code, _, err = run(capsys, 'record', '--cycle', 'ece15', '--virtual-clock', '--out',
+                       str(tmp_path / 'v.mcap'))
+    one_error_line(code, err, '--virtual-clock applies to --transport none')
+    assert not (tmp_path / 'v.mcap').exists()
 
 
 def test_a_drive_without_fallbacks_does_not_warn(capsys, tmp_path: Path) -> None:  # noqa: ANN001
@@ -294,8 +316,8 @@ def test_demo_warns_about_a_short_preview_and_fallbacks(capsys, monkeypatch,  # 
     assert warnings(err) == [
         'hev-ems: warning: horizon_steps = 120 is longer than the preview (--preview-steps 60): '
         'the supervisor sees at most 60 steps, so it plans at most 60 steps ahead',
-        'hev-ems: warning: 195 of 195 steps fell back (setpoints not from the plan) and 195 '
-        'missed the deadline (time_budget_s = 0.1 s)']
+        'hev-ems: warning: 195 of 195 steps fell back (setpoints not from the plan); 195 were '
+        'answered over the time budget (time_budget_s = 0.1 s)']
 
 
 def test_record_takes_a_fastsim_cycle_and_names_a_step_too_short(capsys, tmp_path: Path) -> None:  # noqa: ANN001

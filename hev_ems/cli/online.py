@@ -138,21 +138,32 @@ def warn_short_preview(horizon_steps: int, preview_steps: int, preview: str) -> 
 
 
 def warn_fallbacks(steps: int, fallbacks: int, deadline_misses: int | None,
-                   time_budget_s: float) -> None:
-    """Warn when a step of a drive fell back or missed its deadline.
+                   time_budget_s: float, missed_steps: int = 0,
+                   step_timeout_s: float | None = None) -> None:
+    """Warn when a step of a drive fell back, missed its deadline or was not answered.
 
     Args:
         steps: steps of the drive [-].
         fallbacks: steps whose setpoints came from a fallback [-].
-        deadline_misses: steps that missed the time budget [-] (None: not measured, as on
-            the virtual clock of a replay).
+        deadline_misses: answered steps whose solve took longer than the time budget [-]
+            (None: not measured, as on the virtual clock of a replay).
         time_budget_s: the budget [s].
+        missed_steps: steps the bus got no answer for in time and drove on with the previous
+            setpoints [-]; a late answer may also be over the budget, so the two counts are
+            not added.
+        step_timeout_s: how long the bus waited (lock-step over DDS), or None.
     """
-    if not (fallbacks or deadline_misses):
+    if not (fallbacks or deadline_misses or missed_steps):
         return
-    missed = ('' if deadline_misses is None else f' and {deadline_misses} missed the deadline '
-              f'(time_budget_s = {time_budget_s:g} s)')
-    warn(f'{fallbacks} of {steps} steps fell back (setpoints not from the plan){missed}')
+    parts = [f'{fallbacks} of {steps} steps fell back (setpoints not from the plan)']
+    if deadline_misses:
+        parts.append(f'{deadline_misses} were answered over the time budget (time_budget_s = '
+                     f'{time_budget_s:g} s)')
+    if missed_steps:
+        waited = ' in time' if step_timeout_s is None else f' within {step_timeout_s:g} s'
+        parts.append(f'{missed_steps} were not answered{waited}, and the bus held the '
+                     'previous setpoints')
+    warn('; '.join(parts))
 
 
 def warn_unmet(unmet_energy_j: float) -> None:
@@ -329,13 +340,16 @@ def run_drive(args: argparse.Namespace, setup: DriveSetup, transport: str, bag: 
 
 def cmd_record(args: argparse.Namespace) -> int:
     """``hev-ems record``."""
+    if args.virtual_clock and args.transport == 'dds':
+        # The node over DDS plans on its own clock: the bag would claim a timing it was not.
+        raise ConfigError('--virtual-clock applies to --transport none (in this process); over '
+                          'DDS the supervisor node measures its solve times on its own clock')
     setup = setup_from(args)
     prepare_file(args.out, '--out', suffix='.mcap')
     _warn_preview(setup)
     total, collector, wall = run_drive(args, setup, args.transport, args.out,
                                        args.virtual_clock, args.out.parent, quiet=args.json)
     s = summarize_outputs(collector.diagnostics)
-    misses = s['deadline_misses'] + total.missed_deadlines
     from hev_ems.report import fuel_mass_g
 
     if args.json:
@@ -347,7 +361,8 @@ def cmd_record(args: argparse.Namespace) -> int:
             'fuel_g': fuel_mass_g(total.fuel_j, setup.vehicle),
             'final_energy_frac': total.final_energy_frac, 'steps': s['steps'],
             'fallbacks': s['fallbacks'],
-            'deadline_misses': misses,
+            # answered over the budget, and not answered in time (a step may be both)
+            'deadline_misses': s['deadline_misses'], 'missed_steps': total.missed_deadlines,
             # not measured on the virtual clock: null, as every number that does not exist
             'solve_time_p50_s': None if args.virtual_clock else s['solve_time_p50_s'],
             'solve_time_p99_s': None if args.virtual_clock else s['solve_time_p99_s'],
@@ -363,7 +378,9 @@ def cmd_record(args: argparse.Namespace) -> int:
         print(f'fuel {fuel_mass_g(total.fuel_j, setup.vehicle):.1f} g '
               f'({total.fuel_j / 1e6:.4f} MJ), final battery {total.final_energy_frac:.4f}, '
               f'{timing}, fallbacks {s["fallbacks"]}')
-    warn_fallbacks(total.steps, s['fallbacks'], misses, setup.params.time_budget_s)
+    warn_fallbacks(total.steps, s['fallbacks'], s['deadline_misses'],
+                   setup.params.time_budget_s, total.missed_deadlines,
+                   getattr(args, 'step_timeout', 5.0) if args.transport == 'dds' else None)
     warn_unmet(total.unmet_energy_j)
     return 0
 
@@ -426,7 +443,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         'time_budget_s': p.time_budget_s,
         'horizon_steps': p.horizon_steps,
         'strategy': p.strategy,
-        'deadline_misses': stats['deadline_misses'] + total.missed_deadlines,
+        # answered over the budget, and not answered within --step-timeout (a step may be both)
+        'deadline_misses': stats['deadline_misses'],
         'missed_steps': total.missed_deadlines,
         'fallbacks': stats['fallbacks'],
         'unmet_energy_j': total.unmet_energy_j,
@@ -446,7 +464,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print_json(report)
     else:
         print(_table(report))
-    warn_fallbacks(total.steps, report['fallbacks'], report['deadline_misses'], p.time_budget_s)
+    warn_fallbacks(total.steps, report['fallbacks'], report['deadline_misses'], p.time_budget_s,
+                   report['missed_steps'], args.step_timeout)
     warn_unmet(total.unmet_energy_j)
     return 0
 
@@ -479,7 +498,8 @@ def _table(r: dict[str, Any]) -> str:
         row('solve time p50 / p99 / max', f'{1e3 * r["solve_time_p50_s"]:.2f} / '
                                           f'{1e3 * r["solve_time_p99_s"]:.2f} / '
                                           f'{1e3 * r["solve_time_max_s"]:.2f} ms'),
-        row('deadline misses', str(r['deadline_misses'])),
+        row('deadline misses', f"{r['deadline_misses']} over the budget, {r['missed_steps']} "
+                               'steps not answered in time'),
         row('fallbacks', str(r['fallbacks'])),
         row('unmet demand', f'{r["unmet_energy_j"]:.3g} J'),
         row('wall time (closed loop / all)', f'{r["closed_loop_wall_time_s"]:.1f} s / '
