@@ -376,3 +376,37 @@ def test_bags_regenerate_refuses_to_write_over_somebodys_files(capsys, monkeypat
     (ours / 'README.md').write_text(bags.README_TITLE + '\n\nolder\n')
     with pytest.raises(AssertionError, match='computed before'):
         run(capsys, 'bags', 'regenerate', str(ours))
+
+
+def test_demo_figure_draws_the_applied_setpoints_of_every_step(monkeypatch) -> None:  # noqa: ANN001
+    # 3 answers of 5 steps (2 unanswered, held by the bus): the figure has 5 steps, as applied.
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from hev_ems import plotting
+    from hev_ems.powertrain.config import load_vehicle
+    from hev_ems.powertrain.cycles import load_cycle
+
+    drawn: dict[str, Any] = {}
+    monkeypatch.setattr(plotting, 'plot_closed_loop', lambda path, **kw: drawn.update(kw))
+    vehicle = load_vehicle()
+    cycle = load_cycle('ece15')
+    setup = SimpleNamespace(vehicle=vehicle, params=online.SupervisorParams(), cycle=cycle)
+    maps = SimpleNamespace(steps=5, time_step_s=1.0, speed_m_s=np.zeros(5))
+    collector = online._Collector()
+    collector.engine_on, collector.motor_power_w = [True, True, True], [1.0, 2.0, 3.0]
+    collector.battery_frac = [0.5] * 5
+    collector.diagnostics = [{'solve_time_s': '0.004', 'input_stamp': '0.000000000'},
+                             {'solve_time_s': '0.005', 'input_stamp': '3.000000000'}]
+    total = SimpleNamespace(final_energy_j=0.5 * vehicle.battery.energy_capacity_j,
+                            engine_on=(False, True, True, True, False),
+                            motor_power_w=(0.0, 1.0, 1.0, 2.0, 0.0))
+    milp = SimpleNamespace(has_solution=False, values={})
+    report = {'closed_loop_fuel_g': 1.0, 'gap_to_milp_pct': 0.0}
+    online._plot(Path('x.png'), setup, collector, maps, milp, report, total)  # type: ignore[arg-type]
+    assert drawn['engine_on'].tolist() == [False, True, True, True, False]
+    assert drawn['motor_power_w'].tolist() == [0.0, 1.0, 1.0, 2.0, 0.0]
+    # each solve time at its step, nothing where no answer came
+    assert np.isnan(drawn['solve_time_s'][[1, 2, 4]]).all()
+    assert drawn['solve_time_s'][[0, 3]].tolist() == [0.004, 0.005]

@@ -458,7 +458,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     report['png'] = str(png)
     report['json'] = str(out / f'{stem}-demo.json')
     with OutputSet(out) as files:
-        _plot(files.path(png.name), setup, collector, maps, milp, report, total.final_energy_j)
+        _plot(files.path(png.name), setup, collector, maps, milp, report, total)
         write_json(files.path(f'{stem}-demo.json'), report)
     if args.json:
         print_json(report)
@@ -513,21 +513,34 @@ def _table(r: dict[str, Any]) -> str:
 
 
 def _plot(path: Path, setup: DriveSetup, collector: _Collector, maps: Any, milp: Any,
-          report: dict[str, Any], final_energy_j: float) -> Path:
+          report: dict[str, Any], total: Any) -> Path:
+    """The demo's figure: the setpoints the bus applied in each step, not the answers in order.
+
+    A step the supervisor did not answer in time ran on held (or default) setpoints, and its
+    late answer was never applied: drawn in answer order, 53 answers of 195 steps filled the
+    first 53 s.
+    """
     from hev_ems.plotting import plot_closed_loop
 
     cap = setup.vehicle.battery.energy_capacity_j
-    energy = np.array([*collector.battery_frac, final_energy_j / cap]) * cap
-    times = [float(d['solve_time_s']) for d in collector.diagnostics if 'solve_time_s' in d]
+    energy = np.array([*collector.battery_frac, total.final_energy_j / cap]) * cap
+    applied = len(total.engine_on) == maps.steps
+    # each answer's solve time at its step (its input stamp), none where no answer came
+    times = np.full(maps.steps, np.nan)
+    for d in collector.diagnostics:
+        if 'solve_time_s' in d and 'input_stamp' in d:
+            k = round(float(d['input_stamp']) / maps.time_step_s)
+            if 0 <= k < maps.steps and math.isnan(times[k]):
+                times[k] = float(d['solve_time_s'])
     return plot_closed_loop(
         path,
         time_step_s=maps.time_step_s,
         speed_m_s=maps.speed_m_s,
-        engine_on=np.array(collector.engine_on, dtype=bool),
-        motor_power_w=np.array(collector.motor_power_w),
+        engine_on=np.array(total.engine_on if applied else collector.engine_on, dtype=bool),
+        motor_power_w=np.array(total.motor_power_w if applied else collector.motor_power_w),
         battery_energy_j=energy,
         reference_energy_j=milp.values.get('battery_energy_j') if milp.has_solution else None,
-        solve_time_s=np.array(times),
+        solve_time_s=times,
         time_budget_s=setup.params.time_budget_s,
         capacity_j=cap,
         bounds_frac=(setup.params.min_energy_frac, setup.params.max_energy_frac),

@@ -126,6 +126,10 @@ class SimSummary:
     outages: tuple[dict[str, int], ...] = ()
     dropped_input_steps: tuple[int, ...] = ()
     """Steps of which at least one input was left out (``drop_fraction``, fault tests)."""
+    engine_on: tuple[bool, ...] = ()
+    """The engine command the bus applied in each step (held or default ones included)."""
+    motor_power_w: tuple[float, ...] = ()
+    """The motor power the plant ran in each step [W] (held or default ones included)."""
     """Each run of unanswered steps: first_missed_step, missed_steps, discovered_step (a
     supervisor's input subscriptions matched again; -1 if not seen), active_step (a freshly
     started supervisor announced it is active: its heartbeat on activation), answered_step."""
@@ -498,6 +502,8 @@ class VehicleSimNode(Node):
             held_steps=held, default_steps=defaulted,
             dropped_input_steps=tuple(self.dropped_steps),
             outages=tuple(outages + ([outage] if outage is not None else [])),
+            engine_on=tuple(bool(b) for b in bus.trajectory()['engine_on']),
+            motor_power_w=tuple(float(p) for p in bus.trajectory()['motor_power_w']),
         )
         return summary
 
