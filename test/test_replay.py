@@ -110,6 +110,30 @@ def test_copies_of_the_first_step_are_not_compared(ece_bag: Path) -> None:
     assert not m.ok and m.steps_recorded == 196
 
 
+def test_steps_the_bag_has_no_answer_for_are_paired_by_stamp(ece_bag: Path) -> None:
+    """Over DDS a supervisor may not answer a step in time: its bag has fewer answers than
+    steps, and pairing by position compared step 5 with the answer to step 7 (found
+    2026-12-24: 178 answers of 195 steps gave 69 motor_power differences)."""
+    items = list(recorded(BagReader(ece_bag)))
+    skipped = {5, 6, 20}
+    kept = [item for item in items
+            if item[2] % 1_000_000_000 == 0 or item[2] // 1_000_000_000 not in skipped]
+    assert len(kept) < len(items)
+    m = replay(setup_of(ece_bag), kept)
+    assert m.ok, m.table()
+    assert (m.steps_recorded, m.steps_unanswered_recorded, m.steps_replayed) == (192, 3, 195)
+    assert m.engine_on_differences == m.motor_power_differences == 0
+    assert '3 steps of the bag have no recorded answer' in m.table()
+    # a real difference on an answered step is still found, at its own step
+    at = next(k for k, item in enumerate(kept) if item[0] == '/motor_power'
+              and item[2] // 1_000_000_000 == 30)
+    t, msg, n = kept[at]
+    value = float(msgs.field(msg, 'data'))
+    bad = kept[:at] + [(t, msgs.float64(value + 500.0), n)] + kept[at + 1:]
+    m = replay(setup_of(ece_bag), bad)
+    assert not m.ok and m.first_difference_step == 30 and m.motor_power_differences == 1
+
+
 def test_replay_cli_exit_codes(ece_bag: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(['replay', str(ece_bag)]) == 0
     assert 'MATCH' in capsys.readouterr().out

@@ -396,12 +396,15 @@ def cmd_replay(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     m = _replayable(args.file, replay(setup, recorded(reader)))
     wall = time.perf_counter() - started
-    driven_s = m.steps_recorded * setup.params.time_step_s
+    steps = m.steps_recorded + m.steps_unanswered_recorded
+    driven_s = steps * setup.params.time_step_s
     if args.json:
         print_json({'file': str(args.file), 'overrides': overrides, 'ok': m.ok, **asdict(m),
                     'wall_time_s': wall, 'driven_s': driven_s})
     else:
-        print(f'replay of {args.file} ({setup.cycle.name}, {m.steps_recorded} steps'
+        answers = (f', {m.steps_recorded} answered in the bag' if m.steps_unanswered_recorded
+                   else '')
+        print(f'replay of {args.file} ({setup.cycle.name}, {steps} steps{answers}'
               + (', overrides ' + ', '.join(f'{k}={v}' for k, v in overrides.items())
                  if overrides else '') + ')')
         print(m.table())

@@ -384,12 +384,15 @@ class Mismatch:
     fuel_replayed_j: float = math.nan
     final_energy_recorded_frac: float = math.nan
     final_energy_replayed_frac: float = math.nan
+    steps_unanswered_recorded: int = 0
+    """Steps of the bag without a recorded answer (the supervisor did not answer them over
+    DDS): not compared; the recorded side holds the previous setpoints there, as the bus does."""
 
     @property
     def ok(self) -> bool:
         """Whether the replay matches within tolerance."""
-        return (self.steps_recorded == self.steps_replayed and self.engine_on_differences == 0
-                and self.motor_power_differences == 0
+        return (self.steps_recorded + self.steps_unanswered_recorded == self.steps_replayed
+                and self.engine_on_differences == 0 and self.motor_power_differences == 0
                 and self.fallbacks_recorded == self.fallbacks_replayed)
 
     def table(self) -> str:
@@ -415,6 +418,13 @@ class Mismatch:
                          f'{self.first_difference}')
         lines.append("(*) each step's setpoints applied to the exact plant over the bag's cycle "
                      'from its start energy; the replayed ones open loop, on the recorded inputs')
+        if self.steps_unanswered_recorded:
+            lines.append(f'{self.steps_unanswered_recorded} steps of the bag have no recorded '
+                         'answer (the supervisor did not answer them in time): compared on the '
+                         'others, steps paired by their input stamp. The recorded side holds the '
+                         'previous answer there, and a late answer counts as recorded although '
+                         "the bus did not apply it: its fuel is not the drive's (record --json "
+                         'and demo report that)')
         lines.append('MATCH' if self.ok else 'MISMATCH')
         return '\n'.join(lines)
 
@@ -434,6 +444,35 @@ def _on_the_plant(setup: DriveSetup, engine_on: list[bool],
             break
         bus.apply(on, p_m)
     return bus.fuel_j, bus.battery_fraction()
+
+
+def _pair_by_stamp(rec_stamps: list[str], out_stamps: list[str], rec_engine: list[bool],
+                   rec_motor: list[float]) -> list[bool]:
+    """Align the recorded setpoints with the replayed steps where the bag misses answers.
+
+    Over DDS the supervisor may not answer a step in time; the bag then holds fewer answers
+    than steps, and pairing by position compared step k with the answer to a later step. With
+    every answer's input stamp known, the recorded lists are rewritten in place to one entry
+    per replayed step, holding the previous setpoints where the bag has no answer (as the bus
+    does).
+
+    Returns:
+        per step, whether the bag answered it (all True when nothing is to be aligned).
+    """
+    if not (len(rec_stamps) == len(rec_engine) < len(out_stamps) and all(rec_stamps)
+            and all(out_stamps)):
+        return [True] * len(rec_engine)
+    by_stamp = dict(zip(rec_stamps, zip(rec_engine, rec_motor, strict=True), strict=True))
+    if not set(by_stamp) <= set(out_stamps):
+        return [True] * len(rec_engine)
+    held = (False, 0.0)
+    paired = []
+    for stamp in out_stamps:
+        held = by_stamp.get(stamp, held)
+        paired.append(held)
+    rec_engine[:] = [on for on, _ in paired]
+    rec_motor[:] = [p_m for _, p_m in paired]
+    return [stamp in by_stamp for stamp in out_stamps]
 
 
 def replay(
@@ -462,6 +501,8 @@ def replay(
     out_motor: list[float] = []
     out_fallbacks = 0
     rec_answers: list[tuple[str, bool]] = []  # (step, fallback) of each recorded answer
+    rec_stamps: list[str] = []  # the input stamp of each recorded answer ('' if none)
+    out_stamps: list[str] = []
     inputs: set[str] = set()
     for topic, message, t_ns in recorded:
         name = topic.lstrip('/') if topic.lstrip('/') in msgs.TOPIC_TYPES else topic
@@ -473,6 +514,7 @@ def replay(
             d = msgs.diagnostic_values(message)
             if 'motor_power_w' in d:  # an answer with setpoints (not an error, a heartbeat)
                 rec_answers.append((d.get('step', ''), d.get('fallback', 'none') != 'none'))
+                rec_stamps.append(d.get('input_stamp', ''))
             else:
                 rec_fallbacks += d.get('fallback', 'none') != 'none'
         elif name in msgs.TOPIC_TYPES and name != '/clock':
@@ -493,6 +535,8 @@ def replay(
                     elif out_topic == '/diagnostics':
                         d = msgs.diagnostic_values(plain)
                         out_fallbacks += d.get('fallback', 'none') != 'none'
+                        if 'motor_power_w' in d:  # an answer with setpoints, as recorded ones
+                            out_stamps.append(d.get('input_stamp', ''))
     missing = [t for t in msgs.INPUT_TOPICS if t != '/clock' and t not in inputs]
     if missing and rec_engine:  # (a bag without steps at all: the caller says so)
         raise ConfigError(f'the bag holds no {", ".join(missing)} messages: the supervisor '
@@ -510,18 +554,26 @@ def replay(
     if len(rec_answers) == len(rec_engine):
         rec_engine = [x for x, keep in zip(rec_engine, first, strict=True) if keep]
         rec_motor = [x for x, keep in zip(rec_motor, first, strict=True) if keep]
-    m = Mismatch(steps_recorded=len(rec_engine), steps_replayed=len(out_engine),
+        rec_stamps = [x for x, keep in zip(rec_stamps, first, strict=True) if keep]
+    answered = _pair_by_stamp(rec_stamps, out_stamps if len(out_stamps) == len(out_engine)
+                              else [], rec_engine, rec_motor)
+    unanswered = answered.count(False)
+    m = Mismatch(steps_recorded=len(rec_engine) - unanswered, steps_replayed=len(out_engine),
                  fallbacks_recorded=rec_fallbacks, fallbacks_replayed=out_fallbacks,
-                 tolerance_w=tolerance_w)
+                 tolerance_w=tolerance_w, steps_unanswered_recorded=unanswered)
     m.fuel_recorded_j, m.final_energy_recorded_frac = _on_the_plant(setup, rec_engine, rec_motor)
     m.fuel_replayed_j, m.final_energy_replayed_frac = _on_the_plant(setup, out_engine, out_motor)
     for k, (a, b) in enumerate(zip(rec_engine, out_engine, strict=False)):
+        if k < len(answered) and not answered[k]:
+            continue
         if a != b:
             m.engine_on_differences += 1
             if m.first_difference_step is None:
                 m.first_difference_step = k
                 m.first_difference = f'engine_on recorded {a}, replayed {b}'
     for k, (p_rec, p_out) in enumerate(zip(rec_motor, out_motor, strict=False)):
+        if k < len(answered) and not answered[k]:
+            continue
         diff = abs(p_rec - p_out)
         m.max_motor_power_difference_w = max(m.max_motor_power_difference_w, diff)
         if diff > tolerance_w:
