@@ -583,7 +583,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     q.set_defaults(handler=cmd_regenerate)
 
     p = sub.add_parser('replay', help="feed a bag's inputs to a rebuilt supervisor and "
-                                      'compare its outputs (exit 1 on a difference)')
+                                      'compare its setpoints and fallbacks with the recorded '
+                                      'ones, step by step (exit 1 on a difference)')
     p.add_argument('file', type=Path)
     p.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
                    help='change a supervisor parameter from the recorded one, repeatable '

@@ -481,7 +481,7 @@ def replay(
     *,
     tolerance_w: float = MOTOR_POWER_TOLERANCE_W,
 ) -> Mismatch:
-    """Feed recorded inputs to a rebuilt runtime in order and compare its outputs.
+    """Feed recorded inputs to a rebuilt runtime in order and compare its setpoints and fallbacks.
 
     Answers to a copy of the step before (the same inputs again: a bus's handshake re-sends
     its first step), recorded or replayed, are left out: a bag over DDS holds every copy the
