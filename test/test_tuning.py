@@ -137,6 +137,8 @@ def test_check_grid_warns_about_horizons_beyond_the_preview(ece_bag: Path) -> No
     (warning,) = tuning.check_grid(meta, {'horizon_steps': [30, preview + 1],
                                           'threshold_tol': [0.1, 0.01]})
     assert f"horizon_steps = {preview + 1} is longer than the bag's preview" in warning
+    (warning,) = tuning.check_grid(meta, {'time_budget_s': [0.001, 0.1]})
+    assert 'time_budget_s does not change a drive here' in warning
 
 
 def test_sweep_rejects_bad_grids(ece_bag: Path) -> None:

@@ -222,6 +222,10 @@ def check_grid(meta: Mapping[str, str], axes: Axes) -> list[str]:
                 if int(h) != h:
                     raise ConfigError(f'horizon_steps = {h!r} is not an integer')
     warnings = []
+    if len(axes.get('time_budget_s', ())) > 1:
+        warnings.append('time_budget_s does not change a drive here: the sweep runs on the '
+                        "virtual clock, where the budget never binds (each step's wall time "
+                        'is reported beside it: p50 ms, p99 ms, >budget)')
     for changes in combinations(axes):
         setup = case_setup(meta, changes)
         h, preview = setup.params.horizon_steps, setup.preview.steps
