@@ -395,7 +395,7 @@ def assemble_linear_program(problem: EnergyProblem) -> LinearProgram:
         avail = m.engine_available.astype(bool)
         chained = avail.copy()  # chained[k]: steps k-d..k can all run, for the current d
         terms: _Terms = [('engine_on', -1.0, 0), ('engine_start', 1.0, 0)]
-        for d in range(1, min_on):
+        for d in range(1, min(min_on, n)):  # a start d >= n steps back is before the horizon
             chained = chained & np.concatenate((np.zeros(d, dtype=bool), avail[:-d]))
             terms.append(('engine_start', chained.astype(float), -d))
         asm.add('min_on', n, -INF, 0.0, terms)

@@ -128,6 +128,24 @@ def test_milp_tblp_and_dp_agree_with_a_minimum_on_time(vehicle: VehicleParams) -
             assert result.objective_j <= ref.objective_j * 1.005
 
 
+def test_a_minimum_on_time_longer_than_the_cycle(vehicle: VehicleParams) -> None:
+    """A 3-step cycle, an 8 s minimum on-time: the MILP's min-up rows reached before step 0
+    (a broadcasting error, found 2026-12-24); all methods agree."""
+    from hev_ems.powertrain.cycles import Cycle
+
+    cycle = Cycle(name='three', time_step_s=1.0, speed_m_s=np.array([10.0, 11.0, 12.0, 12.0]),
+                  gear=None, grade_rad=np.zeros(3))
+    maps = step_maps(with_min_on(vehicle, MIN_ON_S), cycle)
+    assert maps.min_on_steps > maps.steps
+    cap = vehicle.battery.energy_capacity_j
+    b = dict(initial_energy_j=0.5 * cap, target_energy_j=0.5 * cap, min_energy_j=0.2 * cap,
+             max_energy_j=0.8 * cap)
+    ref = solve_milp(maps, HighsBackend(mip_rel_gap=0.0), **b)
+    assert ref.ok and ref.plant_check is not None and ref.plant_check.ok
+    for result in (tblp(maps, FastBackend(), **b), dp(maps, **b)):
+        assert result.objective_j == pytest.approx(ref.objective_j, rel=1e-3), result.method
+
+
 def test_tblp_with_a_minimum_on_time_on_the_convex_car() -> None:
     """Convex maps, 5 g per start, 10 s on-time, EUDC with the bound at 0.4: within 0.5 % of DP.
 
