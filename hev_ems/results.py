@@ -162,8 +162,9 @@ def realised(
     (:func:`~hev_ems.problems.objective_j`). With a ``terminal_price`` the final energy is
     valued, not targeted, so only the path bounds are checked at the end. A result that fails
     the check is flagged
-    NOT_REALIZABLE instead of OPTIMAL (with :data:`STRICT_PLANT_CHECK_ENV` set, the check
-    raises instead). A result without trajectories is returned unchanged.
+    NOT_REALIZABLE instead of OPTIMAL or TIME_LIMIT (with :data:`STRICT_PLANT_CHECK_ENV` set,
+    the check raises instead for an OPTIMAL one). A result without trajectories is returned
+    unchanged.
 
     Raises:
         PlantCheckError: strict mode, and an OPTIMAL result fails the check.
@@ -185,8 +186,11 @@ def realised(
     for name, extra in result.values.items():  # e.g. ECMS's equivalence factor
         values.setdefault(name, extra)
     status = result.status
-    if status is SolveStatus.OPTIMAL and not check.ok:
-        if os.environ.get(STRICT_PLANT_CHECK_ENV) == '1':
+    # A plan stopped at its time limit (a MILP's incumbent, an anytime TB-LP) is offered as a
+    # trajectory too, so it is checked alike (a time-limited MILP once went 7 % above E_b,max
+    # with exit 0).
+    if status in (SolveStatus.OPTIMAL, SolveStatus.TIME_LIMIT) and not check.ok:
+        if os.environ.get(STRICT_PLANT_CHECK_ENV) == '1' and status is SolveStatus.OPTIMAL:
             raise PlantCheckError(f'{result.method} ({result.backend}): the optimal result '
                                   f'fails the plant check: {check.reason()}')
         status = SolveStatus.NOT_REALIZABLE

@@ -148,6 +148,22 @@ def test_solve_json_states_the_problem(capsys) -> None:  # noqa: ANN001
     assert data['eb_final_frac'] == pytest.approx(0.5, abs=1e-6)
 
 
+def test_a_full_battery_downhill_names_the_cause_and_the_way_out(capsys, monkeypatch,  # noqa: ANN001
+                                                                 tmp_path: Path) -> None:
+    from hev_ems.results import STRICT_PLANT_CHECK_ENV
+
+    monkeypatch.delenv(STRICT_PLANT_CHECK_ENV, raising=False)
+    csv = tmp_path / 'downhill.csv'
+    csv.write_text('time_s,speed_kmh,grade_pct\n' + ''.join(f'{t},50,-6\n' for t in range(201)))
+    code, _, err = run(capsys, 'solve', '--cycle', str(csv), '--eb-start', '0.9', '--no-files')
+    assert code == 2 and 'not a vehicle trajectory' in err
+    # at-least is the default: the hint names the full battery, not --final-energy at-least
+    assert 'or raise --eb-max' in err and 'use --final-energy at-least' not in err
+    code, out, _ = run(capsys, 'solve', '--cycle', str(csv), '--eb-start', '0.9', '--no-files',
+                       '--method', 'dp', '--json')
+    assert code == 0 and json.loads(out)['plant_check']['ok']  # the way out it names
+
+
 @pytest.mark.parametrize('method', ['dp', 'ecms'])
 def test_solve_baselines(capsys, method: str) -> None:  # noqa: ANN001
     code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--method', method, '--json',

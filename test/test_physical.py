@@ -71,6 +71,24 @@ def test_exact_final_energy_is_flagged_where_it_needs_dissipation(
         assert 'thrown away' in res.plant_check.reason()
 
 
+def test_a_plan_stopped_at_its_time_limit_is_checked_too(
+    ece_maps, capacity: float, monkeypatch: pytest.MonkeyPatch  # noqa: ANN001
+) -> None:
+    """A MILP's incumbent at its time limit is offered as a trajectory: one that fails the
+    plant check is not_realizable (a time-limited MILP once left E_b,max by 7 % with exit 0)."""
+    from hev_ems.problems import DEFAULT_SLACK_PENALTY
+    from hev_ems.results import realised
+
+    monkeypatch.delenv(STRICT_PLANT_CHECK_ENV)
+    b = _bounds(capacity, 0.9, 0.1)
+    res = solve_milp(ece_maps, HighsBackend(), final_energy=FinalEnergy.EXACT, **b)
+    stopped = dataclasses.replace(res, status=SolveStatus.TIME_LIMIT)
+    again = realised(stopped, ece_maps, final_energy=FinalEnergy.EXACT,
+                     slack_penalty=DEFAULT_SLACK_PENALTY, **b)
+    assert again.plant_check is not None and not again.plant_check.ok
+    assert again.status is SolveStatus.NOT_REALIZABLE
+
+
 def test_strict_mode_raises_on_an_optimal_result_that_fails(
     ece_maps, capacity: float  # noqa: ANN001
 ) -> None:

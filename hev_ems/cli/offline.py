@@ -302,7 +302,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
                 eb_min_frac=window.min_frac, eb_max_frac=window.max_frac,
                 final_energy=args.final_energy)
     if not result.has_solution:
-        raise InfeasibleError(_no_solution(result, args.method, ecms_mode(args)))
+        raise InfeasibleError(_no_solution(result, args.method, ecms_mode(args),
+                                            args.final_energy))
     files: dict[str, str] = {}
     if args.write_model is not None:
         make_backend(BackendName.HIGHS).write_model(  # type: ignore[attr-defined]
@@ -323,7 +324,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     else:
         _print_summary(data)
     if result.status in (SolveStatus.INFEASIBLE, SolveStatus.NOT_REALIZABLE):
-        raise InfeasibleError(_no_solution(result, args.method, ecms_mode(args))
+        raise InfeasibleError(_no_solution(result, args.method, ecms_mode(args),
+                                            args.final_energy)
                               + _penalty_hint(result, args.method, inputs, args))
     return 0
 
@@ -360,13 +362,21 @@ def _write_files(
         write_json(files.path(f'{stem}.json'), data)
 
 
-def _no_solution(result: StrategyResult, method: str, mode: str = 'best') -> str:
+def _no_solution(result: StrategyResult, method: str, mode: str = 'best',
+                 final_energy: str = FinalEnergy.AT_LEAST.value) -> str:
     """The error line of a result without a usable solution (``mode``: ECMS's)."""
     if result.status is SolveStatus.NOT_REALIZABLE and result.plant_check is not None:
-        return (
-            f'{method}: the optimum is not a vehicle trajectory: {result.plant_check.reason()}; '
-            'the target needs energy thrown away (use --final-energy at-least)'
-        )
+        # The LPs' battery loss is a relaxation: where energy must go (a full battery, or an
+        # exact target below what the drive regenerates) they may throw it away in one step
+        # more than its motor can turn into braking.
+        hint = ('the LP threw energy away inside its battery model, where less regeneration '
+                '(braking) is the physical way: a battery at E_b,max or an exact target below '
+                'what the drive regenerates needs it; DP (--method dp) plans it on the plant'
+                + (', or --final-energy at-least' if final_energy == FinalEnergy.EXACT.value
+                   else ', or raise --eb-max'))
+        return (f'{method}: the plan is not a vehicle trajectory: '
+                f'{result.plant_check.reason()}; {hint}')
+
     if result.status is SolveStatus.INFEASIBLE and result.has_solution and method == 'ecms':
         short_j = float(result.values['terminal_slack_j'][0])
         unmet_j = result.slack_j - short_j
