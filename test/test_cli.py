@@ -164,6 +164,14 @@ def test_a_full_battery_downhill_names_the_cause_and_the_way_out(capsys, monkeyp
     assert code == 0 and json.loads(out)['plant_check']['ok']  # the way out it names
 
 
+@pytest.mark.parametrize('method', ['tblp', 'milp', 'relaxed', 'dp', 'ecms'])
+def test_an_infeasible_target_prints_its_json_with_every_method(capsys, method: str) -> None:  # noqa: ANN001
+    code, out, err = run(capsys, 'solve', '--cycle', 'ece15', '--eb-start', '0.2',
+                         '--eb-target', '0.7', '--method', method, '--json', '--no-files')
+    assert code == 2 and err.startswith('hev-ems: error: ')
+    assert json.loads(out)['status'] == 'infeasible'  # the MILP printed nothing
+
+
 @pytest.mark.parametrize('method', ['dp', 'ecms'])
 def test_solve_baselines(capsys, method: str) -> None:  # noqa: ANN001
     code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--method', method, '--json',

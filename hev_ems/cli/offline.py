@@ -302,6 +302,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
                 eb_min_frac=window.min_frac, eb_max_frac=window.max_frac,
                 final_energy=args.final_energy)
     if not result.has_solution:
+        if args.json:  # the status as every method's --json gives it, then the reason
+            print_json({**data, 'files': {}})
         raise InfeasibleError(_no_solution(result, args.method, ecms_mode(args),
                                             args.final_energy))
     files: dict[str, str] = {}
