@@ -172,6 +172,13 @@ def test_an_infeasible_target_prints_its_json_with_every_method(capsys, method: 
     assert json.loads(out)['status'] == 'infeasible'  # the MILP printed nothing
 
 
+def test_dp_names_a_bound_it_cannot_hold(capsys) -> None:  # noqa: ANN001
+    code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--method', 'dp', '--eb-min',
+                       '0.499', '--eb-max', '0.501', '--no-files')
+    assert code == 2 and 'keeps the battery within its bounds (it leaves them by' in err
+    assert '0.0 kJ short' not in err  # the cause used to read as a missed target
+
+
 @pytest.mark.parametrize('method', ['dp', 'ecms'])
 def test_solve_baselines(capsys, method: str) -> None:  # noqa: ANN001
     code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--method', method, '--json',

@@ -389,6 +389,12 @@ def _no_solution(result: StrategyResult, method: str, mode: str = 'best',
                 'be reached)' if mode == 'best' else ' (a causal controller does not aim at a '
                 'final target; --ecms-mode best, the default, tunes its factor to reach it)')
         return f'ecms: the run {" and ".join(parts) or "leaves the battery bounds"}{hint}'
+    check = result.plant_check
+    if (result.status is SolveStatus.INFEASIBLE and result.has_solution
+            and result.slack_j <= SLACK_TOLERANCE_J and check is not None
+            and check.bound_violation_j > check.bound_tolerance_j):
+        return (f'{method}: no engine schedule keeps the battery within its bounds (it leaves '
+                f'them by {check.bound_violation_j / 1e3:.1f} kJ); the bounds cannot be met')
     if result.status is SolveStatus.INFEASIBLE and result.has_solution:
         return (
             f'{method}: no engine schedule meets the request and the battery target without '
