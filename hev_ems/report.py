@@ -97,7 +97,11 @@ def write_csv(path: Path, result: StrategyResult, maps: StepMaps, cycle: Cycle) 
         'power_request_w': maps.power_request_w,
         'engine_power_w': v['engine_power_w'],
         'motor_power_w': v['motor_power_w'],
-        'engine_on': (np.asarray(v['engine_on']) >= 0.5).astype(int),
+        # 0/1, or the relaxed LP's fractional b_e as it is (rounded, rows read engine-off with
+        # the engine at 5 kW)
+        'engine_on': (np.asarray(v['engine_on'], dtype=float)
+                      if has_fractional_engine(v['engine_on'])
+                      else (np.asarray(v['engine_on']) >= 0.5).astype(int)),
         'fuel_power_w': v['fuel_power_w'],
         'battery_energy_j': np.asarray(v['battery_energy_j'])[:-1],
         'internal_battery_power_w': v['internal_power_w'],

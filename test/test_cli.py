@@ -172,6 +172,19 @@ def test_an_infeasible_target_prints_its_json_with_every_method(capsys, method: 
     assert json.loads(out)['status'] == 'infeasible'  # the MILP printed nothing
 
 
+def test_relaxed_csv_keeps_the_fractional_engine(capsys, tmp_path: Path) -> None:  # noqa: ANN001
+    import csv
+
+    code, _, _ = run(capsys, 'solve', '--cycle', 'ece15', '--method', 'relaxed', '--out',
+                     str(tmp_path))
+    rows = list(csv.DictReader((tmp_path / 'ece-15-relaxed.csv').open()))
+    levels = {float(r['engine_on']) for r in rows}
+    assert code == 0 and any(0.0 < b < 1.0 for b in levels)  # not rounded at 0.5
+    code, _, _ = run(capsys, 'solve', '--cycle', 'ece15', '--out', str(tmp_path))
+    assert {r['engine_on'] for r in csv.DictReader((tmp_path / 'ece-15-tblp.csv').open())} \
+        <= {'0', '1'}
+
+
 def test_dp_names_a_bound_it_cannot_hold(capsys) -> None:  # noqa: ANN001
     code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--method', 'dp', '--eb-min',
                        '0.499', '--eb-max', '0.501', '--no-files')
