@@ -461,7 +461,7 @@ def cmd_scan(args: argparse.Namespace) -> int:
             t = row['tblp']
             line = (
                 f'{row["delta_eb_frac"]:>+10.3f}{_g(t["fuel_g"]):>16}'
-                f'{_frac(t["eb_final_frac"]):>8}{t["status"]:>12}'
+                f'{_g(t["eb_final_frac"], ".4f"):>8}{t["status"]:>12}'
                 f'{t["solve_time_s"]:>10.3f}'
             )
             if args.with_milp:
@@ -522,11 +522,6 @@ def _scan_target(
         **inputs.bounds,
     )
     return i, res, ref
-
-
-def _frac(value: float | None) -> str:
-    """A battery fraction for a table ('n/a' when there is none)."""
-    return 'n/a' if value is None or not math.isfinite(value) else f'{value:.4f}'
 
 
 def _g(value: float | None, spec: str = '.2f') -> str:
