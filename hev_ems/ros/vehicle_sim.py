@@ -495,6 +495,7 @@ class VehicleSimNode(Node):
             bus.apply(engine_on, motor)
             if progress is not None:
                 progress(bus.step, bus.maps.steps)
+        applied = bus.trajectory()
         summary = SimSummary(
             steps=bus.step, fuel_j=bus.fuel_j, final_energy_j=bus.energy_j,
             final_energy_frac=bus.battery_fraction(), unmet_energy_j=bus.unmet_energy_j,
@@ -502,8 +503,8 @@ class VehicleSimNode(Node):
             held_steps=held, default_steps=defaulted,
             dropped_input_steps=tuple(self.dropped_steps),
             outages=tuple(outages + ([outage] if outage is not None else [])),
-            engine_on=tuple(bool(b) for b in bus.trajectory()['engine_on']),
-            motor_power_w=tuple(float(p) for p in bus.trajectory()['motor_power_w']),
+            engine_on=tuple(bool(b) for b in applied['engine_on']),
+            motor_power_w=tuple(float(p) for p in applied['motor_power_w']),
         )
         return summary
 
