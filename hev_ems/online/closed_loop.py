@@ -447,32 +447,32 @@ def _on_the_plant(setup: DriveSetup, engine_on: list[bool],
 
 
 def _pair_by_stamp(rec_stamps: list[str], out_stamps: list[str], rec_engine: list[bool],
-                   rec_motor: list[float]) -> list[bool]:
+                   rec_motor: list[float]) -> tuple[list[bool], list[float], list[bool]]:
     """Align the recorded setpoints with the replayed steps where the bag misses answers.
 
     Over DDS the supervisor may not answer a step in time; the bag then holds fewer answers
     than steps, and pairing by position compared step k with the answer to a later step. With
-    every answer's input stamp known, the recorded lists are rewritten in place to one entry
-    per replayed step, holding the previous setpoints where the bag has no answer (as the bus
-    does).
+    every answer's input stamp known, the recorded setpoints become one entry per replayed
+    step, holding the previous ones where the bag has no answer (as the bus does).
 
     Returns:
-        per step, whether the bag answered it (all True when nothing is to be aligned).
+        the recorded engine commands and motor powers, and per entry whether the bag answered
+        it (the recorded lists as they are, all answered, when nothing is to be aligned).
     """
+    as_they_are = rec_engine, rec_motor, [True] * len(rec_engine)
     if not (len(rec_stamps) == len(rec_engine) < len(out_stamps) and all(rec_stamps)
             and all(out_stamps)):
-        return [True] * len(rec_engine)
+        return as_they_are
     by_stamp = dict(zip(rec_stamps, zip(rec_engine, rec_motor, strict=True), strict=True))
     if not set(by_stamp) <= set(out_stamps):
-        return [True] * len(rec_engine)
+        return as_they_are
     held = (False, 0.0)
     paired = []
     for stamp in out_stamps:
         held = by_stamp.get(stamp, held)
         paired.append(held)
-    rec_engine[:] = [on for on, _ in paired]
-    rec_motor[:] = [p_m for _, p_m in paired]
-    return [stamp in by_stamp for stamp in out_stamps]
+    return ([on for on, _ in paired], [p_m for _, p_m in paired],
+            [stamp in by_stamp for stamp in out_stamps])
 
 
 def replay(
@@ -555,8 +555,9 @@ def replay(
         rec_engine = [x for x, keep in zip(rec_engine, first, strict=True) if keep]
         rec_motor = [x for x, keep in zip(rec_motor, first, strict=True) if keep]
         rec_stamps = [x for x, keep in zip(rec_stamps, first, strict=True) if keep]
-    answered = _pair_by_stamp(rec_stamps, out_stamps if len(out_stamps) == len(out_engine)
-                              else [], rec_engine, rec_motor)
+    rec_engine, rec_motor, answered = _pair_by_stamp(
+        rec_stamps, out_stamps if len(out_stamps) == len(out_engine) else [], rec_engine,
+        rec_motor)
     unanswered = answered.count(False)
     m = Mismatch(steps_recorded=len(rec_engine) - unanswered, steps_replayed=len(out_engine),
                  fallbacks_recorded=rec_fallbacks, fallbacks_replayed=out_fallbacks,
@@ -564,7 +565,7 @@ def replay(
     m.fuel_recorded_j, m.final_energy_recorded_frac = _on_the_plant(setup, rec_engine, rec_motor)
     m.fuel_replayed_j, m.final_energy_replayed_frac = _on_the_plant(setup, out_engine, out_motor)
     for k, (a, b) in enumerate(zip(rec_engine, out_engine, strict=False)):
-        if k < len(answered) and not answered[k]:
+        if not answered[k]:
             continue
         if a != b:
             m.engine_on_differences += 1
@@ -572,7 +573,7 @@ def replay(
                 m.first_difference_step = k
                 m.first_difference = f'engine_on recorded {a}, replayed {b}'
     for k, (p_rec, p_out) in enumerate(zip(rec_motor, out_motor, strict=False)):
-        if k < len(answered) and not answered[k]:
+        if not answered[k]:
             continue
         diff = abs(p_rec - p_out)
         m.max_motor_power_difference_w = max(m.max_motor_power_difference_w, diff)
