@@ -43,10 +43,10 @@ _Terms = list[tuple[str, float | np.ndarray, int]]
 class _Assembler:
     """Collects rows as (coefficient array per column block) and emits CSC."""
 
-    def __init__(self, sizes: dict[str, int]) -> None:
+    def __init__(self, sizes: dict[str, int], blocks: tuple[str, ...] = _BLOCKS) -> None:
         self.start: dict[str, int] = {}
         offset = 0
-        for name in _BLOCKS:
+        for name in blocks:
             self.start[name] = offset
             offset += sizes[name]
         self.num_col = offset
@@ -119,6 +119,39 @@ class _Assembler:
         counts = np.bincount(j, minlength=self.num_col)
         start = np.concatenate(([0], np.cumsum(counts))).astype(np.int32)
         return start, i[order].astype(np.int32), v[order]
+
+
+def add_start_rows(asm: _Assembler, problem: EnergyProblem, min_on: int) -> None:
+    """The MILP's engine starts and, if ``min_on`` > 1, its minimum on-time rows.
+
+    Blocks ``engine_on`` and ``engine_start`` of ``asm`` (the full MILP and its projection,
+    :mod:`hev_ems.projection`).
+    """
+    m = problem.maps
+    n = m.steps
+    # s_k >= b_k - b_k-1 (b_-1: the engine before the horizon), s_k >= 0, cost per start
+    previous = np.ones(n)
+    previous[0] = 0.0
+    first = np.zeros(n)
+    first[0] = -1.0 if problem.initial_engine_on else 0.0
+    asm.add(
+        'engine_start',
+        n,
+        first,
+        INF,
+        [('engine_start', 1.0, 0), ('engine_on', -1.0, 0), ('engine_on', previous, -1)],
+    )
+    if min_on:
+        # Minimum on-time (Rajan and Takriti's min-up inequalities, tight for one unit): the
+        # starts of the last m steps keep b_k on, sum_{i = k-m+1..k} s_i <= b_k, counting only
+        # starts with no step between them and k that cannot run (which ends the hold).
+        avail = m.engine_available.astype(bool)
+        chained = avail.copy()  # chained[k]: steps k-d..k can all run, for the current d
+        terms: _Terms = [('engine_on', -1.0, 0), ('engine_start', 1.0, 0)]
+        for d in range(1, min(min_on, n)):  # a start d >= n steps back is before the horizon
+            chained = chained & np.concatenate((np.zeros(d, dtype=bool), avail[:-d]))
+            terms.append(('engine_start', chained.astype(float), -d))
+        asm.add('min_on', n, -INF, 0.0, terms)
 
 
 def assemble_linear_program(problem: EnergyProblem) -> LinearProgram:
@@ -376,29 +409,7 @@ def assemble_linear_program(problem: EnergyProblem) -> LinearProgram:
         asm.upper[-1] = np.array([INF])
 
     if starts:
-        # s_k >= b_k - b_k-1 (b_-1: the engine before the horizon), s_k >= 0, cost per start
-        previous = np.ones(n)
-        previous[0] = 0.0
-        first = np.zeros(n)
-        first[0] = -1.0 if problem.initial_engine_on else 0.0
-        asm.add(
-            'engine_start',
-            n,
-            first,
-            INF,
-            [('engine_start', 1.0, 0), ('engine_on', -1.0, 0), ('engine_on', previous, -1)],
-        )
-    if starts and min_on:
-        # Minimum on-time (Rajan and Takriti's min-up inequalities, tight for one unit): the
-        # starts of the last m steps keep b_k on, sum_{i = k-m+1..k} s_i <= b_k, counting only
-        # starts with no step between them and k that cannot run (which ends the hold).
-        avail = m.engine_available.astype(bool)
-        chained = avail.copy()  # chained[k]: steps k-d..k can all run, for the current d
-        terms: _Terms = [('engine_on', -1.0, 0), ('engine_start', 1.0, 0)]
-        for d in range(1, min(min_on, n)):  # a start d >= n steps back is before the horizon
-            chained = chained & np.concatenate((np.zeros(d, dtype=bool), avail[:-d]))
-            terms.append(('engine_start', chained.astype(float), -d))
-        asm.add('min_on', n, -INF, 0.0, terms)
+        add_start_rows(asm, problem, min_on)
 
     if split:
         # each part of the motor's power within its limits times its engine state

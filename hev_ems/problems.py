@@ -208,6 +208,9 @@ class EnergyProblem:
             than the one-part rows, in which a fractional b_e could charge and discharge in
             the same step and pay the losses of the net power only. False: the one-part rows
             (kept to measure the difference).
+        projected: MILP in the hull form only: the same MILP written on each step's engine
+            state and battery power (:mod:`hev_ems.projection`), whose solution is the schedule
+            and the battery's path, not the drive (``solve_milp`` completes it).
     """
 
     maps: StepMaps
@@ -225,6 +228,7 @@ class EnergyProblem:
     initial_engine_on: bool = False
     initial_engine_hold_steps: int = 0
     split_engine_states: bool = True
+    projected: bool = False
     _lp: list[LinearProgram] = field(default_factory=list, repr=False)
 
     def __post_init__(self) -> None:
@@ -248,6 +252,10 @@ class EnergyProblem:
             raise ValueError(
                 f'initial_engine_hold_steps = {hold} must be in [0, min_on_steps = '
                 f'{self.maps.min_on_steps}), and 0 unless initial_engine_on')
+        if self.projected and (self.kind is not Kind.MILP
+                               or self.formulation is not Formulation.HULL):
+            raise ValueError(f'projected: a MILP in the hull form only, not a {self.kind.value} '
+                             f'problem in the {self.formulation.value} form')
         if self.kind is Kind.SCHEDULED:
             if self.schedule is None or np.shape(self.schedule) != (self.maps.steps,):
                 raise ValueError(
@@ -274,13 +282,20 @@ class EnergyProblem:
         """The same problem with another engine schedule (SCHEDULED only)."""
         return replace(self, schedule=np.asarray(schedule, dtype=bool), _lp=[])
 
+    def scheduled_at(self, schedule: np.ndarray) -> EnergyProblem:
+        """The scheduled LP (Eq. 37) with this problem's conditions, at an engine schedule."""
+        return replace(self, kind=Kind.SCHEDULED, schedule=np.asarray(schedule, dtype=bool),
+                       projected=False, _lp=[])
+
     def linear_program(self) -> LinearProgram:
         """The problem as a sparse LP (built once, then cached)."""
         if not self._lp:
-            # lazily: the assembly module imports this one
+            # lazily: the assembly modules import this one
             from hev_ems.lp_assembly import assemble_linear_program
+            from hev_ems.projection import assemble_projected
 
-            self._lp.append(assemble_linear_program(self))
+            build = assemble_projected if self.projected else assemble_linear_program
+            self._lp.append(build(self))
         return self._lp[0]
 
     def start_cost_j(self) -> float:

@@ -5,12 +5,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import warnings
 from typing import Any
 
 import numpy as np
 
 from hev_ems.backends import Backend
 from hev_ems.powertrain.model import StepMaps
+from hev_ems.powertrain.plant_check import realise
 from hev_ems.problems import (
     DEFAULT_SLACK_PENALTY,
     ENGINE_OFF_PARTS,
@@ -99,18 +101,94 @@ def bounded_problem(
 
 
 def solve_milp(
-    maps: StepMaps, backend: Backend, *, time_limit_s: float | None = None, **bounds: Any
+    maps: StepMaps,
+    backend: Backend,
+    *,
+    time_limit_s: float | None = None,
+    projected: bool = True,
+    **bounds: Any,
 ) -> StrategyResult:
     """Solve the MILP (Eqs. 23-29) to the backend's MIP gap.
 
-    Keyword arguments are those of :func:`bounded_problem`.
+    Args:
+        maps: the cycle's per-step maps.
+        backend: HiGHS (the fast backend solves no MILP).
+        time_limit_s: time limit [s] (None: the backend's).
+        projected: solve the MILP in its projected form (:mod:`hev_ems.projection`; the same
+            optimum, about 10x faster with start costs), then the scheduled LP at its schedule
+            for the drive; False, or the big-M form: the MILP's own rows.
+        **bounds: the keyword arguments of :func:`bounded_problem`.
     """
-    return _run(
-        bounded_problem('milp', maps, **bounds),
-        'milp',
-        backend,
-        time_limit_s,
-    )
+    problem = bounded_problem('milp', maps, **bounds)
+    if projected and problem.formulation is Formulation.HULL:
+        try:
+            first = dataclasses.replace(problem, projected=True, _lp=[])
+            first.linear_program()
+        except ValueError:
+            pass  # a step that cannot run, or open path bounds: the MILP's own rows say what
+        else:
+            return _run_projected(first, backend, time_limit_s)
+    return _run(problem, 'milp', backend, time_limit_s)
+
+
+PROJECTION_TOLERANCE = 1e-7
+"""Relative difference allowed between the projected MILP's incumbent and the scheduled LP's
+optimum at its schedule (the two are the same problem; HiGHS's tolerances part them slightly)."""
+
+
+def _run_projected(
+    problem: EnergyProblem, backend: Backend, time_limit_s: float | None
+) -> StrategyResult:
+    """The projected MILP, then the drive as the scheduled LP at its schedule."""
+    started = time.perf_counter()
+    maps = problem.maps
+    sol = backend.solve(problem, time_limit_s=time_limit_s)
+    first = LpRecord(stage='milp', segment=(0, maps.steps), threshold=math.nan,
+                     objective_j=sol.objective, slack_j=0.0, solve_time_s=sol.solve_time_s,
+                     iterations=sol.iterations)
+    result = StrategyResult(
+        method='milp', status=sol.status, objective_j=sol.objective, values={},
+        time_step_s=maps.time_step_s, solve_time_s=time.perf_counter() - started, lp_solves=1,
+        records=(first,), segments=((0, maps.steps),), mip_gap=sol.mip_gap,
+        dual_bound_j=sol.dual_bound, backend=backend.name)
+    if not sol.has_solution:
+        return result
+    drive = problem.scheduled_at(np.asarray(sol.values['engine_on']) >= 0.5)
+    lp = backend.solve(drive)
+    slack = lp.slack_j(maps.time_step_s)
+    tolerance = PROJECTION_TOLERANCE * max(abs(sol.objective), 1.0) + 1.0
+    left = None if time_limit_s is None else \
+        max(time_limit_s - (time.perf_counter() - started), 1.0)
+    full = dataclasses.replace(problem, projected=False, _lp=[])
+    if not (lp.ok and slack <= SLACK_TOLERANCE_J and lp.objective <= sol.objective + tolerance):
+        # The two are the same problem, so this is a fault of the projection: say so, and
+        # solve the MILP's own rows in the time left.
+        warnings.warn(
+            f'the projected MILP ({sol.objective:.9g} J) and the scheduled LP at its schedule '
+            f'({lp.status.value}, {lp.objective:.9g} J, slack {slack:.3g} J) disagree; solving '
+            'the MILP in its own rows instead', RuntimeWarning, stacklevel=3)
+        return _run(full, 'milp', backend, left)
+    bounds: dict[str, Any] = dict(
+        initial_energy_j=problem.initial_energy_j, target_energy_j=problem.target_energy_j,
+        min_energy_j=problem.min_energy_j, max_energy_j=problem.max_energy_j)
+    if not realise(maps, lp.values, **bounds,
+                   exact_final=problem.final_energy is FinalEnergy.EXACT)[1].ok:
+        # The LPs may dump battery energy their losses do not explain (a full battery; README);
+        # of the optimal vertices the MILP's own rows may meet the plant where this one does not.
+        return _run(full, 'milp', backend, left)
+    second = LpRecord(stage='scheduled', segment=(0, maps.steps), threshold=math.nan,
+                      objective_j=lp.objective, slack_j=slack, solve_time_s=lp.solve_time_s,
+                      iterations=lp.iterations)
+    gap = max(lp.objective - sol.dual_bound, 0.0) / max(abs(lp.objective), 1e-9)
+    values = {k: np.asarray(v, dtype=float) for k, v in lp.values.items()}
+    if 'engine_start' in sol.values:  # as the MILP's own rows report them
+        values['engine_start'] = np.asarray(sol.values['engine_start'], dtype=float)
+    result = dataclasses.replace(
+        result, objective_j=lp.objective, values=values,
+        solve_time_s=time.perf_counter() - started, lp_solves=2, records=(first, second),
+        mip_gap=gap)
+    return realised(result, maps, **bounds, final_energy=problem.final_energy,
+                    slack_penalty=problem.slack_penalty)
 
 
 def solve_relaxed(maps: StepMaps, backend: Backend, **bounds: Any) -> StrategyResult:

@@ -416,10 +416,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     cap = vehicle.battery.energy_capacity_j
     p = setup.params
     e0 = setup.initial_energy_frac * cap
-    bounds = dict(initial_energy_j=e0, target_energy_j=e0, min_energy_j=p.min_energy_frac * cap,
-                  max_energy_j=p.max_energy_frac * cap)
+    bounds: dict[str, Any] = dict(initial_energy_j=e0, target_energy_j=e0,
+                                  min_energy_j=p.min_energy_frac * cap,
+                                  max_energy_j=p.max_energy_frac * cap)
     maps = step_maps(vehicle, setup.cycle)
-    offline = tblp(maps, FastBackend(), **bounds)  # type: ignore[arg-type]
+    offline = tblp(maps, FastBackend(), **bounds)
     milp = solve_milp(maps, HighsBackend(time_limit_s=args.milp_time_limit), **bounds)
     distance = setup.cycle.distance_m
     corrected = fuel_at_target_j(total.fuel_j, total.final_energy_j, e0,

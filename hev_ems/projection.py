@@ -1,0 +1,174 @@
+"""The MILP (Eqs. 23-29) projected onto each step's engine state and battery power (issue 11).
+
+With b_e fixed, each step of the MILP is a small LP of its own. Its least fuel for an internal
+battery power P_i is a convex, piecewise-linear, non-increasing function: V_on(P_i) with the
+engine on, and 0 with it off (Eq. 1: no fuel). V_on is the lower envelope of the step's
+candidate vertices (:mod:`hev_ems.stepopt`, which the fast backend solves the LPs with) without
+request slack, as the MILP has none. The loss rows of the LP are inequalities, so a step may also
+draw more P_i than its losses (energy dumped) at the same fuel, but never more than the battery
+window holds. The MILP is therefore the same problem as
+
+    min  sum_k dt F_k + c_s s_k - (delta + lambda) E_b[N]
+    s.t. E_b[k+1] = E_b[k] - dt (y_k + z_k),                          (Eq. 24)
+         F_k >= c_0 b_k,  F_k >= (c_w - a_w P_w) b_k + a_w y_k        (each piece w of V_on)
+         P_on,k b_k <= y_k <= M_k b_k,  P_off,k (1 - b_k) <= z_k <= M_k (1 - b_k),
+         the starts and minimum on-time rows of the MILP, the path bounds (Eq. 20) and the
+         final energy (Eq. 25),
+
+where (P_w, c_w) are V_on's vertices (P_i falling, c_0 the least fuel), a_w the slopes between
+them, P_on and P_off each state's least P_i and M_k the largest: the perspective of each step's
+two states (Balas' hull, as the split MILP's rows), with y, z the engine-on and -off parts of
+P_i. It has 5 or 6 columns and about 10 rows per step where the split MILP has 19 and 43.
+
+Its solution is the schedule, the starts and the battery's path, not the drive:
+:func:`hev_ems.algorithms.reference.solve_milp` completes it with the scheduled LP (Eq. 37) at
+that schedule, whose optimum is the same.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hev_ems.lp_assembly import _Assembler, add_start_rows
+from hev_ems.problems import INF, TIE_BREAK_PRICE, EnergyProblem, FinalEnergy, LinearProgram
+from hev_ems.stepopt import EngineMode, candidates, price_envelope
+
+BLOCKS = ('engine_on', 'fuel_power_w', 'on_internal_power_w', 'off_internal_power_w',
+          'battery_energy_j', 'engine_start')
+"""Column blocks of the projected MILP."""
+
+_ALL_PRICES = 1e12
+"""Price up to which the envelopes are walked: every vertex (the MILP has no slack to cap it)."""
+
+
+def step_value_functions(
+    problem: EnergyProblem,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """Each step's V_on and the engine-off state's least internal power.
+
+    Returns:
+        on_power_w: P_i at V_on's vertices, falling, (N, W) (the last repeated past ``count``).
+        on_fuel_w: V_on there [W], (N, W).
+        on_count: vertices per step, (N,); 0 where the engine cannot run.
+        off_min_w: least P_i with the engine off, (N,) [W]; NaN where the motor alone cannot
+            meet the request.
+        top_w: the largest P_i of any vertex of either state [W].
+    """
+    maps = problem.maps
+    rows = np.arange(maps.steps)[:, None]
+    tables = []
+    top_w = -INF
+    for mode in (EngineMode.ON, EngineMode.OFF):
+        cands = candidates(maps, mode, problem.slack_penalty)
+        cost = np.where(cands.slack_power_w > 0.0, np.inf, cands.cost_w)
+        top_w = max(top_w, float(np.max(np.where(np.isfinite(cost), cands.internal_power_w,
+                                                  -INF), initial=-INF)))
+        env = price_envelope(cost, cands.internal_power_w, _ALL_PRICES)
+        tables.append((cands.internal_power_w[rows, env.vertex], cost[rows, env.vertex],
+                       env.count))
+    (on_p, on_c, on_n), (off_p, off_c, off_n) = tables
+    on_n = np.where(maps.engine_available.astype(bool), on_n, 0)
+    last = np.maximum(off_n - 1, 0)
+    off_min = np.where(off_n > 0, off_p[np.arange(maps.steps), last], np.nan)
+    if np.any(off_c[off_n > 0, 0] != 0.0):
+        raise AssertionError('an engine-off step burns no fuel (Eq. 1)')
+    return on_p, on_c, on_n, off_min, top_w
+
+
+def assemble_projected(problem: EnergyProblem) -> LinearProgram:
+    """The projected MILP of a MILP problem (module docstring).
+
+    Raises:
+        ValueError: a step that can run in neither state, or path bounds that are not finite
+            (the full MILP then takes the problem: it reports the former as infeasible).
+    """
+    m = problem.maps
+    n = m.steps
+    dt = m.time_step_s
+    on_p, on_c, on_n, off_min, top_w = step_value_functions(problem)
+    can_on = on_n > 0
+    can_off = np.isfinite(off_min)
+    if np.any(~can_on & ~can_off):
+        first = int(np.flatnonzero(~can_on & ~can_off)[0])
+        raise ValueError(f'step {first} can meet its request neither with the engine on nor off')
+    span = max(problem.max_energy_j, problem.initial_energy_j) - \
+        min(problem.min_energy_j, problem.initial_energy_j)
+    if not math.isfinite(span):
+        raise ValueError('the projection needs finite path bounds (it bounds the energy a step '
+                         'can dump by their window)')
+    # The largest P_i of a step: the most any vertex draws, or the battery window in one step.
+    big = max(span / dt, top_w, 0.0) * (1.0 + 1e-9)
+    off_lo = np.where(can_off, off_min, 0.0)
+    rows = np.arange(n)
+    on_lo = np.where(can_on, on_p[rows, np.maximum(on_n - 1, 0)], 0.0)
+
+    min_on = m.min_on_steps if m.min_on_steps > 1 else 0
+    starts = m.start_fuel_j > 0.0 or min_on > 0
+    sizes = {name: n for name in BLOCKS}
+    sizes['battery_energy_j'] = n + 1
+    sizes['engine_start'] = n if starts else 0
+    asm = _Assembler(sizes, BLOCKS)
+    asm.add('battery_dynamics', n, 0.0, 0.0,
+            [('battery_energy_j', 1.0, 1), ('battery_energy_j', -1.0, 0),
+             ('on_internal_power_w', dt, 0), ('off_internal_power_w', dt, 0)])
+    asm.add('on_min', n, 0.0, INF, [('on_internal_power_w', 1.0, 0), ('engine_on', -on_lo, 0)])
+    asm.add('on_max', n, -INF, 0.0, [('on_internal_power_w', 1.0, 0), ('engine_on', -big, 0)])
+    asm.add('off_min', n, off_lo, INF, [('off_internal_power_w', 1.0, 0),
+                                        ('engine_on', off_lo, 0)])
+    asm.add('off_max', n, -INF, big, [('off_internal_power_w', 1.0, 0), ('engine_on', big, 0)])
+    c0 = np.where(can_on, on_c[:, 0], 0.0)
+    asm.add('fuel_least', n, 0.0, INF, [('fuel_power_w', 1.0, 0), ('engine_on', -c0, 0)])
+    with np.errstate(divide='ignore', invalid='ignore'):
+        for w in range(max(int(on_n.max()) - 1, 0)):
+            piece = on_n > w + 1  # the steps with a piece between vertices w and w + 1
+            slope = np.where(piece, (on_c[:, w + 1] - on_c[:, w]) /
+                             (on_p[:, w + 1] - on_p[:, w]), 0.0)
+            level = np.where(piece, on_c[:, w] - slope * on_p[:, w], c0)
+            asm.add(f'fuel_piece_{w}', n, 0.0, INF, [('fuel_power_w', 1.0, 0),
+                                                     ('on_internal_power_w', -slope, 0),
+                                                     ('engine_on', -level, 0)])
+    exact = problem.final_energy is FinalEnergy.EXACT
+    priced = problem.terminal_price is not None
+    target = problem.target_energy_j
+    asm.add('terminal', 1, -INF if priced else target, INF if priced or not exact else target,
+            [('battery_energy_j', 1.0, n)])
+    if starts:
+        add_start_rows(asm, problem, min_on)
+
+    lower = {name: np.full(size, -INF) for name, size in sizes.items()}
+    upper = {name: np.full(size, INF) for name, size in sizes.items()}
+    lower['engine_on'], upper['engine_on'] = problem.engine_bounds()
+    upper['engine_on'] = np.where(can_on, upper['engine_on'], 0.0)
+    lower['engine_on'] = np.where(can_off, lower['engine_on'], 1.0)
+    if np.any(lower['engine_on'] > upper['engine_on']):
+        first = int(np.flatnonzero(lower['engine_on'] > upper['engine_on'])[0])
+        raise ValueError(f'step {first} must run the engine (a minimum on-time, or the motor '
+                         'alone cannot meet the request) but cannot')
+    lower['fuel_power_w'][:] = 0.0
+    lower['battery_energy_j'][1:] = problem.min_energy_j
+    upper['battery_energy_j'][1:] = problem.max_energy_j
+    lower['battery_energy_j'][0] = upper['battery_energy_j'][0] = problem.initial_energy_j
+    lower['engine_start'][:] = 0.0
+    cost = {name: np.zeros(size) for name, size in sizes.items()}
+    cost['fuel_power_w'][:] = dt
+    cost['battery_energy_j'][n] = -TIE_BREAK_PRICE - (problem.terminal_price or 0.0)
+    cost['engine_start'][:] = m.start_fuel_j
+    integrality = np.zeros(asm.num_col, dtype=np.int32)
+    integrality[asm.start['engine_on']:asm.start['engine_on'] + n] = 1
+    start, index, value = asm.csc()
+    return LinearProgram(
+        cost=np.concatenate([cost[name] for name in BLOCKS]),
+        col_lower=np.concatenate([lower[name] for name in BLOCKS]),
+        col_upper=np.concatenate([upper[name] for name in BLOCKS]),
+        row_lower=np.concatenate(asm.lower),
+        row_upper=np.concatenate(asm.upper),
+        a_start=start,
+        a_index=index,
+        a_value=value,
+        integrality=integrality,
+        columns={name: slice(asm.start[name], asm.start[name] + sizes[name])
+                 for name in BLOCKS if sizes[name]},
+        rows=asm.rows,
+    )
