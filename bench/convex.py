@@ -1,13 +1,14 @@
 """Convex maps and start costs (issue 11 items 1-3): TB-LP against the MILP and DP.
 
 Run as ``.venv/bin/python bench/convex.py [--vehicle FILE] [--min-on-time S] [--quick]
-[--repeat N] [--json F]`` (``--min-on-time``: the engine's minimum on-time [s], replacing the
-vehicle file's).
+[--repeat N] [--json F] [--own-rows]`` (``--min-on-time``: the engine's minimum on-time [s],
+replacing the vehicle file's).
 
 For every built-in cycle, with the lower bound inactive (E_b,min = 0) and active (0.4 of the
 capacity), E_b,0 = E_b,target = 0.5: TB-LP (fast backend; median time over the repeats, warm
 tables, and for a cycle's first solve: new maps, new backend, empty table cache), the MILP
-(HiGHS, MIP gap 1e-4, at most 120 s) and DP (default grid). Gaps are of the objective J
+(HiGHS, MIP gap 1e-4, at most 120 s, in its projected form; ``--own-rows``: also in
+its own rows) and DP (default grid). Gaps are of the objective J
 (fuel, start fuel included) to the MILP, and to the better of MILP and DP (the MILP may stop
 at its time limit). Also: engine starts, the share of engine-on steps at full load, and the
 fuel in l/100 km. Nothing here fails on a time.
@@ -61,6 +62,9 @@ def main() -> int:
     ap.add_argument('--repeat', type=int, default=5)
     ap.add_argument('--milp-time-limit', type=float, default=120.0)
     ap.add_argument('--json', type=Path, default=None)
+    ap.add_argument('--own-rows', action='store_true',
+                    help='also solve each MILP in its own rows (the split form), as before the '
+                         'projection, and print its time and objective beside')
     args = ap.parse_args()
     vehicle = load_vehicle(args.vehicle)
     if args.min_on_time is not None:
@@ -100,6 +104,15 @@ def main() -> int:
             ref = solve_milp(maps, HighsBackend(mip_rel_gap=1e-4,
                                                 time_limit_s=args.milp_time_limit), **b)
             milp_s = time.perf_counter() - started
+            own = ''
+            if args.own_rows:
+                started = time.perf_counter()
+                rows_ref = solve_milp(maps, HighsBackend(mip_rel_gap=1e-4,
+                                                         time_limit_s=args.milp_time_limit),
+                                      projected=False, **b)
+                rows_s = time.perf_counter() - started
+                own = (f'   own rows: {rows_s:.1f} s, {rows_ref.status.value}, gap '
+                       f'{rows_ref.mip_gap:.2e}, J {rows_ref.objective_j / 1e6:.4f} MJ')
             res_dp = dp(maps, **b)
             best = min(ref.objective_j, res_dp.objective_j)
             row = {
@@ -120,7 +133,8 @@ def main() -> int:
                   f'{ref.status.value:>11}{row["dp_gap_pct"]:>+8.3f}%{row["tblp_gap_pct"]:>+9.3f}%'
                   f'{row["tblp_gap_best_pct"]:>+8.3f}%{row["tblp_fresh_ms"]:>9.1f}'
                   f'{row["tblp_ms"]:>9.1f}{res.engine_starts:>7}'
-                  f'{row["tblp_full_load_share"]:>6.2f}{row["tblp_l_100km"]:>8.2f}', flush=True)
+                  f'{row["tblp_full_load_share"]:>6.2f}{row["tblp_l_100km"]:>8.2f}{own}',
+                  flush=True)
     print('Goals (issue 11): TB-LP within +0.5 % of the MILP on every cycle, bound inactive and '
           'active; TB-LP on NEDC <= 100 ms; MILP to 0.01 % <= 120 s.')
     if args.json:

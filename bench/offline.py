@@ -177,12 +177,19 @@ def bench_scan(maps: StepMaps, cap: float, repeat: int, with_highs: bool) -> dic
 def bench_milp(maps: StepMaps, cap: float, min_frac: float, time_limit_s: float) -> dict[str, Any]:
     backend = HighsBackend(time_limit_s=time_limit_s, mip_rel_gap=1e-4)
     t, res = timed(lambda: solve_milp(maps, backend, **bounds(cap, min_frac)))
+    # the same MILP in its own rows (the split form), side by side
+    t_rows, rows = timed(lambda: solve_milp(maps, backend, projected=False,
+                                            **bounds(cap, min_frac)))
     return {
         'time_s': t,
         'status': res.status.value,
         'objective_j': res.objective_j,
         'fuel_j': res.fuel_j,
         'mip_gap': res.mip_gap,
+        'rows_time_s': t_rows,
+        'rows_status': rows.status.value,
+        'rows_objective_j': rows.objective_j,
+        'rows_mip_gap': rows.mip_gap,
     }
 
 
@@ -310,7 +317,11 @@ def print_report(report: dict[str, Any], grams: Callable[[float], float]) -> Non
     if 'objective_max_rel_diff' in s:
         print(f'scan: J fast - HiGHS relative, largest of 21: {s["objective_max_rel_diff"]:.1e}')
     for name, milp in report['milp'].items():
-        print(f'MILP {name}: status {milp["status"]}, MIP gap {milp["mip_gap"]:.1e}')
+        print(f'MILP {name}: status {milp["status"]}, MIP gap {milp["mip_gap"]:.1e}, '
+              f'{fmt_time(milp["time_s"])} projected; in its own rows {milp["rows_status"]}, '
+              f'MIP gap {milp["rows_mip_gap"]:.1e}, {fmt_time(milp["rows_time_s"])}, J '
+              f'{100.0 * (milp["objective_j"] / milp["rows_objective_j"] - 1.0):+.4f} % '
+              'against it')
 
 
 def main(argv: list[str] | None = None) -> int:

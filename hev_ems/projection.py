@@ -17,8 +17,9 @@ window holds. The MILP is therefore the same problem as
 
 where (P_w, c_w) are V_on's vertices (P_i falling, c_0 the least fuel), a_w the slopes between
 them, P_on and P_off each state's least P_i and M_k the largest: the perspective of each step's
-two states (Balas' hull, as the split MILP's rows), with y, z the engine-on and -off parts of
-P_i. It has 5 or 6 columns and about 10 rows per step where the split MILP has 19 and 43.
+two states (Balas' hull, as the split MILP's rows: the same LP relaxation), with y, z the
+engine-on and -off parts of P_i. It has 6 columns and about 20 rows per step (the fuel pieces
+padded to the widest step) where the split MILP has 21 and 43.
 
 Its solution is the schedule, the starts and the battery's path, not the drive:
 :func:`hev_ems.algorithms.reference.solve_milp` completes it with the scheduled LP (Eq. 37) at

@@ -179,3 +179,19 @@ def test_open_path_bounds_and_the_big_m_form_use_the_milps_rows(ece_maps, capaci
     with pytest.raises(ValueError, match='projected'):
         relaxed(ece_maps, projected=True, **kw)
     assert milp(ece_maps, projected=True, **kw).kind is Kind.MILP
+
+
+def test_solve_milp_form_rows_cross_checks_the_projection(capsys) -> None:  # noqa: ANN001
+    """``solve --method milp --milp-form rows`` solves the MILP's own rows: the same fuel as the
+    default projected form; on TB-LP the flag does not apply and is refused by name."""
+    from test_bad_input import one_error_line, run, strict_json
+
+    fuel = {}
+    for form in ('projected', 'rows'):
+        code, out, err = run(capsys, 'solve', '--cycle', 'ece15', '--no-files', '--method',
+                             'milp', '--milp-form', form, '--milp-gap', '1e-9', '--json')
+        assert code == 0, err
+        fuel[form] = strict_json(out)['fuel_j']
+    assert fuel['projected'] == pytest.approx(fuel['rows'], rel=1e-7)
+    code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--no-files', '--milp-form', 'rows')
+    one_error_line(code, err, '--milp-form rows does not apply')

@@ -193,6 +193,7 @@ SOLVER_READERS: dict[str, tuple[str, tuple[str, ...]]] = {
     'k_eps': ('--k-eps', ('tblp', 'milp', 'relaxed')),
     'milp_time_limit': ('--milp-time-limit', ('milp',)),
     'milp_gap': ('--milp-gap', ('milp',)),
+    'milp_form': ('--milp-form', ('milp',)),
 }
 """Each solver option's flag and the methods that read it (DP and ECMS read none)."""
 
@@ -204,6 +205,7 @@ SOLVER_DEFAULTS: dict[str, Any] = {
     'k_eps': DEFAULT_SLACK_PENALTY,
     'milp_time_limit': 600.0,
     'milp_gap': 1e-4,
+    'milp_form': 'projected',
 }
 """The solver options' defaults (``add_solver_args``)."""
 
@@ -292,6 +294,14 @@ def add_solver_args(p: argparse.ArgumentParser, *, threshold_rule: bool = True) 
         default=SOLVER_DEFAULTS['milp_gap'],
         help='relative MIP gap at which the MILP stops (default 1e-4 = 0.01 %%)',
     )
+    g.add_argument(
+        '--milp-form',
+        choices=('projected', 'rows'),
+        default=SOLVER_DEFAULTS['milp_form'],
+        help="the MILP on each step's value functions, then the scheduled LP at its schedule "
+        "(projected, default: the same optimum, faster), or in its own rows (rows: to "
+        'cross-check)',
+    )
 
 
 @dataclass(frozen=True, kw_only=True, slots=True)
@@ -345,6 +355,11 @@ def tblp_options(args: argparse.Namespace) -> TblpOptions:
 def lp_backend(args: argparse.Namespace) -> Backend:
     """The backend for TB-LP's LPs."""
     return make_backend(args.backend)
+
+
+def milp_projected(args: argparse.Namespace) -> bool:
+    """Whether ``--milp-form`` asks for the projected MILP (the default)."""
+    return str(getattr(args, 'milp_form', SOLVER_DEFAULTS['milp_form'])) == 'projected'
 
 
 def milp_backend(args: argparse.Namespace) -> Backend:

@@ -35,6 +35,7 @@ from hev_ems.cli.common import (
     load_inputs,
     lp_backend,
     milp_backend,
+    milp_projected,
     out_file,
     prepare_file,
     prepare_folder,
@@ -208,6 +209,7 @@ def run_method(method: str, inputs: Inputs, args: argparse.Namespace) -> Strateg
         return solve_milp(
             inputs.maps,
             milp_backend(args),
+            projected=milp_projected(args),
             formulation=formulation,
             slack_penalty=args.k_eps,
             final_energy=final,

@@ -26,6 +26,7 @@ from hev_ems.cli.common import (
     load_inputs,
     lp_backend,
     milp_backend,
+    milp_projected,
     prepare_folder,
     print_json,
     tblp_options,
@@ -159,6 +160,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         runs['milp'] = solve_milp(
             inputs.maps,
             milp_backend(args),
+            projected=milp_projected(args),
             formulation=Formulation(args.formulation),
             slack_penalty=args.k_eps,
             **inputs.bounds,
@@ -517,6 +519,7 @@ def _scan_target(
     ref = solve_milp(
         inputs.maps,
         milp_backend(args),
+        projected=milp_projected(args),
         slack_penalty=args.k_eps,
         formulation=Formulation(args.formulation),
         **inputs.bounds,
@@ -595,6 +598,7 @@ def cmd_jcurve(args: argparse.Namespace) -> int:
         marks['MILP'] = solve_milp(
             maps,
             milp_backend(args),
+            projected=milp_projected(args),
             formulation=Formulation(args.formulation),
             slack_penalty=args.k_eps,
             **b,
