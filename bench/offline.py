@@ -189,6 +189,7 @@ def bench_milp(maps: StepMaps, cap: float, min_frac: float, time_limit_s: float)
         'rows_time_s': t_rows,
         'rows_status': rows.status.value,
         'rows_objective_j': rows.objective_j,
+        'rows_fuel_j': rows.fuel_j,
         'rows_mip_gap': rows.mip_gap,
     }
 
@@ -278,8 +279,11 @@ def print_report(report: dict[str, Any], grams: Callable[[float], float]) -> Non
         milp = report['milp'].get(name)
         diff, milp_g, milp_t = '-', '-', '-'
         if milp is not None:
-            diff = f'{100.0 * (c["fast_fuel_j"] / milp["fuel_j"] - 1.0):+.3f} %'
-            milp_g, milp_t = f'{grams(milp["fuel_j"]):.2f}', fmt_time(milp['time_s'])
+            # the reference: the better plan of the MILP's two forms (each stops within 1e-4)
+            better_rows = milp['rows_objective_j'] < milp['objective_j']
+            fuel = milp['rows_fuel_j'] if better_rows else milp['fuel_j']
+            diff = f'{100.0 * (c["fast_fuel_j"] / fuel - 1.0):+.3f} %'
+            milp_g, milp_t = f'{grams(fuel):.2f}', fmt_time(milp['time_s'])
         rows.append(
             [
                 f'lower bound {name}',
@@ -292,6 +296,8 @@ def print_report(report: dict[str, Any], grams: Callable[[float], float]) -> Non
                 GOALS['fuel'],
             ]
         )
+    print('MILP [g]: the better plan of its projected form and its own rows (each to a 1e-4 '
+          'gap); MILP time: the projected form')
     _table(
         [
             'fuel',
