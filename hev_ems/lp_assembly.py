@@ -44,6 +44,7 @@ class _Assembler:
     """Collects rows as (coefficient array per column block) and emits CSC."""
 
     def __init__(self, sizes: dict[str, int], blocks: tuple[str, ...] = _BLOCKS) -> None:
+        self.blocks = blocks
         self.start: dict[str, int] = {}
         offset = 0
         for name in blocks:
@@ -119,6 +120,41 @@ class _Assembler:
         counts = np.bincount(j, minlength=self.num_col)
         start = np.concatenate(([0], np.cumsum(counts))).astype(np.int32)
         return start, i[order].astype(np.int32), v[order]
+
+    def program(
+        self,
+        cost: dict[str, np.ndarray],
+        lower: dict[str, np.ndarray],
+        upper: dict[str, np.ndarray],
+        *,
+        integer: str | None,
+        named: tuple[str, ...],
+    ) -> LinearProgram:
+        """The LP of the rows added, with per-block costs and bounds.
+
+        ``integer``: the block whose columns are integer (None: an LP); ``named``: the blocks
+        that ``columns`` names.
+        """
+        integrality = None
+        if integer is not None:
+            integrality = np.zeros(self.num_col, dtype=np.int32)
+            first = self.start[integer]
+            integrality[first:first + self.sizes[integer]] = 1
+        start, index, value = self.csc()
+        return LinearProgram(
+            cost=np.concatenate([cost[name] for name in self.blocks]),
+            col_lower=np.concatenate([lower[name] for name in self.blocks]),
+            col_upper=np.concatenate([upper[name] for name in self.blocks]),
+            row_lower=np.concatenate(self.lower),
+            row_upper=np.concatenate(self.upper),
+            a_start=start,
+            a_index=index,
+            a_value=value,
+            integrality=integrality,
+            columns={name: slice(self.start[name], self.start[name] + self.sizes[name])
+                     for name in named},
+            rows=self.rows,
+        )
 
 
 def add_start_rows(asm: _Assembler, problem: EnergyProblem, min_on: int) -> None:
@@ -452,27 +488,7 @@ def assemble_linear_program(problem: EnergyProblem) -> LinearProgram:
     lower['engine_start'][:] = 0.0
     cost['engine_start'][:] = m.start_fuel_j
 
-    integrality = None
-    if problem.kind is Kind.MILP:
-        integrality = np.zeros(asm.num_col, dtype=np.int32)
-        on = asm.start['engine_on']
-        integrality[on : on + n] = 1
-    start, index, value = asm.csc()
-    columns = {
-        name: slice(asm.start[name], asm.start[name] + sizes[name])
-        for name in _BLOCKS
-        if sizes[name] or name not in ('engine_start', *ENGINE_OFF_PARTS)
-    }
-    return LinearProgram(
-        cost=np.concatenate([cost[name] for name in _BLOCKS]),
-        col_lower=np.concatenate([lower[name] for name in _BLOCKS]),
-        col_upper=np.concatenate([upper[name] for name in _BLOCKS]),
-        row_lower=np.concatenate(asm.lower),
-        row_upper=np.concatenate(asm.upper),
-        a_start=start,
-        a_index=index,
-        a_value=value,
-        integrality=integrality,
-        columns=columns,
-        rows=asm.rows,
-    )
+    named = tuple(name for name in _BLOCKS
+                  if sizes[name] or name not in ('engine_start', *ENGINE_OFF_PARTS))
+    return asm.program(cost, lower, upper,
+                       integer='engine_on' if problem.kind is Kind.MILP else None, named=named)

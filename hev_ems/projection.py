@@ -156,20 +156,5 @@ def assemble_projected(problem: EnergyProblem) -> LinearProgram:
     cost['fuel_power_w'][:] = dt
     cost['battery_energy_j'][n] = -TIE_BREAK_PRICE - (problem.terminal_price or 0.0)
     cost['engine_start'][:] = m.start_fuel_j
-    integrality = np.zeros(asm.num_col, dtype=np.int32)
-    integrality[asm.start['engine_on']:asm.start['engine_on'] + n] = 1
-    start, index, value = asm.csc()
-    return LinearProgram(
-        cost=np.concatenate([cost[name] for name in BLOCKS]),
-        col_lower=np.concatenate([lower[name] for name in BLOCKS]),
-        col_upper=np.concatenate([upper[name] for name in BLOCKS]),
-        row_lower=np.concatenate(asm.lower),
-        row_upper=np.concatenate(asm.upper),
-        a_start=start,
-        a_index=index,
-        a_value=value,
-        integrality=integrality,
-        columns={name: slice(asm.start[name], asm.start[name] + sizes[name])
-                 for name in BLOCKS if sizes[name]},
-        rows=asm.rows,
-    )
+    return asm.program(cost, lower, upper, integer='engine_on',
+                       named=tuple(name for name in BLOCKS if sizes[name]))
