@@ -193,5 +193,7 @@ def test_solve_milp_form_rows_cross_checks_the_projection(capsys) -> None:  # no
         assert code == 0, err
         fuel[form] = strict_json(out)['fuel_j']
     assert fuel['projected'] == pytest.approx(fuel['rows'], rel=1e-7)
+    code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--no-files', '--method', 'milp')
+    assert code == 0 and 'LP solves       2 (the projected MILP, then the scheduled LP' in out
     code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--no-files', '--milp-form', 'rows')
     one_error_line(code, err, '--milp-form rows does not apply')

@@ -452,7 +452,9 @@ def _print_summary(d: dict[str, Any]) -> None:
            if d['engine_starts'] is None and d['fuel_g'] is not None else ''),
         f'final battery   {fmt(d["eb_final_frac"], ".4f")} of capacity',
         f'solve time      {d["solve_time_s"]:.3f} s',
-        f'LP solves       {d["lp_solves"]}',
+        f'LP solves       {d["lp_solves"]}'
+        + (' (the projected MILP, then the scheduled LP at its schedule)'
+           if d['method'] == 'milp' and d['lp_solves'] == 2 else ''),
     ]
     if d['method'] == 'milp':
         lines.append(
