@@ -48,7 +48,7 @@ def test_energy_price_is_the_first_positive_finite_threshold() -> None:
 def test_table_series_and_report() -> None:
     cases = [case(1010.0 + h, 500.0, h, t) for h in (30, 60) for t in (0.1, 0.01)]
     text = tuning.table(cases, OFFLINE)
-    assert text.count('\n') == 8 and 'MILP 0.0 g (MILP optimal' in text
+    assert text.count('\n') == 10 and 'MILP 0.0 g (MILP optimal' in text
     assert 'horizon_steps threshold_tol' in text and ' 0.1 ' in text and 'price 3 J/J' in text
     x, series = tuning.gap_series(cases, OFFLINE)
     assert x == 'horizon_steps'
@@ -65,6 +65,28 @@ def test_table_series_and_report() -> None:
     assert tuning.report(cases, noted)['offline']['milp_gap'] is None
     assert tuning.report(cases, noted)['cases'][0]['params'] == {'horizon_steps': 30,
                                                                  'threshold_tol': 0.1}
+
+
+def test_tune_names_the_best_setting_that_kept_every_deadline() -> None:
+    import dataclasses
+
+    kept_a = dataclasses.replace(case(1005.0, 500.0, 30, 0.1), fallbacks=0)
+    fallback = case(1001.0, 500.0, 60, 0.1)  # a lower gap, but with a fallback
+    kept_b = dataclasses.replace(case(1005.0, 500.0, 60, 0.01), fallbacks=0)
+    cases = [kept_a, fallback, kept_b]
+    best, alike, kept = tuning.best_case(cases, OFFLINE)
+    assert best is kept_a and alike == 1 and kept
+    text = tuning.table(cases, OFFLINE)
+    assert 'best: horizon_steps 30, threshold_tol 0.1: gap* +0.50 %, final 0.0005 (1 more as ' \
+        'good)' in text
+    assert tuning.report(cases, OFFLINE)['best'] == {
+        'params': {'horizon_steps': 30, 'threshold_tol': 0.1}, 'as_good': 1,
+        'kept_every_deadline': True, 'index': 0}
+    over = [dataclasses.replace(c, fallbacks=0, over_budget_steps=2) for c in cases]
+    best, alike, kept = tuning.best_case(over, OFFLINE)
+    assert best is over[1] and alike == 0 and not kept
+    assert 'no setting kept every deadline' in tuning.table(over, OFFLINE)
+    assert tuning.best_case([], OFFLINE) == (None, 0, False)
 
 
 def test_axes_take_any_supervisor_parameter_with_its_type() -> None:

@@ -313,6 +313,28 @@ def gaps_pct(case: CaseResult, offline: Offline) -> tuple[float, float]:
     return raw, (corrected / offline.fuel_j - 1.0) * 100.0
 
 
+def best_case(cases: Sequence[CaseResult],
+              offline: Offline) -> tuple[CaseResult | None, int, bool]:
+    """The setting with the lowest gap*, among those that kept every deadline.
+
+    A setting with fallbacks or steps over the budget is no candidate while another kept them
+    all; among equal gaps* (1e-9 points) the first in the sweep's order.
+
+    Returns:
+        (the case, how many other settings are as good, whether it kept every deadline); no case
+        for an empty sweep.
+    """
+    scored = [(gaps_pct(c, offline)[1], c) for c in cases]
+    scored = [(g, c) for g, c in scored if math.isfinite(g)]
+    if not scored:
+        return None, 0, False
+    kept = [(g, c) for g, c in scored if c.fallbacks == 0 and c.over_budget_steps == 0]
+    pool = kept or scored
+    gap, case = min(pool, key=lambda item: item[0])
+    alike = sum(1 for g, c in pool if c is not case and abs(g - gap) <= 1e-9)
+    return case, alike, bool(kept)
+
+
 def table(cases: Sequence[CaseResult], offline: Offline) -> str:
     """The sweep as a text table (one column per swept parameter)."""
     names = [name for name, _ in cases[0].params] if cases else []
@@ -331,6 +353,14 @@ def table(cases: Sequence[CaseResult], offline: Offline) -> str:
     ref = (f'offline optimum: {offline.method.upper()} {offline.fuel_g:.1f} g (MILP '
            f'{offline.milp_status}, gap {100 * offline.milp_gap:.3f} %, '
            f'{offline.milp_time_s:.1f} s); battery-energy price {offline.price:.4g} J/J')
+    best, alike, kept = best_case(cases, offline)
+    if best is not None:
+        setting = ', '.join(f'{n} {_fmt(best.value(n))}' for n in names) or 'the only setting'
+        lines += ['', f'best: {setting}: gap* {gaps_pct(best, offline)[1]:+.2f} %, final '
+                  f'{best.final_energy_frac:.4f}'
+                  + (f' ({alike} more as good)' if alike else '')
+                  + ('' if kept else '; no setting kept every deadline (fallbacks or steps '
+                     'over the budget in each)')]
     lines += ['', ref, 'gap* values the final battery difference at that price; p50/p99: '
               'measured wall time per step (the drive runs on the virtual clock)']
     if offline.note:
@@ -377,7 +407,11 @@ def report(cases: Sequence[CaseResult], offline: Offline) -> dict[str, Any]:
         row = {**asdict(c), 'gap_pct': raw, 'gap_corrected_pct': corrected}
         row['params'] = dict(c.params)
         rows.append(_finite(row))
-    return {'offline': _finite(asdict(offline)), 'cases': rows}
+    best, alike, kept = best_case(cases, offline)
+    chosen = None if best is None else {'params': dict(best.params), 'as_good': alike,
+                                        'kept_every_deadline': kept,
+                                        'index': list(cases).index(best)}
+    return {'offline': _finite(asdict(offline)), 'cases': rows, 'best': chosen}
 
 
 def _finite(row: dict[str, Any]) -> dict[str, Any]:
