@@ -115,8 +115,8 @@ def solve_milp(
         backend: HiGHS (the fast backend solves no MILP).
         time_limit_s: time limit [s] (None: the backend's).
         projected: solve the MILP in its projected form (:mod:`hev_ems.projection`; the same
-            optimum, about 10x faster with start costs), then the scheduled LP at its schedule
-            for the drive; False, or the big-M form: the MILP's own rows.
+            optimum, 2-6x faster in ``make bench``, more on hard cases), then the scheduled LP
+            at its schedule for the drive; False, or the big-M form: the MILP's own rows.
         **bounds: the keyword arguments of :func:`bounded_problem`.
     """
     problem = bounded_problem('milp', maps, **bounds)
@@ -162,7 +162,8 @@ def _run_projected(
     full = dataclasses.replace(problem, projected=False, _lp=[])
     if not (lp.ok and slack <= SLACK_TOLERANCE_J and lp.objective <= sol.objective + tolerance):
         # The two are the same problem, so this is a fault of the projection: say so, and
-        # solve the MILP's own rows in the time left.
+        # solve the MILP's own rows in the time left. (A scheduled LP below the incumbent is
+        # no fault: an incumbent's continuous part need not be optimal for its schedule.)
         warnings.warn(
             f'the projected MILP ({sol.objective:.9g} J) and the scheduled LP at its schedule '
             f'({lp.status.value}, {lp.objective:.9g} J, slack {slack:.3g} J) disagree; solving '
