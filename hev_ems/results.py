@@ -154,8 +154,12 @@ def realised(
     terminal_price: float | None = None,
     initial_engine_on: bool = False,
     initial_engine_hold_steps: int = 0,
+    realisation: tuple[dict[str, np.ndarray], PlantCheck] | None = None,
 ) -> StrategyResult:
     """The result with its trajectory realised on the exact plant and checked.
+
+    ``realisation``: what :func:`~hev_ems.powertrain.plant_check.realise` gave for these
+    values and conditions, where the caller has it already (it is not computed again).
 
     The realised trajectory replaces the solver's (the same up to the tolerances where the check
     passes, see :mod:`hev_ems.powertrain.plant_check`) and the objective is recomputed from it
@@ -171,7 +175,7 @@ def realised(
     """
     if not result.values:
         return result
-    values, check = realise(
+    values, check = realisation or realise(
         maps,
         result.values,
         initial_energy_j=initial_energy_j,

@@ -172,8 +172,9 @@ def _run_projected(
     bounds: dict[str, Any] = dict(
         initial_energy_j=problem.initial_energy_j, target_energy_j=problem.target_energy_j,
         min_energy_j=problem.min_energy_j, max_energy_j=problem.max_energy_j)
-    if not realise(maps, lp.values, **bounds,
-                   exact_final=problem.final_energy is FinalEnergy.EXACT)[1].ok:
+    realisation = realise(maps, lp.values, **bounds,
+                          exact_final=problem.final_energy is FinalEnergy.EXACT)
+    if not realisation[1].ok:
         # The LPs may dump battery energy their losses do not explain (a full battery; README);
         # of the optimal vertices the MILP's own rows may meet the plant where this one does not.
         return _run(full, 'milp', backend, left)
@@ -189,7 +190,7 @@ def _run_projected(
         solve_time_s=time.perf_counter() - started, lp_solves=2, records=(first, second),
         mip_gap=gap)
     return realised(result, maps, **bounds, final_energy=problem.final_energy,
-                    slack_penalty=problem.slack_penalty)
+                    slack_penalty=problem.slack_penalty, realisation=realisation)
 
 
 def solve_relaxed(maps: StepMaps, backend: Backend, **bounds: Any) -> StrategyResult:
