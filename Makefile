@@ -40,7 +40,7 @@ test: venv lint
 	$(BIN)/python -m pytest $(ARGS)
 
 demo: venv
-	$(BIN)/hev-ems demo --bag demo-output/nedc-demo.mcap --out demo-output $(ARGS)
+	$(BIN)/hev-ems demo --bag demo-output/nedc-demo.mcap --overwrite --out demo-output $(ARGS)
 
 bench: venv
 	$(BIN)/python bench/run.py $(ARGS)

@@ -409,7 +409,7 @@ def test_interrupted_record_keeps_the_older_bag(capsys, monkeypatch, tmp_path: P
     bag = tmp_path / 'drive.mcap'
     bag.write_bytes(b'an older bag')
     argv = ['record', '--transport', 'none', '--virtual-clock', '--cycle', str(cycle),
-            '--out', str(bag)]
+            '--out', str(bag), '--overwrite']
     monkeypatch.setattr(online, 'drive', interrupted)
     code, _, err = run(capsys, *argv)
     assert code == 130 and 'interrupted' in err

@@ -287,7 +287,8 @@ def test_record_refuses_a_virtual_clock_over_dds(capsys, tmp_path: Path,  # noqa
 def test_a_drive_without_fallbacks_does_not_warn(capsys, tmp_path: Path) -> None:  # noqa: ANN001
     code, out, err = run(capsys, *RECORD, '--out', str(tmp_path / 'ok.mcap'))
     assert code == 0 and 'fallbacks 0' in out and warnings(err) == []
-    code, out, err = run(capsys, *RECORD, '--out', str(tmp_path / 'ok.mcap'), '--json')
+    code, out, err = run(capsys, *RECORD, '--out', str(tmp_path / 'ok.mcap'), '--json',
+                         '--overwrite')
     data = json.loads(out)  # not measured on the virtual clock: null, not 0.0
     assert data['solve_time_p50_s'] is None and data['solve_time_p99_s'] is None
 

@@ -148,6 +148,28 @@ def test_record_json_prints_one_object(tmp_path: Path, capsys: pytest.CaptureFix
     assert data['fuel_g'] == pytest.approx(data['fuel_j'] / 42.6e3, rel=0.2)
 
 
+def test_record_keeps_an_existing_bag_unless_told_to_overwrite(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A recorded drive is not lost to a repeated command (as ros2 bag record refuses)."""
+    from hev_ems.cli import main
+
+    out = tmp_path / 'ece.mcap'
+    out.write_bytes(b'an older drive')
+    argv = ['record', '--cycle', 'ece15', '--transport', 'none', '--virtual-clock',
+            '--preview-steps', '20', '--set', 'horizon_steps=20', '--out', str(out)]
+    assert main(argv) != 0
+    err = capsys.readouterr().err
+    assert f'--out {out}: the file exists' in err and '--overwrite' in err
+    assert out.read_bytes() == b'an older drive'
+    assert main([*argv, '--overwrite']) == 0
+    assert out.read_bytes()[:8] == b'\x89MCAP0\r\n'
+    capsys.readouterr()
+    # the demo's --bag alike, refused before the nodes start
+    assert main(['demo', '--cycle', 'ece15', '--bag', str(out), '--out',
+                 str(tmp_path / 'demo')]) != 0
+    assert '--bag' in capsys.readouterr().err and out.read_bytes()[:8] == b'\x89MCAP0\r\n'
+
+
 def test_one_lp_as_long_as_the_budget_does_not_stop_planning(vehicle, nedc_maps, capacity) -> None:  # noqa: ANN001
     """After an LP that took the whole budget, later steps plan again (the peak decays)."""
     from hev_ems.backends.fast import FastBackend

@@ -28,7 +28,7 @@ from hev_ems.cli.common import (
     write_json,
 )
 from hev_ems.cli.offline import slug
-from hev_ems.errors import ConfigError
+from hev_ems.errors import ConfigError, OutputError
 from hev_ems.messages import diagnostic_values
 from hev_ems.online.closed_loop import DriveSetup, VirtualClock, drive, summarize_outputs
 from hev_ems.online.simulation import PREVIEW_RANGES, PreviewParams
@@ -232,6 +232,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument('--bag', type=out_file, default=None,
                    help='record the run into this .mcap file (make demo: '
                         'demo-output/nedc-demo.mcap)')
+    p.add_argument('--overwrite', action='store_true',
+                   help='replace the --bag file if it exists (without it an existing bag is '
+                        'kept and the run refused)')
     p.add_argument('--out', type=out_folder, default=DEFAULT_DEMO_OUT,
                    help=f'folder for the PNG, JSON and logs (default {DEFAULT_DEMO_OUT})')
     p.add_argument('--json', action='store_true', help='print one JSON object')
@@ -246,6 +249,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser('record', help='record a closed-loop drive into a rosbag2 MCAP bag')
     add_drive_args(p)
     p.add_argument('--out', type=out_file, required=True, help='the .mcap file to write')
+    p.add_argument('--overwrite', action='store_true',
+                   help='replace the --out file if it exists (without it an existing bag is '
+                        'kept and the run refused)')
     p.add_argument('--transport', choices=['dds', 'none'], default='dds',
                    help='dds: the two nodes over DDS (default); none: in this process, the '
                         'same messages without DDS')
@@ -346,6 +352,7 @@ def cmd_record(args: argparse.Namespace) -> int:
                           'DDS the supervisor node measures its solve times on its own clock')
     setup = setup_from(args)
     prepare_file(args.out, '--out', suffix='.mcap')
+    keep_recording(args.out, '--out', args.overwrite)
     _warn_preview(setup)
     total, collector, wall = run_drive(args, setup, args.transport, args.out,
                                        args.virtual_clock, args.out.parent, quiet=args.json)
@@ -385,6 +392,20 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def keep_recording(path: Path, option: str, overwrite: bool) -> None:
+    """Refuse to replace an existing bag unless asked to (as ros2 bag record does).
+
+    A recorded drive may have taken minutes over DDS and cannot be recomputed byte for byte
+    from its measured solve times, so it is not lost to a repeated command.
+
+    Raises:
+        OutputError: ``path`` exists and ``overwrite`` is false.
+    """
+    if path.exists() and not overwrite:
+        raise OutputError(f'{option} {path}: the file exists; a recorded bag is not replaced '
+                          'without --overwrite (or choose another name)')
+
+
 def _warn_preview(setup: DriveSetup) -> None:
     warn_short_preview(setup.params.horizon_steps, setup.preview.steps,
                        f'the preview (--preview-steps {setup.preview.steps})')
@@ -403,6 +424,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out: Path = prepare_folder(args.out)
     if args.bag is not None:
         prepare_file(args.bag, '--bag', suffix='.mcap')
+        keep_recording(args.bag, '--bag', args.overwrite)
     _warn_preview(setup)
     started = time.perf_counter()
     info(f'starting hev_ems_supervisor and hev_ems_vehicle_sim over DDS (log: '

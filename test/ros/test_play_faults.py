@@ -99,7 +99,8 @@ def test_sigterm_stops_record_over_dds_and_keeps_the_older_bag(tmp_path: Path) -
     older = tmp_path / 'drive.mcap'
     older.write_bytes(b'the older bag')
     with faults.harness() as h:
-        rec = command('record', '--transport', 'dds', '--cycle', 'nedc', '--out', str(older))
+        rec = command('record', '--transport', 'dds', '--cycle', 'nedc', '--out', str(older),
+                      '--overwrite')
         faults.wait_until(lambda: h.answers() > 0, faults.WAIT_S, 'the drive to start')
         rc, _, err = finish(rec, signal.SIGTERM)
     assert rc == 130 and err.rstrip().endswith('hev-ems: interrupted')
