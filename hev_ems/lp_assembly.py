@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from hev_ems.powertrain.model import max_internal_power_w
 from hev_ems.problems import (
     CHAIN_VARIABLES,
     ENGINE_OFF_PARTS,
@@ -469,6 +470,8 @@ def assemble_linear_program(problem: EnergyProblem) -> LinearProgram:
     lower['engine_on'], upper['engine_on'] = problem.engine_bounds()
     lower['motor_power_w'] = m.motor_min_power_w.copy()  # Eq. (8)
     upper['motor_power_w'] = m.motor_max_power_w.copy()
+    # energy thrown away only where the plant can brake it away (max_internal_power_w)
+    upper['internal_power_w'] = max_internal_power_w(m)
     lower['slack_power_w'][:] = 0.0
     upper['slack_power_w'][:] = INF if problem.kind is Kind.SCHEDULED else 0.0
     lower['terminal_slack_j'][:] = 0.0

@@ -5,8 +5,10 @@ battery power P_i is a convex, piecewise-linear, non-increasing function: V_on(P
 engine on, and 0 with it off (Eq. 1: no fuel). V_on is the lower envelope of the step's
 candidate vertices (:mod:`hev_ems.stepopt`, which the fast backend solves the LPs with) without
 request slack, as the MILP has none. The loss rows of the LP are inequalities, so a step may also
-draw more P_i than its losses (energy dumped) at the same fuel, but never more than the battery
-window holds. The MILP is therefore the same problem as
+draw more P_i than its losses (energy dumped) at the same fuel, but never more than the plant can
+draw with the motor at its limit against the brakes
+(:func:`~hev_ems.powertrain.model.max_internal_power_w`, the bound on P_i of every LP). The
+MILP is therefore the same problem as
 
     min  sum_k dt F_k + c_s s_k - (delta + lambda) E_b[N]
     s.t. E_b[k+1] = E_b[k] - dt (y_k + z_k),                          (Eq. 24)
@@ -28,11 +30,10 @@ that schedule, whose optimum is the same.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from hev_ems.lp_assembly import _Assembler, add_start_rows
+from hev_ems.powertrain.model import max_internal_power_w
 from hev_ems.problems import INF, TIE_BREAK_PRICE, EnergyProblem, FinalEnergy, LinearProgram
 from hev_ems.stepopt import EngineMode, candidates, price_envelope
 
@@ -46,7 +47,7 @@ _ALL_PRICES = 1e12
 
 def step_value_functions(
     problem: EnergyProblem,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Each step's V_on and the engine-off state's least internal power.
 
     Returns:
@@ -55,17 +56,13 @@ def step_value_functions(
         on_count: vertices per step, (N,); 0 where the engine cannot run.
         off_min_w: least P_i with the engine off, (N,) [W]; NaN where the motor alone cannot
             meet the request.
-        top_w: the largest P_i of any vertex of either state [W].
     """
     maps = problem.maps
     rows = np.arange(maps.steps)[:, None]
     tables = []
-    top_w = -INF
     for mode in (EngineMode.ON, EngineMode.OFF):
         cands = candidates(maps, mode, problem.slack_penalty)
         cost = np.where(cands.slack_power_w > 0.0, np.inf, cands.cost_w)
-        top_w = max(top_w, float(np.max(np.where(np.isfinite(cost), cands.internal_power_w,
-                                                  -INF), initial=-INF)))
         env = price_envelope(cost, cands.internal_power_w, _ALL_PRICES)
         tables.append((cands.internal_power_w[rows, env.vertex], cost[rows, env.vertex],
                        env.count))
@@ -75,7 +72,7 @@ def step_value_functions(
     off_min = np.where(off_n > 0, off_p[np.arange(maps.steps), last], np.nan)
     if np.any(off_c[off_n > 0, 0] != 0.0):
         raise AssertionError('an engine-off step burns no fuel (Eq. 1)')
-    return on_p, on_c, on_n, off_min, top_w
+    return on_p, on_c, on_n, off_min
 
 
 def assemble_projected(problem: EnergyProblem) -> LinearProgram:
@@ -88,19 +85,16 @@ def assemble_projected(problem: EnergyProblem) -> LinearProgram:
     m = problem.maps
     n = m.steps
     dt = m.time_step_s
-    on_p, on_c, on_n, off_min, top_w = step_value_functions(problem)
+    on_p, on_c, on_n, off_min = step_value_functions(problem)
     can_on = on_n > 0
     can_off = np.isfinite(off_min)
     if np.any(~can_on & ~can_off):
         first = int(np.flatnonzero(~can_on & ~can_off)[0])
         raise ValueError(f'step {first} can meet its request neither with the engine on nor off')
-    span = max(problem.max_energy_j, problem.initial_energy_j) - \
-        min(problem.min_energy_j, problem.initial_energy_j)
-    if not math.isfinite(span):
-        raise ValueError('the projection needs finite path bounds (it bounds the energy a step '
-                         'can dump by their window)')
-    # The largest P_i of a step: the most any vertex draws, or the battery window in one step.
-    big = max(span / dt, top_w, 0.0) * (1.0 + 1e-9)
+    # The largest P_i of a step, in either state: what the plant can draw, the motor at its
+    # limit against the brakes (max_internal_power_w: the LPs' bound on P_i, where energy is
+    # thrown away too; no vertex draws more).
+    big = max_internal_power_w(m) * (1.0 + 1e-9) + 1e-6
     off_lo = np.where(can_off, off_min, 0.0)
     rows = np.arange(n)
     on_lo = np.where(can_on, on_p[rows, np.maximum(on_n - 1, 0)], 0.0)

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -148,20 +149,51 @@ def test_solve_json_states_the_problem(capsys) -> None:  # noqa: ANN001
     assert data['eb_final_frac'] == pytest.approx(0.5, abs=1e-6)
 
 
-def test_a_full_battery_downhill_names_the_cause_and_the_way_out(capsys, monkeypatch,  # noqa: ANN001
-                                                                 tmp_path: Path) -> None:
+def test_a_full_battery_downhill_is_driven_by_every_method(capsys, tmp_path: Path) -> None:  # noqa: ANN001
+    """QA 2026-12-24: TB-LP and the MILP were not_realizable here (a 1 MW dump in one step);
+    with each step's P_i bounded by what its motor can draw, all plan it on the plant."""
+    csv = tmp_path / 'downhill.csv'
+    csv.write_text('time_s,speed_kmh,grade_pct\n' + ''.join(f'{t},50,-6\n' for t in range(201)))
+    for method in ('tblp', 'milp', 'dp'):
+        code, out, err = run(capsys, 'solve', '--cycle', str(csv), '--eb-start', '0.9',
+                             '--no-files', '--method', method, '--json')
+        data = json.loads(out)
+        assert code == 0, (method, err)
+        assert data['plant_check']['ok'] and data['fuel_g'] == 0.0, method
+        assert data['eb_final_frac'] >= 0.9 - 1e-9, method
+
+
+def test_energy_braked_away_is_named_in_the_summary(capsys) -> None:  # noqa: ANN001
+    code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--eb-start', '0.9', '--eb-target',
+                       '0.1', '--final-energy', 'exact', '--no-files')
+    assert code == 0 and 'final battery   0.1000' in out
+    line = next(x for x in out.splitlines() if x.startswith('braked away'))
+    assert float(line.split()[2]) > 3000.0  # kJ: most of 0.8 of the capacity
+    code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--no-files')
+    assert code == 0 and 'braked away' not in out
+
+
+def test_a_plan_off_the_plant_names_the_cause_and_the_way_out(capsys, monkeypatch) -> None:  # noqa: ANN001
+    """A plan that fails the plant check (here made to: 2 kW more P_i at a standstill) is an
+    error that names the check's reason and DP."""
+    import hev_ems.results as results
     from hev_ems.results import STRICT_PLANT_CHECK_ENV
 
     monkeypatch.delenv(STRICT_PLANT_CHECK_ENV, raising=False)
-    csv = tmp_path / 'downhill.csv'
-    csv.write_text('time_s,speed_kmh,grade_pct\n' + ''.join(f'{t},50,-6\n' for t in range(201)))
-    code, _, err = run(capsys, 'solve', '--cycle', str(csv), '--eb-start', '0.9', '--no-files')
-    assert code == 2 and 'not a vehicle trajectory' in err
+    real = results.realise
+
+    def off_the_plant(maps, values, **kwargs):  # noqa: ANN001, ANN202
+        out = {k: np.array(v, dtype=float) for k, v in values.items()}
+        k = int(np.flatnonzero(maps.speed_m_s < 1e-6)[3])
+        out['internal_power_w'][k] += 2000.0
+        out['battery_energy_j'][k + 1:] -= 2000.0 * maps.time_step_s
+        return real(maps, out, **kwargs)
+
+    monkeypatch.setattr(results, 'realise', off_the_plant)
+    code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--no-files')
+    assert code == 2 and 'not a vehicle trajectory' in err and 'a power differs by 2000' in err
     # at-least is the default: the hint names the full battery, not --final-energy at-least
-    assert 'or raise --eb-max' in err and 'use --final-energy at-least' not in err
-    code, out, _ = run(capsys, 'solve', '--cycle', str(csv), '--eb-start', '0.9', '--no-files',
-                       '--method', 'dp', '--json')
-    assert code == 0 and json.loads(out)['plant_check']['ok']  # the way out it names
+    assert 'or raise --eb-max' in err and '--method dp' in err
 
 
 @pytest.mark.parametrize('method', ['tblp', 'milp', 'relaxed', 'dp', 'ecms'])

@@ -20,7 +20,7 @@ from hev_ems.backends.highs import HighsBackend
 from hev_ems.errors import ConfigError, PlantCheckError
 from hev_ems.powertrain.config import VehicleParams
 from hev_ems.powertrain.cycles import Cycle, eudc
-from hev_ems.powertrain.model import choose_gears, step_maps
+from hev_ems.powertrain.model import choose_gears, max_internal_power_w, step_maps
 from hev_ems.powertrain.plant_check import realise
 from hev_ems.problems import FinalEnergy, relaxed, scheduled
 from hev_ems.results import STRICT_PLANT_CHECK_ENV
@@ -58,17 +58,70 @@ def test_unreachable_depletion_ends_above_the_target_with_every_method(
         assert res.plant_check.realised_waste_j < 1.0, name
 
 
-def test_exact_final_energy_is_flagged_where_it_needs_dissipation(
-    ece_maps, capacity: float, monkeypatch: pytest.MonkeyPatch  # noqa: ANN001
+def test_exact_final_energy_below_the_regeneration_is_braked_away(
+    ece_maps, capacity: float  # noqa: ANN001
 ) -> None:
-    monkeypatch.delenv(STRICT_PLANT_CHECK_ENV)
+    """The paper's exact E_N = 0.1 from 0.9 on ECE-15: the LPs throw energy away, each step at
+    most what its motor can brake away (the motor against the brakes); once 22 kW were drawn at
+    standstill, and until 2026-12-24 the plans failed the plant check. Now every method drives
+    it on the plant, and no standstill step draws more than the auxiliaries."""
     b = _bounds(capacity, 0.9, 0.1)
-    for res in (tblp(ece_maps, FastBackend(), final_energy=FinalEnergy.EXACT, **b),
-                tblp(ece_maps, HighsBackend(), final_energy=FinalEnergy.EXACT, **b),
-                solve_milp(ece_maps, HighsBackend(), final_energy=FinalEnergy.EXACT, **b)):
-        assert res.status is SolveStatus.NOT_REALIZABLE and not res.ok
-        assert res.plant_check is not None and not res.plant_check.ok
-        assert 'thrown away' in res.plant_check.reason()
+    cap = max_internal_power_w(ece_maps)
+    standstill = ece_maps.speed_m_s < 1e-6
+    results = (tblp(ece_maps, FastBackend(), final_energy=FinalEnergy.EXACT, **b),
+               tblp(ece_maps, HighsBackend(), final_energy=FinalEnergy.EXACT, **b),
+               solve_milp(ece_maps, HighsBackend(), final_energy=FinalEnergy.EXACT, **b),
+               solve_milp(ece_maps, HighsBackend(), projected=False,
+                          final_energy=FinalEnergy.EXACT, **b))
+    for res in results:
+        assert res.status is SolveStatus.OPTIMAL and res.ok, res.method
+        assert res.plant_check is not None and res.plant_check.ok
+        assert res.plant_check.realised_waste_j > 0.5 * 0.8 * capacity  # most of it braked
+        assert res.final_energy_j == pytest.approx(0.1 * capacity, abs=1.0)
+        assert res.fuel_j == 0.0
+        drawn = np.asarray(res.values['internal_power_w'])
+        assert np.all(drawn <= cap + 1e-3)
+        assert np.all(drawn[standstill] <= ece_maps.auxiliary_power_w
+                      / ece_maps.discharge_efficiency + 1e-3)
+
+
+def test_more_than_the_motor_can_brake_away_is_infeasible_on_both_backends(
+    vehicle: VehicleParams, capacity: float
+) -> None:
+    """At standstill only the auxiliaries draw: an exact target 0.2 below the start cannot be
+    met, and both backends say so (the fast one hands the part to HiGHS)."""
+    cyc = Cycle(name='standstill', time_step_s=1.0, speed_m_s=np.zeros(61),
+                gear=np.zeros(60, dtype=int), grade_rad=np.zeros(60))
+    maps = step_maps(vehicle, cyc)
+    b = dict(_bounds(capacity, 0.7, 0.5), final_energy=FinalEnergy.EXACT)
+    prob = scheduled(maps, np.zeros(60, dtype=bool), **b)
+    fast, ref = FastBackend().solve(prob), HighsBackend().solve(prob)
+    assert fast.status is ref.status is SolveStatus.INFEASIBLE
+
+
+def test_a_full_battery_downhill_is_braked_not_dumped(vehicle: VehicleParams,
+                                                      capacity: float) -> None:
+    """QA 2026-12-24: 200 s at 50 km/h down 6 % from 0.9 in [0, 1]. The LPs put 970 kJ of
+    surplus into one step's P_i (1 MW), which no brake can realise: TB-LP and the MILP were
+    not_realizable while DP drove it at 0 g. With each step's P_i bounded by what the motor
+    can draw, both backends and both MILP forms plan it on the plant."""
+    speed = np.full(201, 50.0 / 3.6)
+    cyc = Cycle(name='downhill', time_step_s=1.0, speed_m_s=speed, gear=np.zeros(200, dtype=int),
+                grade_rad=np.full(200, math.atan(-0.06)))
+    cyc = dataclasses.replace(cyc, gear=choose_gears(cyc, vehicle))
+    maps = step_maps(vehicle, cyc)
+    b = _bounds(capacity, 0.9, 0.9)
+    results = [tblp(maps, FastBackend(), **b), tblp(maps, HighsBackend(), **b),
+               solve_milp(maps, HighsBackend(), **b),
+               solve_milp(maps, HighsBackend(), projected=False, **b), dp(maps, **b)]
+    for res in results:
+        assert res.status is SolveStatus.OPTIMAL and res.ok, res.method
+        assert res.plant_check is not None and res.plant_check.ok, res.method
+        assert res.fuel_j == 0.0 and res.final_energy_j >= 0.9 * capacity - 1.0
+        assert np.max(res.values['battery_energy_j']) <= capacity + 1.0
+    # the LP itself, before any realisation: no step above what its motor can draw
+    lp = HighsBackend().solve(scheduled(maps, np.zeros(200, dtype=bool), **b))
+    assert lp.ok and np.all(lp.values['internal_power_w'] <= max_internal_power_w(maps) + 1e-3)
 
 
 def test_a_plan_stopped_at_its_time_limit_is_checked_too(
@@ -80,21 +133,37 @@ def test_a_plan_stopped_at_its_time_limit_is_checked_too(
     from hev_ems.results import realised
 
     monkeypatch.delenv(STRICT_PLANT_CHECK_ENV)
-    b = _bounds(capacity, 0.9, 0.1)
-    res = solve_milp(ece_maps, HighsBackend(), final_energy=FinalEnergy.EXACT, **b)
-    stopped = dataclasses.replace(res, status=SolveStatus.TIME_LIMIT)
-    again = realised(stopped, ece_maps, final_energy=FinalEnergy.EXACT,
+    b = _bounds(capacity, 0.5, 0.5, 0.2, 0.8)
+    res = solve_milp(ece_maps, HighsBackend(), **b)
+    stopped = dataclasses.replace(res, status=SolveStatus.TIME_LIMIT,
+                                  values=_drawn_at_standstill(ece_maps, res.values))
+    again = realised(stopped, ece_maps, final_energy=FinalEnergy.AT_LEAST,
                      slack_penalty=DEFAULT_SLACK_PENALTY, **b)
     assert again.plant_check is not None and not again.plant_check.ok
     assert again.status is SolveStatus.NOT_REALIZABLE
 
 
+def _drawn_at_standstill(maps, values):  # noqa: ANN001, ANN202
+    """The values with 2 kW more P_i at a standstill (energy into nothing: not a plan)."""
+    out = {k: np.array(v, dtype=float) for k, v in values.items()}
+    k = int(np.flatnonzero(maps.speed_m_s < 1e-6)[3])
+    out['internal_power_w'][k] += 2000.0
+    out['battery_energy_j'][k + 1:] -= 2000.0 * maps.time_step_s
+    return out
+
+
 def test_strict_mode_raises_on_an_optimal_result_that_fails(
     ece_maps, capacity: float  # noqa: ANN001
 ) -> None:
+    from hev_ems.problems import DEFAULT_SLACK_PENALTY
+    from hev_ems.results import realised
+
+    b = _bounds(capacity, 0.5, 0.5, 0.2, 0.8)
+    res = tblp(ece_maps, FastBackend(), **b)
+    bad = dataclasses.replace(res, values=_drawn_at_standstill(ece_maps, res.values))
     with pytest.raises(PlantCheckError, match='fails the plant check'):
-        tblp(ece_maps, FastBackend(), final_energy=FinalEnergy.EXACT,
-             **_bounds(capacity, 0.9, 0.1))
+        realised(bad, ece_maps, final_energy=FinalEnergy.AT_LEAST,
+                 slack_penalty=DEFAULT_SLACK_PENALTY, **b)
 
 
 def test_exact_final_energy_where_it_is_reachable(nedc_maps, capacity: float) -> None:  # noqa: ANN001

@@ -155,8 +155,8 @@ def test_a_projection_that_disagrees_falls_back_to_the_milps_rows(
     real = projection.step_value_functions
 
     def halved(problem):  # noqa: ANN001, ANN202
-        on_p, on_c, on_n, off_min, top = real(problem)
-        return on_p, 0.5 * on_c, on_n, off_min, top
+        on_p, on_c, on_n, off_min = real(problem)
+        return on_p, 0.5 * on_c, on_n, off_min
 
     kw = dict(initial_energy_j=0.5 * capacity, target_energy_j=0.5 * capacity,
               min_energy_j=0.3 * capacity, max_energy_j=0.8 * capacity)
@@ -168,14 +168,17 @@ def test_a_projection_that_disagrees_falls_back_to_the_milps_rows(
     assert [r.stage for r in res.records] == ['milp']
 
 
-def test_open_path_bounds_and_the_big_m_form_use_the_milps_rows(ece_maps, capacity) -> None:  # noqa: ANN001
-    """Without finite path bounds (a dump per step has no bound) the MILP's own rows solve it;
+def test_open_path_bounds_are_projected_and_other_forms_refused(ece_maps, capacity) -> None:  # noqa: ANN001
+    """Without finite path bounds the projection still holds (a step's dump is bounded by what
+    its motor can draw, not by the window) and agrees with the MILP's own rows;
     projected=True on another kind or form is refused, naming the field."""
     kw = dict(initial_energy_j=0.5 * capacity, target_energy_j=0.5 * capacity,
               min_energy_j=-math.inf, max_energy_j=math.inf)
     res = solve_milp(ece_maps, _exact(), **kw)
-    assert res.status is SolveStatus.OPTIMAL
-    assert [r.stage for r in res.records] == ['milp']
+    own = solve_milp(ece_maps, _exact(), projected=False, **kw)
+    assert res.status is own.status is SolveStatus.OPTIMAL
+    assert [r.stage for r in res.records] == ['milp', 'scheduled']
+    assert res.objective_j == pytest.approx(own.objective_j, rel=1e-7)
     with pytest.raises(ValueError, match='projected'):
         relaxed(ece_maps, projected=True, **kw)
     assert milp(ece_maps, projected=True, **kw).kind is Kind.MILP

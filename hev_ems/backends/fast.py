@@ -40,6 +40,7 @@ from hev_ems.powertrain.model import (
     StepMaps,
     battery_energy_j,
     internal_battery_power_w,
+    max_internal_power_w,
     motor_electric_power_w,
     transmitted_w,
 )
@@ -266,7 +267,20 @@ class FastBackend:
                 iterations=0,
                 backend=self.name,
             )
-        penalty = tables.penalty
+        try:
+            return self._solve_stack(problem, stack, tables.penalty, offset, modes, started)
+        except _DissipationExceededError:
+            return self._exact(problem, started)
+
+    def _solve_stack(self, problem: EnergyProblem, stack: _ModeTable, penalty: float,
+                     offset: int, modes: np.ndarray, started: float) -> LpSolution:
+        """Solve on the cycle's tables (``solve`` after its checks).
+
+        Raises:
+            _DissipationExceededError: a part cannot throw away the energy it must (HiGHS decides).
+        """
+        maps = problem.maps
+        n = maps.steps
         if problem.terminal_price is not None:
             priced = self._priced(problem, stack, penalty, offset, modes)
             if priced is None:
@@ -468,14 +482,23 @@ def _joined(segments: list[Segment[Any]], problem: EnergyProblem) -> dict[str, n
     return values
 
 
+class _DissipationExceededError(Exception):
+    """A part must throw away more energy than its steps can brake away: HiGHS decides."""
+
+
 def _dissipation_w(maps: StepMaps, table: np.ndarray, waste_w: float) -> np.ndarray:
     """Where a part must throw away ``waste_w`` x Ts of battery energy: extra P_i per step [W].
 
     The plant throws energy away by braking: a regenerating motor recovers less and the brakes
-    take the rest. So the waste goes to the regenerating steps, in proportion to what each can
-    give up (down to no regeneration). What they cannot absorb is spread evenly; the plant
-    check realises that only where a motor can draw it against the brakes and rejects the plan
-    where none can (standstill): then E_N = target needs dissipation the plant cannot do.
+    take the rest. So the waste goes to the regenerating steps first, in proportion to what
+    each can give up (down to no regeneration); the rest to every step in proportion to what
+    is left up to :func:`~hev_ems.powertrain.model.max_internal_power_w` (the motor driving
+    against the brakes), the bound on P_i of the LPs.
+
+    Raises:
+        _DissipationExceededError: the steps cannot throw that much away (e.g. the paper's exact
+            E_N = target below what the drive regenerates); the LP then has no solution that
+            meets the target, and HiGHS reports it.
     """
     motor = table[_MOTOR]
     internal = table[_INTERNAL]
@@ -486,7 +509,11 @@ def _dissipation_w(maps: StepMaps, table: np.ndarray, waste_w: float) -> np.ndar
     total = float(np.sum(room))
     if total >= waste_w:
         return room * (waste_w / total)
-    return room + (waste_w - total) / internal.size
+    more = np.maximum(max_internal_power_w(maps) - internal - room, 0.0)
+    rest = waste_w - total
+    if float(np.sum(more)) < rest * (1.0 + 1e-12):
+        raise _DissipationExceededError
+    return room + more * (rest / float(np.sum(more)))
 
 
 def _two_point(

@@ -180,9 +180,19 @@ class HighsBackend:
         h.setOptionValue('time_limit', math.inf if limit is None or not math.isfinite(limit)
                          else float(limit))
         h.run()
-        elapsed = time.perf_counter() - started
         status = STATUS_MAP.get(h.getModelStatus(), SolveStatus.ERROR)
         info = h.getInfo()
+        if status is SolveStatus.OPTIMAL and info.primal_solution_status != 2:
+            # From a warm basis HiGHS can end 'optimal' with a row 1e-7 outside its tolerance,
+            # so without a feasible solution (seen on synthetic-1 once each step's P_i had its
+            # bound): solve again from scratch.
+            h.clearSolver()
+            h.run()
+            status = STATUS_MAP.get(h.getModelStatus(), SolveStatus.ERROR)
+            info = h.getInfo()
+            if status is SolveStatus.OPTIMAL and info.primal_solution_status != 2:
+                status = SolveStatus.ERROR  # 'optimal' without a feasible point is no answer
+        elapsed = time.perf_counter() - started
         lp = loaded.lp
         values: dict[str, np.ndarray] = {}
         objective = math.nan

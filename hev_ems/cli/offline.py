@@ -371,11 +371,13 @@ def _no_solution(result: StrategyResult, method: str, mode: str = 'best',
     """The error line of a result without a usable solution (``mode``: ECMS's)."""
     if result.status is SolveStatus.NOT_REALIZABLE and result.plant_check is not None:
         # The LPs' battery loss is a relaxation: where energy must go (a full battery, or an
-        # exact target below what the drive regenerates) they may throw it away in one step
-        # more than its motor can turn into braking.
+        # exact target below what the drive regenerates) they throw it away, each step at most
+        # what its motor can brake away (max_internal_power_w); a plan that still fails is a
+        # fault of the realisation or of a solver's tolerance.
         hint = ('the LP threw energy away inside its battery model, where less regeneration '
-                '(braking) is the physical way: a battery at E_b,max or an exact target below '
-                'what the drive regenerates needs it; DP (--method dp) plans it on the plant'
+                'or the motor against the brakes is the physical way: a battery at E_b,max or '
+                'an exact target below what the drive regenerates needs it; DP (--method dp) '
+                'plans it on the plant'
                 + (', or --final-energy at-least' if final_energy == FinalEnergy.EXACT.value
                    else ', or raise --eb-max'))
         return (f'{method}: the plan is not a vehicle trajectory: '
@@ -437,6 +439,21 @@ def slug(name: str) -> str:
     return ''.join(c if c.isalnum() or c in '-_' else '-' for c in name).strip('-').lower()
 
 
+BRAKED_AWAY_SHOWN_J = 1e3
+"""Battery energy thrown away (braked) above which the summary names it [J]."""
+
+
+def _braked_away(d: dict[str, Any]) -> list[str]:
+    """A summary line for battery energy the plan brakes away (a full battery, an exact target)."""
+    check = d.get('plant_check') or {}
+    waste = check.get('realised_waste_j', 0.0)
+    if waste <= BRAKED_AWAY_SHOWN_J:
+        return []
+    return [f'braked away     {waste / 1e3:.1f} kJ of battery energy (less regeneration, or '
+            'the motor against the brakes: the battery had no room, or the exact target lies '
+            'below what the drive regenerates)']
+
+
 def _print_summary(d: dict[str, Any]) -> None:
     def fmt(value: Any, spec: str) -> str:
         return 'n/a' if value is None else format(value, spec)
@@ -451,6 +468,7 @@ def _print_summary(d: dict[str, Any]) -> None:
         + (' (a fractional b_e: a bound, not a schedule)'
            if d['engine_starts'] is None and d['fuel_g'] is not None else ''),
         f'final battery   {fmt(d["eb_final_frac"], ".4f")} of capacity',
+        *_braked_away(d),
         f'solve time      {d["solve_time_s"]:.3f} s',
         f'LP solves       {d["lp_solves"]}'
         + (' (the projected MILP, then the scheduled LP at its schedule)'

@@ -632,6 +632,22 @@ def internal_battery_power_w(maps: StepMaps, battery_power_w: np.ndarray) -> np.
     return out
 
 
+def max_internal_power_w(maps: StepMaps) -> np.ndarray:
+    """The most internal battery power a step can draw [W].
+
+    That is the motor at P_m,max (Eq. 8) and the auxiliaries (Eq. 11), the brakes taking what
+    the wheels do not need. The LPs' loss relations (Eqs. 7, 10, 13) are inequalities, so an LP
+    may hold P_i above what its motor draws (energy thrown away); the plant throws energy away
+    only by braking, a regenerating motor recovering less or one driving against the brakes
+    (:mod:`hev_ems.powertrain.plant_check`). Every LP bounds each step's P_i by this, so a
+    battery that must lose energy (full, downhill) spreads the loss over steps that can brake
+    it away instead of dumping it in one step (a QA case: 970 kJ in one second). A physical
+    trajectory never exceeds it: P_i grows with P_m (Eqs. 6, 12).
+    """
+    return internal_battery_power_w(
+        maps, motor_electric_power_w(maps, maps.motor_max_power_w) + maps.auxiliary_power_w)
+
+
 def max_deliverable_power_w(maps: StepMaps) -> np.ndarray:
     """Largest power at the wheels with engine (where available) and motor at full load [W]."""
     p = transmitted_w(maps.engine_max_power_w, maps.gearbox_efficiency) + transmitted_w(
