@@ -211,6 +211,13 @@ class EnergyProblem:
         projected: MILP in the hull form only: the same MILP written on each step's engine
             state and battery power (:mod:`hev_ems.projection`), whose solution is the schedule
             and the battery's path, not the drive (``solve_milp`` completes it).
+        projected_window_bound: projected only: bound the energy a step may throw away by the
+            battery window (finite path bounds) instead of by what its motor can brake away
+            (:func:`~hev_ems.powertrain.model.max_internal_power_w`): a relaxation of the
+            MILP, which HiGHS solves faster (the motor's bound, never binding on a drive that
+            need not throw energy away, made NEDC with the bound active 1.5-2.7x slower).
+            ``solve_milp`` solves it first and keeps its schedule only where the scheduled LP
+            at it, which has the motor's bound, reaches its objective.
     """
 
     maps: StepMaps
@@ -229,6 +236,7 @@ class EnergyProblem:
     initial_engine_hold_steps: int = 0
     split_engine_states: bool = True
     projected: bool = False
+    projected_window_bound: bool = False
     _lp: list[LinearProgram] = field(default_factory=list, repr=False)
 
     def __post_init__(self) -> None:
@@ -256,6 +264,9 @@ class EnergyProblem:
                                or self.formulation is not Formulation.HULL):
             raise ValueError(f'projected: a MILP in the hull form only, not a {self.kind.value} '
                              f'problem in the {self.formulation.value} form')
+        if self.projected_window_bound and not (self.projected and self.has_finite_window):
+            raise ValueError('projected_window_bound: a projected MILP with finite path bounds '
+                             'only')
         if self.kind is Kind.SCHEDULED:
             if self.schedule is None or np.shape(self.schedule) != (self.maps.steps,):
                 raise ValueError(
@@ -274,6 +285,11 @@ class EnergyProblem:
             raise ValueError(f'a {self.kind.value} problem takes no schedule')
 
     @property
+    def has_finite_window(self) -> bool:
+        """Whether both path bounds (Eq. 20) are finite."""
+        return math.isfinite(self.min_energy_j) and math.isfinite(self.max_energy_j)
+
+    @property
     def has_path_bounds(self) -> bool:
         """Whether E_min <= E_b <= E_max is enforced on the path (Eq. 20)."""
         return math.isfinite(self.min_energy_j) or math.isfinite(self.max_energy_j)
@@ -285,7 +301,7 @@ class EnergyProblem:
     def scheduled_at(self, schedule: np.ndarray) -> EnergyProblem:
         """The scheduled LP (Eq. 37) with this problem's conditions, at an engine schedule."""
         return replace(self, kind=Kind.SCHEDULED, schedule=np.asarray(schedule, dtype=bool),
-                       projected=False, _lp=[])
+                       projected=False, projected_window_bound=False, _lp=[])
 
     def linear_program(self) -> LinearProgram:
         """The problem as a sparse LP (built once, then cached)."""

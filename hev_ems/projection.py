@@ -13,15 +13,25 @@ MILP is therefore the same problem as
     min  sum_k dt F_k + c_s s_k - (delta + lambda) E_b[N]
     s.t. E_b[k+1] = E_b[k] - dt (y_k + z_k),                          (Eq. 24)
          F_k >= c_0 b_k,  F_k >= (c_w - a_w P_w) b_k + a_w y_k        (each piece w of V_on)
-         P_on,k b_k <= y_k <= M_k b_k,  P_off,k (1 - b_k) <= z_k <= M_k (1 - b_k),
+         P_on,k b_k <= y_k <= M b_k,  P_off,k (1 - b_k) <= z_k <= M (1 - b_k),
+         y_k + z_k <= M_k,
          the starts and minimum on-time rows of the MILP, the path bounds (Eq. 20) and the
          final energy (Eq. 25),
 
 where (P_w, c_w) are V_on's vertices (P_i falling, c_0 the least fuel), a_w the slopes between
-them, P_on and P_off each state's least P_i and M_k the largest: the perspective of each step's
-two states (Balas' hull, as the split MILP's rows: the same LP relaxation), with y, z the
-engine-on and -off parts of P_i. It has 6 columns and about 20 rows per step (the fuel pieces
-padded to the widest step) where the split MILP has 21 and 43.
+them, P_on and P_off each state's least P_i, M_k the largest (what the motor can draw) and M
+the largest of all: the perspective of each step's two states (Balas' hull, as the split MILP's
+rows: the same LP relaxation), with y, z the engine-on and -off parts of P_i. It has 6 columns
+and about 21 rows per step (the fuel pieces padded to the widest step) where the split MILP has
+21 and 43.
+
+The rows y_k + z_k <= M_k never bind on a drive that need not throw energy away, yet they made
+HiGHS 1.5-2.7x slower on NEDC with the bound active. With finite path bounds
+:func:`~hev_ems.algorithms.reference.solve_milp` therefore first solves the problem without them
+and with M at least the battery window in one step (``projected_window_bound``), a relaxation
+of the MILP; its schedule is kept where the scheduled LP at it (which has the bound) reaches its
+objective, else the MILP above is solved (a full battery downhill, an exact target below what
+the drive regenerates).
 
 Its solution is the schedule, the starts and the battery's path, not the drive:
 :func:`hev_ems.algorithms.reference.solve_milp` completes it with the scheduled LP (Eq. 37) at
@@ -93,8 +103,14 @@ def assemble_projected(problem: EnergyProblem) -> LinearProgram:
         raise ValueError(f'step {first} can meet its request neither with the engine on nor off')
     # The largest P_i of a step, in either state: what the plant can draw, the motor at its
     # limit against the brakes (max_internal_power_w: the LPs' bound on P_i, where energy is
-    # thrown away too; no vertex draws more).
-    big = max_internal_power_w(m) * (1.0 + 1e-9) + 1e-6
+    # thrown away too; no vertex draws more), as a row on both parts. With
+    # projected_window_bound only the battery window in one step (a relaxation; faster).
+    cap = max_internal_power_w(m) * (1.0 + 1e-9) + 1e-6
+    big = float(np.max(cap))
+    if problem.projected_window_bound:
+        span = max(problem.max_energy_j, problem.initial_energy_j) - \
+            min(problem.min_energy_j, problem.initial_energy_j)
+        big = max(big, span / dt)
     off_lo = np.where(can_off, off_min, 0.0)
     rows = np.arange(n)
     on_lo = np.where(can_on, on_p[rows, np.maximum(on_n - 1, 0)], 0.0)
@@ -113,6 +129,9 @@ def assemble_projected(problem: EnergyProblem) -> LinearProgram:
     asm.add('off_min', n, off_lo, INF, [('off_internal_power_w', 1.0, 0),
                                         ('engine_on', off_lo, 0)])
     asm.add('off_max', n, -INF, big, [('off_internal_power_w', 1.0, 0), ('engine_on', big, 0)])
+    if not problem.projected_window_bound:
+        asm.add('internal_max', n, -INF, cap, [('on_internal_power_w', 1.0, 0),
+                                               ('off_internal_power_w', 1.0, 0)])
     c0 = np.where(can_on, on_c[:, 0], 0.0)
     asm.add('fuel_least', n, 0.0, INF, [('fuel_power_w', 1.0, 0), ('engine_on', -c0, 0)])
     with np.errstate(divide='ignore', invalid='ignore'):

@@ -200,3 +200,38 @@ def test_solve_milp_form_rows_cross_checks_the_projection(capsys) -> None:  # no
     assert code == 0 and 'LP solves       2 (the projected MILP, then the scheduled LP' in out
     code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--no-files', '--milp-form', 'rows')
     one_error_line(code, err, '--milp-form rows does not apply')
+
+
+def test_the_window_bounded_relaxation_goes_first_and_hands_over_where_energy_must_go(
+        vehicle, ece_maps, capacity, monkeypatch) -> None:  # noqa: ANN001
+    """With finite path bounds ``solve_milp`` solves the projection whose dump is bounded by the
+    window only (faster on HiGHS); where its schedule's scheduled LP, bounded by what the motor
+    can brake away, misses its objective, the projected MILP itself decides, not the MILP's
+    own rows, and without a warning. Here: an exact target 0.05 below the start at standstill,
+    where only the auxiliaries draw (the relaxation throws the rest away; the MILP cannot)."""
+    forms: list[tuple[bool, bool]] = []
+    real = HighsBackend.solve
+
+    def spy(self, problem, **kwargs):  # noqa: ANN001, ANN202
+        if problem.kind is Kind.MILP:
+            forms.append((problem.projected, problem.projected_window_bound))
+        return real(self, problem, **kwargs)
+
+    monkeypatch.setattr(HighsBackend, 'solve', spy)
+    kw = dict(initial_energy_j=0.5 * capacity, target_energy_j=0.5 * capacity,
+              min_energy_j=0.2 * capacity, max_energy_j=0.8 * capacity)
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')
+        assert solve_milp(ece_maps, _exact(), **kw).ok
+        assert forms == [(True, True)]
+        forms.clear()
+        cyc = Cycle(name='standstill', time_step_s=1.0, speed_m_s=np.zeros(21),
+                    gear=np.zeros(20, dtype=int), grade_rad=np.zeros(20))
+        still = step_maps(vehicle, cyc)
+        res = solve_milp(still, _exact(), final_energy=FinalEnergy.EXACT,
+                         **dict(kw, target_energy_j=0.45 * capacity))
+    assert res.status is SolveStatus.INFEASIBLE
+    assert forms == [(True, True), (True, False)]
+    forms.clear()
+    solve_milp(ece_maps, _exact(), **dict(kw, min_energy_j=-math.inf))  # open: bounded at once
+    assert forms == [(True, False)]

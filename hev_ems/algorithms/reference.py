@@ -115,14 +115,17 @@ def solve_milp(
         backend: HiGHS (the fast backend solves no MILP).
         time_limit_s: time limit [s] (None: the backend's).
         projected: solve the MILP in its projected form (:mod:`hev_ems.projection`; the same
-            optimum, 2-6x faster in ``make bench``, more on hard cases), then the scheduled LP
-            at its schedule for the drive; False, or the big-M form: the MILP's own rows.
+            optimum, 2-6x faster in ``make bench``, more on hard cases; with finite path bounds
+            its window-bounded relaxation first), then the scheduled LP at its schedule for the
+            drive; False, or the big-M form: the MILP's own rows.
         **bounds: the keyword arguments of :func:`bounded_problem`.
     """
     problem = bounded_problem('milp', maps, **bounds)
     if projected and problem.formulation is Formulation.HULL:
         try:
-            first = dataclasses.replace(problem, projected=True, _lp=[])
+            # with a finite window its relaxation first (projected_window_bound: faster)
+            first = dataclasses.replace(problem, projected=True, _lp=[],
+                                        projected_window_bound=problem.has_finite_window)
             first.linear_program()
         except ValueError:
             pass  # a step that cannot run, or open path bounds: the MILP's own rows say what
@@ -159,8 +162,15 @@ def _run_projected(
     tolerance = PROJECTION_TOLERANCE * max(abs(sol.objective), 1.0) + 1.0
     left = None if time_limit_s is None else \
         max(time_limit_s - (time.perf_counter() - started), 1.0)
-    full = dataclasses.replace(problem, projected=False, _lp=[])
-    if not (lp.ok and slack <= SLACK_TOLERANCE_J and lp.objective <= sol.objective + tolerance):
+    full = dataclasses.replace(problem, projected=False, projected_window_bound=False, _lp=[])
+    # The relaxation's schedule is the MILP's if the scheduled LP at it (which bounds each
+    # step's dump by what its motor can brake away) reaches its objective; else the projected
+    # MILP itself decides (a battery that must throw energy away: a full one downhill).
+    exact = dataclasses.replace(problem, projected_window_bound=False, _lp=[])
+    agree = lp.ok and slack <= SLACK_TOLERANCE_J and lp.objective <= sol.objective + tolerance
+    if problem.projected_window_bound and not agree:
+        return _run_projected(exact, backend, left)
+    if not agree:
         # The two are the same problem, so this is a fault of the projection: say so, and
         # solve the MILP's own rows in the time left. (A scheduled LP below the incumbent is
         # no fault: an incumbent's continuous part need not be optimal for its schedule.)
@@ -175,8 +185,9 @@ def _run_projected(
     realisation = realise(maps, lp.values, **bounds,
                           exact_final=problem.final_energy is FinalEnergy.EXACT)
     if not realisation[1].ok:
-        # The LPs may dump battery energy their losses do not explain (a full battery; README);
-        # of the optimal vertices the MILP's own rows may meet the plant where this one does not.
+        if problem.projected_window_bound:
+            return _run_projected(exact, backend, left)
+        # Of the optimal vertices the MILP's own rows may meet the plant where this one does not.
         return _run(full, 'milp', backend, left)
     second = LpRecord(stage='scheduled', segment=(0, maps.steps), threshold=math.nan,
                       objective_j=lp.objective, slack_j=slack, solve_time_s=lp.solve_time_s,

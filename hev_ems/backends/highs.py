@@ -84,6 +84,7 @@ def _structure_key(problem: EnergyProblem) -> tuple[object, ...]:
         problem.initial_engine_hold_steps,
         problem.split_engine_states,
         problem.projected,
+        problem.projected_window_bound,
     )
 
 
