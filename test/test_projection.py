@@ -165,7 +165,9 @@ def test_a_projection_that_disagrees_falls_back_to_the_milps_rows(
     with pytest.warns(RuntimeWarning, match='disagree'):
         res = solve_milp(ece_maps, _exact(), **kw)
     assert res.objective_j == pytest.approx(full.objective_j, rel=1e-9)
-    assert [r.stage for r in res.records] == ['milp']
+    # the window-bounded relaxation, the projected MILP, then its own rows: every solve counted
+    assert [r.stage for r in res.records] == ['milp', 'scheduled', 'milp', 'scheduled', 'milp']
+    assert res.lp_solves == 5
 
 
 def test_open_path_bounds_are_projected_and_other_forms_refused(ece_maps, capacity) -> None:  # noqa: ANN001

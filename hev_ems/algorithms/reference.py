@@ -128,7 +128,7 @@ def solve_milp(
                                         projected_window_bound=problem.has_finite_window)
             first.linear_program()
         except ValueError:
-            pass  # a step that cannot run, or open path bounds: the MILP's own rows say what
+            pass  # a step that can run in neither state: the MILP's own rows say what
         else:
             return _run_projected(first, backend, time_limit_s)
     return _run(problem, 'milp', backend, time_limit_s)
@@ -159,6 +159,16 @@ def _run_projected(
     drive = problem.scheduled_at(np.asarray(sol.values['engine_on']) >= 0.5)
     lp = backend.solve(drive)
     slack = lp.slack_j(maps.time_step_s)
+    second = LpRecord(stage='scheduled', segment=(0, maps.steps), threshold=math.nan,
+                      objective_j=lp.objective, slack_j=slack, solve_time_s=lp.solve_time_s,
+                      iterations=lp.iterations)
+
+    def instead(other: StrategyResult) -> StrategyResult:
+        # the solves of this attempt count in the time and the records of the one that follows
+        return dataclasses.replace(other, solve_time_s=time.perf_counter() - started,
+                                   lp_solves=other.lp_solves + 2,
+                                   records=(first, second, *other.records))
+
     tolerance = PROJECTION_TOLERANCE * max(abs(sol.objective), 1.0) + 1.0
     left = None if time_limit_s is None else \
         max(time_limit_s - (time.perf_counter() - started), 1.0)
@@ -169,7 +179,7 @@ def _run_projected(
     exact = dataclasses.replace(problem, projected_window_bound=False, _lp=[])
     agree = lp.ok and slack <= SLACK_TOLERANCE_J and lp.objective <= sol.objective + tolerance
     if problem.projected_window_bound and not agree:
-        return _run_projected(exact, backend, left)
+        return instead(_run_projected(exact, backend, left))
     if not agree:
         # The two are the same problem, so this is a fault of the projection: say so, and
         # solve the MILP's own rows in the time left. (A scheduled LP below the incumbent is
@@ -178,7 +188,7 @@ def _run_projected(
             f'the projected MILP ({sol.objective:.9g} J) and the scheduled LP at its schedule '
             f'({lp.status.value}, {lp.objective:.9g} J, slack {slack:.3g} J) disagree; solving '
             'the MILP in its own rows instead', RuntimeWarning, stacklevel=3)
-        return _run(full, 'milp', backend, left)
+        return instead(_run(full, 'milp', backend, left))
     bounds: dict[str, Any] = dict(
         initial_energy_j=problem.initial_energy_j, target_energy_j=problem.target_energy_j,
         min_energy_j=problem.min_energy_j, max_energy_j=problem.max_energy_j)
@@ -186,12 +196,9 @@ def _run_projected(
                           exact_final=problem.final_energy is FinalEnergy.EXACT)
     if not realisation[1].ok:
         if problem.projected_window_bound:
-            return _run_projected(exact, backend, left)
+            return instead(_run_projected(exact, backend, left))
         # Of the optimal vertices the MILP's own rows may meet the plant where this one does not.
-        return _run(full, 'milp', backend, left)
-    second = LpRecord(stage='scheduled', segment=(0, maps.steps), threshold=math.nan,
-                      objective_j=lp.objective, slack_j=slack, solve_time_s=lp.solve_time_s,
-                      iterations=lp.iterations)
+        return instead(_run(full, 'milp', backend, left))
     gap = max(lp.objective - sol.dual_bound, 0.0) / max(abs(lp.objective), 1e-9)
     values = {k: np.asarray(v, dtype=float) for k, v in lp.values.items()}
     if 'engine_start' in sol.values:  # as the MILP's own rows report them
