@@ -290,6 +290,28 @@ def test_bag_info_prints_topics_and_parameters(ece_bag: Path,
     assert METADATA_NAME not in data['metadata']
 
 
+def test_bag_info_summarises_the_recorded_drive(ece_bag: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """The answers' setpoints on the plant: the same fuel and final battery as replay's
+    recorded column, the steps, starts and solve times (not measured on a virtual clock)."""
+    from hev_ems.cli.bags import replay_bag
+
+    m = replay_bag(ece_bag)
+    assert main(['bag', 'info', str(ece_bag), '--json']) == 0
+    drive = json.loads(capsys.readouterr().out)['drive']
+    assert drive['steps_answered'] == drive['cycle_steps'] == 195
+    assert drive['fuel_j'] == pytest.approx(m.fuel_recorded_j, rel=1e-12)
+    assert drive['final_energy_frac'] == pytest.approx(m.final_energy_recorded_frac, rel=1e-12)
+    assert drive['min_energy_frac'] <= drive['final_energy_frac'] <= drive['max_energy_frac']
+    assert drive['fallbacks'] == 0 and drive['solve_time_p50_s'] is None  # virtual clock
+    assert 0 <= drive['engine_starts'] <= drive['engine_on_steps'] <= 195
+    assert main(['bag', 'info', str(ece_bag)]) == 0
+    out = capsys.readouterr().out
+    assert 'drive (recorded answers):' in out and '195 answered of 195 in the cycle' in out
+    assert f'({m.fuel_recorded_j / 1e6:.4f} MJ), the setpoints on the plant' in out
+    assert 'not measured (virtual clock)' in out
+
+
 def damaged(kind: str, source: Path, target: Path) -> Path:
     data = bytearray(source.read_bytes())
     if kind == 'truncated':

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from hev_ems import messages as msgs
 from hev_ems.bag import BagError, BagReader, bag_info, format_info
 from hev_ems.bag.recorder import METADATA_NAME, Recorder
 from hev_ems.cli.common import (
@@ -46,9 +47,11 @@ from hev_ems.errors import ConfigError, OutputError
 from hev_ems.online.closed_loop import (
     DriveSetup,
     Mismatch,
+    RecordedDrive,
     VirtualClock,
     defaulted_params,
     drive,
+    recorded_drive,
     replay,
 )
 from hev_ems.online.simulation import PreviewParams
@@ -329,17 +332,53 @@ def format_parameters(p: Mapping[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+def drive_of(path: Path, meta: Mapping[str, str]) -> tuple[RecordedDrive, float]:
+    """What the bag's answers drove, and its fuel [g].
+
+    See :func:`~hev_ems.online.closed_loop.recorded_drive`; the metadata was already checked
+    by :func:`parameters`, which warns of defaulted parameters.
+    """
+    setup = DriveSetup.from_metadata(meta)
+    reader = BagReader(path)
+    answers = (msgs.diagnostic_values(m.message) for m in reader.messages()
+               if m.topic == '/diagnostics')
+    drive = recorded_drive(setup, answers, measured=meta.get('timing') == 'measured')
+    return drive, fuel_mass_g(drive.fuel_j, setup.vehicle)
+
+
+def format_drive(d: RecordedDrive, vehicle_fuel_g: float) -> str:
+    """A drive summary as aligned lines (``vehicle_fuel_g``: ``d.fuel_j`` in grams)."""
+    share = d.engine_on_steps / d.steps_answered if d.steps_answered else math.nan
+    timing = ('not measured (virtual clock)' if not math.isfinite(d.solve_time_p50_s) else
+              f'p50 {1e3 * d.solve_time_p50_s:.2f} / p99 {1e3 * d.solve_time_p99_s:.2f} ms')
+    rows = [
+        ('steps', f'{d.steps_answered} answered of {d.cycle_steps} in the cycle'),
+        ('engine', f'on in {d.engine_on_steps} steps ({100 * share:.0f} %), '
+                   f'{d.engine_starts} starts'),
+        ('fuel', f'{vehicle_fuel_g:.1f} g ({d.fuel_j / 1e6:.4f} MJ), the setpoints on the plant'),
+        ('battery', f'{d.min_energy_frac:.3f} to {d.max_energy_frac:.3f}, '
+                    f'{d.final_energy_frac:.4f} at the end'),
+        ('fallbacks', f'{d.fallbacks}, over the budget {d.deadline_misses}'),
+        ('solve time', timing),
+    ]
+    return '\n'.join(['drive (recorded answers):'] + [f'  {k:<18}{v}' for k, v in rows])
+
+
 def cmd_bag_info(args: argparse.Namespace) -> int:
     """``hev-ems bag info FILE``."""
     data = bag_info(args.file)
     meta = data['metadata'].pop(METADATA_NAME, None)
     params = parameters(meta, args.file) if meta is not None else None
+    summary = drive_of(args.file, meta) if meta is not None else None
     if args.json:
-        print_json({**data, 'parameters': params})
+        print_json({**data, 'parameters': params, 'drive': None if summary is None
+                    else {**asdict(summary[0]), 'fuel_g': summary[1]}})
         return 0
     print(format_info(data))
     print(format_parameters(params) if params is not None
           else f"hev_ems parameters: none (no '{METADATA_NAME}' metadata record)")
+    if summary is not None:
+        print(format_drive(*summary))
     return 0
 
 

@@ -436,6 +436,13 @@ def _on_the_plant(setup: DriveSetup, engine_on: list[bool],
     One pair of setpoints per step from the start of the bag's cycle (as many as there are, at
     most the cycle's steps).
     """
+    bus = _bus_after(setup, engine_on, motor_power_w)
+    return bus.fuel_j, bus.battery_fraction()
+
+
+def _bus_after(setup: DriveSetup, engine_on: list[bool],
+               motor_power_w: list[float]) -> BusSimulator:
+    """The bus's plant after these setpoints, one pair per step from the cycle's start."""
     bus = BusSimulator(vehicle=setup.vehicle, cycle=setup.cycle,
                        initial_energy_j=setup.initial_energy_frac
                        * setup.vehicle.battery.energy_capacity_j)
@@ -443,7 +450,90 @@ def _on_the_plant(setup: DriveSetup, engine_on: list[bool],
         if bus.done:
             break
         bus.apply(on, p_m)
-    return bus.fuel_j, bus.battery_fraction()
+    return bus
+
+
+@dataclass(frozen=True, kw_only=True, slots=True)
+class RecordedDrive:
+    """What a bag's answers drove: its setpoints on the bus's plant (``bag info``).
+
+    Attributes:
+        cycle_steps: steps of the bag's cycle [-].
+        steps_answered: steps with an answer holding setpoints (one per input stamp) [-].
+        engine_on_steps: answers with the engine on [-].
+        engine_starts: off-to-on changes of the answers, the engine off before the drive [-].
+        fuel_j: fuel of the setpoints on the plant, starts included [J].
+        min_energy_frac, max_energy_frac, final_energy_frac: the plant's battery [-].
+        fallbacks: answers that fell back [-].
+        deadline_misses: answers over the time budget [-].
+        solve_time_p50_s, solve_time_p99_s: of the answers (nan on a virtual clock) [s].
+    """
+
+    cycle_steps: int
+    steps_answered: int
+    engine_on_steps: int
+    engine_starts: int
+    fuel_j: float
+    min_energy_frac: float
+    max_energy_frac: float
+    final_energy_frac: float
+    fallbacks: int
+    deadline_misses: int
+    solve_time_p50_s: float
+    solve_time_p99_s: float
+
+
+def recorded_drive(setup: DriveSetup, diagnostics: Iterable[Mapping[str, str]],
+                   *, measured: bool) -> RecordedDrive:
+    """Summarise the answers of a recorded drive (its /diagnostics key/values, in order).
+
+    An answer counts once per input stamp (over DDS the bus re-sends its first step until it
+    is answered); its setpoints drive the bus's plant from the cycle's start, at its step
+    (where every answer names one; a step without an answer holds the setpoints before it, as
+    the bus does). ``measured``: the bag's solve times are wall times (else a virtual clock's
+    zeros: not reported).
+    """
+    seen: set[str] = set()
+    answers: list[Mapping[str, str]] = []
+    for d in diagnostics:
+        if 'motor_power_w' not in d:
+            continue
+        stamp = d.get('input_stamp')
+        if stamp:
+            if stamp in seen:
+                continue
+            seen.add(stamp)
+        answers.append(d)
+    engine = [d.get('engine_on') == 'true' for d in answers]
+    motor = [float(d['motor_power_w']) for d in answers]
+    steps = [d.get('step', '') for d in answers]
+    answered = len(answers)
+    if answers and all(k.isdigit() and int(k) >= 1 for k in steps):
+        answered = len(set(steps))
+        # a step without an answer (over DDS, not in time) held the setpoints before it, as
+        # the bus does: place each answer at its step (1-based)
+        by_step = dict(zip((int(k) for k in reversed(steps)),
+                           zip(reversed(engine), reversed(motor), strict=True), strict=True))
+        held = (False, 0.0)
+        engine, motor = [], []
+        for k in range(1, max(by_step) + 1):
+            held = by_step.get(k, held)
+            engine.append(held[0])
+            motor.append(held[1])
+    bus = _bus_after(setup, engine, motor)
+    cap = setup.vehicle.battery.energy_capacity_j
+    energy = bus.trajectory()['battery_energy_j'] / cap
+    stats = summarize_outputs(answers)
+    on = np.asarray(engine, dtype=bool)
+    starts = int(np.sum(on & ~np.concatenate(([False], on[:-1])))) if on.size else 0
+    return RecordedDrive(
+        cycle_steps=setup.cycle.steps, steps_answered=answered,
+        engine_on_steps=int(on.sum()), engine_starts=starts, fuel_j=bus.fuel_j,
+        min_energy_frac=float(energy.min()), max_energy_frac=float(energy.max()),
+        final_energy_frac=float(energy[-1]), fallbacks=stats['fallbacks'],
+        deadline_misses=stats['deadline_misses'],
+        solve_time_p50_s=stats['solve_time_p50_s'] if measured else math.nan,
+        solve_time_p99_s=stats['solve_time_p99_s'] if measured else math.nan)
 
 
 def _pair_by_stamp(rec_stamps: list[str], out_stamps: list[str], rec_engine: list[bool],
