@@ -312,6 +312,31 @@ def test_bag_info_summarises_the_recorded_drive(ece_bag: Path,
     assert 'not measured (virtual clock)' in out
 
 
+def test_a_recorded_drive_holds_the_setpoints_of_a_step_not_answered(ece_bag: Path) -> None:
+    """Over DDS a step may go unanswered (the bus held the setpoints) and the first step may be
+    answered twice: the summary places each answer at its step, once."""
+    from hev_ems.online.closed_loop import recorded_drive
+
+    meta = BagReader(ece_bag).metadata()[METADATA_NAME]
+    setup = DriveSetup.from_metadata(meta)
+
+    def answer(step: int, stamp: str, on: bool, motor_w: float) -> dict[str, str]:
+        return {'step': str(step), 'input_stamp': stamp, 'engine_on': str(on).lower(),
+                'motor_power_w': repr(motor_w), 'solve_time_s': '0.001', 'lp_solves': '1',
+                'fallback': 'none', 'deadline_missed': 'false'}
+
+    drive = recorded_drive(setup, [answer(1, 'a', False, 0.0), answer(1, 'a', False, 0.0),
+                                   answer(2, 'b', True, 2000.0), {'heartbeat': '1'},
+                                   answer(4, 'd', False, -500.0)], measured=True)
+    assert drive.steps_answered == 3  # steps 1, 2 and 4; step 3 held step 2's setpoints
+    assert drive.engine_on_steps == 2 and drive.engine_starts == 1
+    held = recorded_drive(setup, [answer(1, 'a', False, 0.0), answer(2, 'b', True, 2000.0),
+                                  answer(3, 'c', True, 2000.0), answer(4, 'd', False, -500.0)],
+                          measured=True)
+    assert held.fuel_j == drive.fuel_j and held.final_energy_frac == drive.final_energy_frac
+    assert held.solve_time_p50_s == pytest.approx(0.001)
+
+
 def damaged(kind: str, source: Path, target: Path) -> Path:
     data = bytearray(source.read_bytes())
     if kind == 'truncated':

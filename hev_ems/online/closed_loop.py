@@ -459,9 +459,11 @@ class RecordedDrive:
 
     Attributes:
         cycle_steps: steps of the bag's cycle [-].
-        steps_answered: steps with an answer holding setpoints (one per input stamp) [-].
-        engine_on_steps: answers with the engine on [-].
-        engine_starts: off-to-on changes of the answers, the engine off before the drive [-].
+        steps_answered: steps with an answer holding setpoints (one per input stamp and
+            step) [-].
+        engine_on_steps: steps with the engine on, held setpoints of unanswered steps
+            included [-].
+        engine_starts: off-to-on changes over those steps, the engine off before the drive [-].
         fuel_j: fuel of the setpoints on the plant, starts included [J].
         min_energy_frac, max_energy_frac, final_energy_frac: the plant's battery [-].
         fallbacks: answers that fell back [-].
@@ -508,11 +510,15 @@ def recorded_drive(setup: DriveSetup, diagnostics: Iterable[Mapping[str, str]],
     motor = [float(d['motor_power_w']) for d in answers]
     steps = [d.get('step', '') for d in answers]
     answered = len(answers)
-    if answers and all(k.isdigit() and int(k) >= 1 for k in steps):
-        answered = len(set(steps))
+    numbers = [int(k) for k in steps if k.isdigit()]
+    if (answers and len(numbers) == len(steps) and numbers[0] == 1
+            and all(b >= a for a, b in zip(numbers, numbers[1:], strict=False))):
+        # numbered from the drive's start, in order (a supervisor restarted mid-drive counts
+        # again from 1: then the answers are taken in their order)
+        answered = len(set(numbers))
         # a step without an answer (over DDS, not in time) held the setpoints before it, as
         # the bus does: place each answer at its step (1-based)
-        by_step = dict(zip((int(k) for k in reversed(steps)),
+        by_step = dict(zip(reversed(numbers),
                            zip(reversed(engine), reversed(motor), strict=True), strict=True))
         held = (False, 0.0)
         engine, motor = [], []
