@@ -215,7 +215,7 @@ class EnergyProblem:
             battery window (finite path bounds) instead of by what its motor can brake away
             (:func:`~hev_ems.powertrain.model.max_internal_power_w`): a relaxation of the
             MILP, which HiGHS solves faster (the motor's bound, never binding on a drive that
-            need not throw energy away, made NEDC with the bound active 1.5-2.7x slower).
+            need not throw energy away, made NEDC with the bound active up to 2.7x slower).
             ``solve_milp`` solves it first and keeps its schedule only where the scheduled LP
             at it, which has the motor's bound, reaches its objective.
     """

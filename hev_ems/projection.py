@@ -25,8 +25,9 @@ rows: the same LP relaxation), with y, z the engine-on and -off parts of P_i. It
 and about 21 rows per step (the fuel pieces padded to the widest step) where the split MILP has
 21 and 43.
 
-The rows y_k + z_k <= M_k never bind on a drive that need not throw energy away, yet they made
-HiGHS 1.5-2.7x slower on NEDC with the bound active. With finite path bounds
+The rows y_k + z_k <= M_k never bind on a drive that need not throw energy away, yet this
+bound (as these rows, or as each state's M) made HiGHS up to 2.7x slower on NEDC with the bound
+active. With finite path bounds
 :func:`~hev_ems.algorithms.reference.solve_milp` therefore first solves the problem without them
 and with M at least the battery window in one step (``projected_window_bound``), a relaxation
 of the MILP; its schedule is kept where the scheduled LP at it (which has the bound) reaches its
