@@ -391,9 +391,10 @@ def test_play_feeds_a_live_supervisor_every_step(ece_bag: Path) -> None:
     assert len(stamps) == 195
     rclpy.init()
     try:
-        # At 40x real time a step lasts 25 ms: the step window must be shorter than that, and
-        # 2 s of sim time (the default input age limit) are 50 ms of wall time, which a loaded
-        # machine can exceed; staleness has tests of its own.
+        # At 10x real time a step lasts 100 ms: the step window must be shorter than that, and
+        # 2 s of sim time (the default input age limit) are 200 ms of wall time, which a loaded
+        # machine can exceed; staleness has tests of its own. (At 40x, 25 ms a step, a
+        # clean-clone CI run once lost two steps to a pause of the loaded machine.)
         sup = SupervisorNode(parameter_overrides=[
             Parameter('use_sim_time', value=True),
             Parameter('input_sync_window_s', value=0.01),
@@ -403,7 +404,7 @@ def test_play_feeds_a_live_supervisor_every_step(ece_bag: Path) -> None:
         executor, _ = spin_in_background(sup, player)
         try:
             assert player.wait_for_subscribers(20.0), 'the supervisor did not subscribe'
-            assert player.play(items, rate=40.0) == 195
+            assert player.play(items, rate=10.0) == 195
             deadline = time.monotonic() + 20.0
             while player.answers() < 195 and time.monotonic() < deadline:
                 time.sleep(0.01)
