@@ -90,8 +90,8 @@ def assemble_projected(problem: EnergyProblem) -> LinearProgram:
     """The projected MILP of a MILP problem (module docstring).
 
     Raises:
-        ValueError: a step that can run in neither state, or path bounds that are not finite
-            (the full MILP then takes the problem: it reports the former as infeasible).
+        ValueError: a step that can run in neither state, or one that must run the engine but
+            cannot (the full MILP then takes the problem and reports it as infeasible).
     """
     m = problem.maps
     n = m.steps

@@ -511,9 +511,10 @@ def _dissipation_w(maps: StepMaps, table: np.ndarray, waste_w: float) -> np.ndar
         return room * (waste_w / total)
     more = np.maximum(max_internal_power_w(maps) - internal - room, 0.0)
     rest = waste_w - total
-    if float(np.sum(more)) < rest * (1.0 + 1e-12):
+    more_total = float(np.sum(more))
+    if more_total < rest * (1.0 + 1e-12):
         raise _DissipationExceededError
-    return room + more * (rest / float(np.sum(more)))
+    return room + more * (rest / more_total)
 
 
 def _two_point(
