@@ -26,7 +26,11 @@ from hev_ems.algorithms.tblp import tblp  # noqa: E402
 from hev_ems.backends.fast import FastBackend  # noqa: E402
 from hev_ems.backends.highs import HighsBackend  # noqa: E402
 from hev_ems.platform_info import cpu_model  # noqa: E402
-from hev_ems.powertrain.config import load_vehicle  # noqa: E402
+from hev_ems.powertrain.config import (  # noqa: E402
+    PAPER_VEHICLE_FILE,
+    default_config_path,
+    load_vehicle,
+)
 from hev_ems.powertrain.cycles import load_cycle  # noqa: E402
 from hev_ems.powertrain.model import step_maps  # noqa: E402
 from hev_ems.results import energy_price, fuel_at_target_j  # noqa: E402
@@ -48,13 +52,17 @@ def main() -> int:
     ap.add_argument('--quick', action='store_true', help='NEDC only, one repeat')
     ap.add_argument('--repeat', type=int, default=3)
     ap.add_argument('--json', type=Path, default=None)
+    ap.add_argument('--vehicle', type=Path, default=default_config_path(PAPER_VEHICLE_FILE),
+                    help='vehicle YAML (default: the paper-style config/vehicle-paper.yaml, '
+                    "as the README's table; the convex default is bench/convex.py's)")
     args = ap.parse_args()
     repeat = 1 if args.quick else args.repeat
-    vehicle = load_vehicle()
+    vehicle = load_vehicle(args.vehicle)
     cap = vehicle.battery.energy_capacity_j
     b = dict(initial_energy_j=0.5 * cap, target_energy_j=0.5 * cap, min_energy_j=0.0,
              max_energy_j=cap)
     print(f'Machine: {cpu_model()}, {os.cpu_count()} cores; Python {platform.python_version()}')
+    print(f'vehicle: {vehicle.name} ({args.vehicle.name})')
     head = (f'{"cycle":<13}{"MILP MJ":>9}{"MILP s":>8}{"DP gap":>9}{"DP s":>7}{"TB-LP gap":>10}'
             f'{"ECMS* gap":>10}{"at E_tgt":>9}{"ECMS PI gap":>12}{"at E_tgt":>9}{"us/step":>8}')
     print('DP: default grid (1601 points); ECMS*: best constant factor; ECMS PI: adaptive, '

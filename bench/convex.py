@@ -55,7 +55,7 @@ def litres_per_100km(res: Any, maps: Any, vehicle: Any) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument('--vehicle', type=Path, default=default_config_path('vehicle-convex.yaml'))
+    ap.add_argument('--vehicle', type=Path, default=default_config_path('vehicle.yaml'))
     ap.add_argument('--min-on-time', type=float, default=None,
                     help="engine minimum on-time [s] (default: the vehicle file's)")
     ap.add_argument('--quick', action='store_true', help='NEDC only')

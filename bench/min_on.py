@@ -33,7 +33,7 @@ WINDOWS = ((0.2, 0.8), (0.4, 0.8))
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument('--vehicle', type=Path, default=default_config_path('vehicle.yaml'))
+    ap.add_argument('--vehicle', type=Path, default=default_config_path('vehicle-paper.yaml'))
     ap.add_argument('--min-on-time', type=float, default=10.0, help='[s] (default 10)')
     ap.add_argument('--milp-time-limit', type=float, default=120.0)
     args = ap.parse_args()

@@ -39,7 +39,7 @@ from hev_ems.algorithms.tblp import tblp
 from hev_ems.backends.fast import FastBackend
 from hev_ems.backends.highs import HighsBackend
 from hev_ems.platform_info import cpu_model  # noqa: E402
-from hev_ems.powertrain.config import load_vehicle
+from hev_ems.powertrain.config import PAPER_VEHICLE_FILE, default_config_path, load_vehicle
 from hev_ems.powertrain.cycles import nedc
 from hev_ems.powertrain.model import StepMaps, step_maps
 from hev_ems.report import fuel_mass_g
@@ -347,7 +347,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f'--repeat must be at least 1, got {args.repeat}')
     repeat = 3 if args.quick else args.repeat
     highs_repeat = 1 if args.quick else repeat
-    vehicle = load_vehicle()
+    # The paper's model (its Tables 1 and 2; the convex default is bench/convex.py's)
+    vehicle = load_vehicle(default_config_path(PAPER_VEHICLE_FILE))
     cap = vehicle.battery.energy_capacity_j
     maps = step_maps(vehicle, nedc())
     report: dict[str, Any] = {

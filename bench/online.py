@@ -42,7 +42,12 @@ from hev_ems.backends.highs import HighsBackend  # noqa: E402
 from hev_ems.online.closed_loop import DriveSetup, drive  # noqa: E402
 from hev_ems.online.supervisor import SupervisorParams  # noqa: E402
 from hev_ems.platform_info import cpu_model  # noqa: E402
-from hev_ems.powertrain.config import load_vehicle  # noqa: E402
+from hev_ems.powertrain.config import (  # noqa: E402
+    DEFAULT_VEHICLE_FILE,
+    PAPER_VEHICLE_FILE,
+    default_config_path,
+    load_vehicle,
+)
 from hev_ems.powertrain.cycles import nedc  # noqa: E402
 from hev_ems.powertrain.model import step_maps  # noqa: E402
 from hev_ems.problems import FinalEnergy  # noqa: E402
@@ -236,8 +241,9 @@ def main() -> int:
     ap.add_argument('--milp-time-limit', type=float, default=MILP_TIME_LIMIT_S,
                     help='--terminal: time limit of each reference MILP [s]')
     ap.add_argument('--vehicle', type=Path, default=None,
-                    help="vehicle YAML (default: the package's config/vehicle.yaml; the demo "
-                    'always runs the default)')
+                    help='vehicle YAML (default: the closed loops on both config/vehicle.yaml '
+                    "and the paper-style config/vehicle-paper.yaml, --terminal on the latter as "
+                    "the README's table of issue 10; the demo always runs the default)")
     ap.add_argument('--cycles', default='nedc,ece15,eudc,nedc-hilly,synthetic-1,synthetic-2',
                     help='--terminal: comma-separated built-in cycles')
     ap.add_argument('--params', type=json.loads, default={},
@@ -250,21 +256,16 @@ def main() -> int:
     print(f'Machine: {cpu_model()}, {os.cpu_count()} cores; Python {platform.python_version()}')
     print('Closed-loop NEDC in one process (node message exchange, real clock), dt = 1 s, '
           'battery window [0.2, 0.8], start = target = 0.5')
+    files = [args.vehicle] if args.vehicle else [default_config_path(DEFAULT_VEHICLE_FILE),
+                                                 default_config_path(PAPER_VEHICLE_FILE)]
     rows = []
-    for strategy in args.strategies.split(','):
-        rows += closed_loop(horizons, strategy, args.vehicle)
-    head = (f'{"strategy":<9}{"H":>5}{"p50 ms":>9}{"p99 ms":>9}{"max ms":>9}{"misses":>8}'
-            f'{"fallb.":>8}{"LP/step":>9}{"fuel MJ":>9}{"vs MILP":>10}{"E_end":>8}{"wall s":>8}')
-    print(head)
-    print('-' * len(head))
-    for r in rows:
-        print(f'{r["strategy"]:<9}{r["horizon_steps"]:>5}{r["solve_p50_ms"]:>9.2f}'
-              f'{r["solve_p99_ms"]:>9.2f}{r["solve_max_ms"]:>9.2f}{r["deadline_misses"]:>8}'
-              f'{r["fallbacks"]:>8}{r["lp_per_step"]:>9.1f}{r["fuel_mj"]:>9.4f}'
-              f'{r["gap_to_milp_pct"]:>+9.2f}%{r["final_battery_frac"]:>8.4f}'
-              f'{r["wall_s"]:>8.1f}')
-    print(f'MILP optimum on the same window: {rows[0]["milp_fuel_mj"]:.4f} MJ. Goals (issue 3): '
-          'p99 <= 100 ms and 0 misses at H = 120; fuel within +3 % at H = 120.')
+    for file in files:
+        print(f'vehicle: {load_vehicle(file).name} ({file.name})')
+        these = []
+        for strategy in args.strategies.split(','):
+            these += closed_loop(horizons, strategy, file)
+        print_closed_loop(these)
+        rows += these
     report: dict[str, Any] = {'machine': cpu_model(), 'cores': os.cpu_count(), 'closed_loop': rows}
     if not args.quick:
         runs = demo_wall(max(args.repeat, 1))
@@ -282,6 +283,22 @@ def main() -> int:
     return 0
 
 
+def print_closed_loop(rows: list[dict[str, Any]]) -> None:
+    """The closed loops of one vehicle as a table."""
+    head = (f'{"strategy":<9}{"H":>5}{"p50 ms":>9}{"p99 ms":>9}{"max ms":>9}{"misses":>8}'
+            f'{"fallb.":>8}{"LP/step":>9}{"fuel MJ":>9}{"vs MILP":>10}{"E_end":>8}{"wall s":>8}')
+    print(head)
+    print('-' * len(head))
+    for r in rows:
+        print(f'{r["strategy"]:<9}{r["horizon_steps"]:>5}{r["solve_p50_ms"]:>9.2f}'
+              f'{r["solve_p99_ms"]:>9.2f}{r["solve_max_ms"]:>9.2f}{r["deadline_misses"]:>8}'
+              f'{r["fallbacks"]:>8}{r["lp_per_step"]:>9.1f}{r["fuel_mj"]:>9.4f}'
+              f'{r["gap_to_milp_pct"]:>+9.2f}%{r["final_battery_frac"]:>8.4f}'
+              f'{r["wall_s"]:>8.1f}')
+    print(f'MILP optimum on the same window: {rows[0]["milp_fuel_mj"]:.4f} MJ. Goals (issue 3): '
+          'p99 <= 100 ms and 0 misses at H = 120; fuel within +3 % at H = 120.')
+
+
 def main_terminal(args: argparse.Namespace) -> int:
     """Print (and optionally store) issue 10's table."""
     print(f'Machine: {cpu_model()}, {os.cpu_count()} cores; Python {platform.python_version()}')
@@ -289,9 +306,10 @@ def main_terminal(args: argparse.Namespace) -> int:
           f'{NOISE}, bus preview = horizon, seeds {SEEDS} (fixed mode: seed 0); gap to the '
           f'better of the MILP ({args.milp_time_limit:g} s limit) and offline TB-LP, both '
           "solved with E_target = the drive's final energy, window [0.2, 0.8]")
-    print(f'vehicle: {load_vehicle(args.vehicle).name}; supervisor parameters changed: '
+    file = args.vehicle or default_config_path(PAPER_VEHICLE_FILE)
+    print(f'vehicle: {load_vehicle(file).name} ({file.name}); supervisor parameters changed: '
           f'{args.params or "none"}')
-    rows = terminal_table(tuple(args.cycles.split(',')), args.milp_time_limit, args.vehicle,
+    rows = terminal_table(tuple(args.cycles.split(',')), args.milp_time_limit, file,
                           args.params)
     summary = summarize_terminal(rows)
     head = (f'{"cycle":<13}{"method":<15}{"H":>5}{"runs":>5}{"vs MILP":>10}{"E_end":>8}'

@@ -1,4 +1,10 @@
-"""Shared fixtures: the default vehicle and per-step maps of the built-in cycles."""
+"""Shared fixtures: the paper-style vehicle and per-step maps of the built-in cycles.
+
+Most solver tests drive the paper-style car (``config/vehicle-paper.yaml``: the paper's model,
+whose ties and full-load pulses reach every branch of TB-LP, and whose solves are fast); the
+default vehicle, its convex-map sibling, has its own tests (``test_convex.py`` and the tests
+that run the CLI and the node with their defaults).
+"""
 
 from __future__ import annotations
 
@@ -23,14 +29,19 @@ settings.register_profile('ci', derandomize=True)
 settings.register_profile('explore', derandomize=False, print_blob=True)
 settings.load_profile(os.environ.get('HYPOTHESIS_PROFILE', 'ci'))
 
-from hev_ems.powertrain.config import VehicleParams, load_vehicle  # noqa: E402
+from hev_ems.powertrain.config import (  # noqa: E402
+    PAPER_VEHICLE_FILE,
+    VehicleParams,
+    default_config_path,
+    load_vehicle,
+)
 from hev_ems.powertrain.cycles import ece15, eudc, nedc  # noqa: E402
 from hev_ems.powertrain.model import StepMaps, step_maps  # noqa: E402
 
 
 @pytest.fixture(scope='session')
 def vehicle() -> VehicleParams:
-    return load_vehicle()
+    return load_vehicle(default_config_path(PAPER_VEHICLE_FILE))
 
 
 @pytest.fixture(scope='session')

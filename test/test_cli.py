@@ -18,6 +18,9 @@ JSON_KEYS = {'status', 'objective', 'fuel_g', 'fuel_l_per_100km', 'solve_time_s'
              'engine_starts', 'eb_final_frac', 'mip_gap'}
 
 
+PAPER = str(Path(__file__).resolve().parents[1] / 'config' / 'vehicle-paper.yaml')
+
+
 def run(capsys, *argv: str) -> tuple[int, str, str]:  # noqa: ANN001
     code = main(list(argv))
     out, err = capsys.readouterr()
@@ -40,13 +43,17 @@ def test_solve_json_and_files(capsys, tmp_path: Path) -> None:  # noqa: ANN001
     assert len((tmp_path / 'ece-15-tblp.csv').read_text().splitlines()) == 196
 
 
-def test_objective_is_that_of_the_written_model(capsys, tmp_path: Path) -> None:  # noqa: ANN001
+# The default car's starts cost fuel: a scheduled LP's file carries them as its offset.
+@pytest.mark.parametrize('vehicle', [[], ['--vehicle', PAPER]],
+                         ids=['default', 'paper'])
+def test_objective_is_that_of_the_written_model(capsys, tmp_path: Path,  # noqa: ANN001
+                                                vehicle: list[str]) -> None:
     import highspy
 
     for method in ('tblp', 'milp', 'relaxed'):
         model = tmp_path / f'{method}.mps'
         code, out, _ = run(capsys, 'solve', '--cycle', 'ece15', '--method', method, '--json',
-                           '--no-files', '--write-model', str(model))
+                           '--no-files', '--write-model', str(model), *vehicle)
         assert code == 0
         h = highspy.Highs()
         h.setOptionValue('output_flag', False)
@@ -219,7 +226,8 @@ def test_relaxed_csv_keeps_the_fractional_engine(capsys, tmp_path: Path) -> None
 
 def test_dp_names_a_bound_it_cannot_hold(capsys) -> None:  # noqa: ANN001
     code, _, err = run(capsys, 'solve', '--cycle', 'ece15', '--method', 'dp', '--eb-min',
-                       '0.499', '--eb-max', '0.501', '--no-files')
+                       '0.499', '--eb-max', '0.501', '--no-files',
+                       '--vehicle', PAPER)
     assert code == 2 and 'keeps the battery within its bounds (it leaves them by' in err
     assert '0.0 kJ short' not in err  # the cause used to read as a missed target
 

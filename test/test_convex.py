@@ -44,7 +44,7 @@ from hev_ems.stepopt import (
     internal_power_of_motor_w,
 )
 
-CONVEX_FILE = 'vehicle-convex.yaml'
+CONVEX_FILE = 'vehicle.yaml'  # the default vehicle
 
 
 @pytest.fixture(scope='module')
@@ -214,7 +214,7 @@ def test_end_credit_counts_a_run_paying_at_the_end_as_lasting_as_long_again() ->
     assert not two_state_runs(cruise, 20.0, False, 0.3).any()
 
 
-@pytest.mark.parametrize('file', ['vehicle.yaml', CONVEX_FILE])
+@pytest.mark.parametrize('file', ['vehicle-paper.yaml', CONVEX_FILE])
 def test_the_envelope_vertices_hold_every_per_step_minimum(file: str) -> None:
     """TB-LP's price rule takes its per-step minima over the envelope's vertices only."""
     maps = step_maps(load_vehicle(default_config_path(file)), load_cycle('nedc'))

@@ -203,9 +203,9 @@ def test_relaxed_and_scheduled_solves_share_one_table(
 
 def _other_maps(maps: StepMaps, vehicle_file: str | None, window: tuple[int, int] | None
                 ) -> StepMaps:
-    """Maps of the default or the convex vehicle, or a window as maps of its own.
+    """Maps of the paper-style or the convex (default) vehicle, or a window as maps of its own.
 
-    'overload': the default vehicle asked to drive at three times the power, never braking, so
+    'overload': the paper-style vehicle asked to drive at three times the power, never braking, so
     that the relaxed mode has steps without any candidate (a request beyond what it can meet)
     and never uses the first candidate (full regeneration).
     """
@@ -227,7 +227,7 @@ def _other_maps(maps: StepMaps, vehicle_file: str | None, window: tuple[int, int
                        if name != 'origin'})  # type: ignore[attr-defined]
 
 
-@pytest.mark.parametrize('vehicle_file', [None, 'config/vehicle-convex.yaml', 'overload'])
+@pytest.mark.parametrize('vehicle_file', [None, 'config/vehicle.yaml', 'overload'])
 @pytest.mark.parametrize('window', [None, (300, 420), (0, 5)])
 def test_modes_built_together_equal_each_built_alone(
     nedc_maps: StepMaps, vehicle_file: str | None, window: tuple[int, int] | None

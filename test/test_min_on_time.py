@@ -153,7 +153,7 @@ def test_tblp_with_a_minimum_on_time_on_the_convex_car() -> None:
     violations it splits at: +0.72 % against DP before the held plan without the on-time
     became a candidate.
     """
-    convex = with_min_on(load_vehicle(default_config_path('vehicle-convex.yaml')), 10.0)
+    convex = with_min_on(load_vehicle(default_config_path('vehicle.yaml')), 10.0)
     maps = step_maps(convex, load_cycle('eudc'))
     cap = convex.battery.energy_capacity_j
     b = dict(initial_energy_j=0.5 * cap, target_energy_j=0.5 * cap, min_energy_j=0.4 * cap,

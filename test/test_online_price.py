@@ -137,9 +137,11 @@ def test_record_json_prints_one_object(tmp_path: Path, capsys: pytest.CaptureFix
     from hev_ems.cli import main
 
     out = tmp_path / 'ece.mcap'
+    # the paper-style car burns fuel on ECE-15 (the default car drives it on the battery)
+    paper = Path(__file__).resolve().parents[1] / 'config' / 'vehicle-paper.yaml'
     assert main(['record', '--cycle', 'ece15', '--transport', 'none', '--virtual-clock',
                  '--preview-steps', '20', '--set', 'horizon_steps=20', '--out', str(out),
-                 '--json']) == 0
+                 '--vehicle', str(paper), '--json']) == 0
     data = json.loads(capsys.readouterr().out)
     for key in ('fuel_j', 'fuel_g', 'final_energy_frac', 'steps', 'fallbacks',
                 'deadline_misses', 'solve_time_p50_s', 'solve_time_p99_s'):

@@ -170,7 +170,7 @@ def _relaxation_j(problem) -> float:  # noqa: ANN001
     return float(h.getInfo().objective_function_value)
 
 
-@pytest.mark.parametrize('vehicle_file', ['vehicle.yaml', 'vehicle-convex.yaml'])
+@pytest.mark.parametrize('vehicle_file', ['vehicle-paper.yaml', 'vehicle.yaml'])
 def test_split_engine_states_is_the_same_milp_with_a_tighter_relaxation(vehicle_file: str) -> None:
     from hev_ems.powertrain.config import default_config_path, load_vehicle
     from hev_ems.powertrain.cycles import ece15

@@ -42,7 +42,7 @@ def _both(maps, **kw):  # noqa: ANN001, ANN202
 def test_projected_milp_on_the_convex_car_is_the_milp() -> None:
     """ECE-15 on the convex car (start costs), bound active: the same optimum and starts; the
     drive is the scheduled LP at the projection's schedule, plant-checked."""
-    veh = load_vehicle(default_config_path('vehicle-convex.yaml'))
+    veh = load_vehicle(default_config_path('vehicle.yaml'))
     cap = veh.battery.energy_capacity_j
     maps = step_maps(veh, load_cycle('ece15'))
     kw = dict(initial_energy_j=0.5 * cap, target_energy_j=0.5 * cap, min_energy_j=0.4 * cap,

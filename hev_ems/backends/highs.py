@@ -234,7 +234,9 @@ class HighsBackend:
             raise SolverError(f'--write-model {file}: the suffix must be one of {WRITE_SUFFIXES}')
         h = self._new_highs()
         lp = problem.linear_program()
-        _pass(h, lp)
+        # A scheduled LP's fixed starts are a constant of its objective: the file holds it as
+        # the objective offset, so that its optimum is the objective the solve reports.
+        _pass(h, lp, offset=problem.start_cost_j())
         # Names like battery_energy_j_17 and request_17 make the file readable.
         for name, sl in lp.columns.items():
             for k, col in enumerate(range(sl.start, sl.stop)):
@@ -272,8 +274,11 @@ def _create_highs() -> highspy.Highs:
     return h
 
 
-def _pass(h: highspy.Highs, lp: LinearProgram) -> None:
-    """Hand a LinearProgram to HiGHS through the array API (column-wise matrix)."""
+def _pass(h: highspy.Highs, lp: LinearProgram, offset: float = 0.0) -> None:
+    """Hand a LinearProgram to HiGHS through the array API (column-wise matrix).
+
+    ``offset``: a constant added to the objective [J].
+    """
     integrality = (
         lp.integrality.astype(np.int32)
         if lp.integrality is not None
@@ -285,7 +290,7 @@ def _pass(h: highspy.Highs, lp: LinearProgram) -> None:
         lp.num_nz,
         int(highspy.MatrixFormat.kColwise),
         int(highspy.ObjSense.kMinimize),
-        0.0,
+        float(offset),
         lp.cost,
         lp.col_lower,
         lp.col_upper,

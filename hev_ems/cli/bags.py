@@ -56,7 +56,7 @@ from hev_ems.online.closed_loop import (
 )
 from hev_ems.online.simulation import PreviewParams
 from hev_ems.online.supervisor import SupervisorParams
-from hev_ems.powertrain.config import load_vehicle
+from hev_ems.powertrain.config import PAPER_VEHICLE_FILE, default_config_path, load_vehicle
 from hev_ems.powertrain.cycles import load_cycle
 from hev_ems.progress import Progress
 from hev_ems.report import fuel_mass_g
@@ -71,7 +71,7 @@ DEFAULT_TOLERANCES = [1e-1, 1e-2, 1e-3]
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class BagSpec:
-    """One committed bag: a closed-loop drive with the default vehicle.
+    """One committed bag: a closed-loop drive of one of the package's vehicles.
 
     Attributes:
         name: file name ('*.mcap').
@@ -82,6 +82,8 @@ class BagSpec:
         preview_steps: horizon length the bus publishes [-].
         preview_noise: relative preview noise [-].
         seed: seed of the noise.
+        vehicle_file: the vehicle, a file of the package's config folder (every committed
+            bag drives the paper-style car).
     """
 
     name: str
@@ -92,11 +94,13 @@ class BagSpec:
     preview_steps: int = 300
     preview_noise: float = 0.0
     seed: int = 0
+    vehicle_file: str = PAPER_VEHICLE_FILE
 
     def setup(self) -> DriveSetup:
         """The drive this bag records."""
         return DriveSetup(
-            vehicle=load_vehicle(), cycle=load_cycle(self.cycle),
+            vehicle=load_vehicle(default_config_path(self.vehicle_file)),
+            cycle=load_cycle(self.cycle),
             params=SupervisorParams().with_changes(**dict(self.changes)),
             initial_energy_frac=self.initial_energy_frac,
             preview=PreviewParams(steps=self.preview_steps, noise=self.preview_noise,
@@ -220,7 +224,8 @@ def readme(summaries: Sequence[BagSummary]) -> str:
         README_TITLE,
         '',
         'Written by `make bags` (`hev-ems bags regenerate bags/`); do not edit by hand. Each bag',
-        'is one closed-loop drive of the default vehicle, recorded in process without DDS',
+        'is one closed-loop drive of the paper-style vehicle (`config/vehicle-paper.yaml`; the',
+        'default vehicle is its convex-map sibling), recorded in process without DDS',
         '(`closed_loop.drive`, the same messages as the two nodes in lock-step) with a virtual',
         'clock: solve times read 0 and the time budget never binds, so a rerun writes the same',
         'bytes. A bag is a rosbag2 MCAP file (Jazzy layout, zstd chunks) with every input and',

@@ -19,6 +19,9 @@ import yaml
 from hev_ems.errors import ConfigError
 
 DEFAULT_VEHICLE_FILE = 'vehicle.yaml'
+"""The default vehicle: convex loss maps and a start cost (issue 11)."""
+PAPER_VEHICLE_FILE = 'vehicle-paper.yaml'
+"""The same car in the paper's model: one Willans line, constant efficiencies, free starts."""
 
 MIN_CAPACITY_J = 3.6e4
 """Smallest usable battery capacity [J] (10 Wh)."""

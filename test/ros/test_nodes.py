@@ -248,11 +248,18 @@ def test_no_input_lost_at_the_control_rate(graph) -> None:  # noqa: ANN001
 
 
 def test_closed_loop_with_the_bus_node() -> None:
-    """Supervisor and bus over DDS, lock-step over the first ECE-15: deterministic totals."""
+    """Supervisor and bus over DDS, lock-step over the first ECE-15: deterministic totals.
+
+    On the paper-style car, which burns fuel on ECE-15 (the default car drives it on the battery
+    alone, so two runs of 0 g would agree whatever happened).
+    """
+    from hev_ems.powertrain.config import PAPER_VEHICLE_FILE, default_config_path
+
+    paper = Parameter('vehicle_config', value=str(default_config_path(PAPER_VEHICLE_FILE)))
     results = []
     for _ in range(2):
-        sup = SupervisorNode(parameter_overrides=[Parameter('use_sim_time', value=True)])
-        sim = VehicleSimNode(parameter_overrides=[Parameter('cycle', value='ece15')])
+        sup = SupervisorNode(parameter_overrides=[Parameter('use_sim_time', value=True), paper])
+        sim = VehicleSimNode(parameter_overrides=[Parameter('cycle', value='ece15'), paper])
         executor, _ = spin_in_background(sup, sim)
         try:
             assert sim.wait_for_supervisor(WAIT_S)
