@@ -418,6 +418,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from hev_ems.backends.fast import FastBackend
     from hev_ems.backends.highs import HighsBackend
     from hev_ems.powertrain.model import step_maps
+    from hev_ems.problems import FinalEnergy
     from hev_ems.report import fuel_l_per_100km, fuel_mass_g
 
     setup = setup_from(args)
@@ -444,6 +445,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     maps = step_maps(vehicle, setup.cycle)
     offline = tblp(maps, FastBackend(), **bounds)
     milp = solve_milp(maps, HighsBackend(time_limit_s=args.milp_time_limit), **bounds)
+    # The fair comparison for a drive that ends off its start: an offline plan that ends where
+    # the drive did (a trajectory, plant-checked; with start costs a price on the difference
+    # is no bound, since the fuel is not linear in the final energy).
+    at_end = tblp(maps, FastBackend(), final_energy=FinalEnergy.EXACT,
+                  **(bounds | {'target_energy_j': total.final_energy_j}))
+    at_end_j = at_end.fuel_j if _is_trajectory(at_end) else math.nan
     distance = setup.cycle.distance_m
     corrected = fuel_at_target_j(total.fuel_j, total.final_energy_j, e0,
                                  energy_price(offline.thresholds))
@@ -460,6 +467,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         'milp_gap': milp.mip_gap,
         'gap_to_milp_pct': _gap_pct(total.fuel_j, milp.fuel_j),
         'gap_to_milp_corrected_pct': _gap_pct(corrected, milp.fuel_j),
+        'tblp_at_final_battery_fuel_g': fuel_mass_g(at_end_j, vehicle),
+        'gap_to_tblp_at_final_battery_pct': _gap_pct(total.fuel_j, at_end_j),
         'solve_time_p50_s': stats['solve_time_p50_s'],
         'solve_time_p99_s': stats['solve_time_p99_s'],
         'solve_time_max_s': stats['solve_time_max_s'],
@@ -494,8 +503,21 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _gap_pct(fuel_j: float, reference_j: float) -> float:
-    """Fuel above the reference [%]; NaN (JSON null) without a positive reference."""
+    """Fuel above the reference [%].
+
+    0 where both burn nothing (a drive on the battery alone); NaN (JSON null) without a positive
+    reference otherwise.
+    """
+    if reference_j == 0.0 and fuel_j == 0.0:
+        return 0.0
     return (fuel_j / reference_j - 1.0) * 100.0 if reference_j > 0.0 else math.nan
+
+
+def _is_trajectory(result: Any) -> bool:
+    """A plan that the exact plant drives, meeting the request (not a relaxation's bound)."""
+    check = result.plant_check
+    return bool(result.ok and check is not None and check.ok
+                and result.slack_j <= SLACK_TOLERANCE_J)
 
 
 def _table(r: dict[str, Any]) -> str:
@@ -518,6 +540,11 @@ def _table(r: dict[str, Any]) -> str:
         row('gap to the MILP', f'{r["gap_to_milp_pct"]:+.2f} % '
                                f'({r["gap_to_milp_corrected_pct"]:+.2f} % with the final battery '
                                'valued at the offline price)'),
+        row('gap at the same final battery',
+            f'{r["gap_to_tblp_at_final_battery_pct"]:+.2f} % (to offline TB-LP, '
+            f'{r["tblp_at_final_battery_fuel_g"]:.1f} g, ending where the drive did)'
+            if math.isfinite(r['gap_to_tblp_at_final_battery_pct'])
+            else 'none (offline TB-LP found no plan that ends where the drive did)'),
         row('solve time p50 / p99 / max', f'{1e3 * r["solve_time_p50_s"]:.2f} / '
                                           f'{1e3 * r["solve_time_p99_s"]:.2f} / '
                                           f'{1e3 * r["solve_time_max_s"]:.2f} ms'),

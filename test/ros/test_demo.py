@@ -32,9 +32,12 @@ def test_demo_json_over_dds(tmp_path: Path) -> None:
     assert set(data) >= DEMO_KEYS
     assert data['deadline_misses'] == 0 and data['fallbacks'] == 0
     assert data['unmet_energy_j'] < 1e-3
-    # The default price mode ends near, not at, the start: compare at the MILP's final energy.
-    assert data['milp_fuel_g'] <= data['closed_loop_fuel_corrected_g'] * (1.0 + 1e-3)
-    assert data['final_battery_frac'] == pytest.approx(0.5, abs=0.02)
+    # The price mode ends off the start (on the default car ECE-15 runs on the battery alone,
+    # as its optimum from 0.5 to a free end does), so the demo compares the drive with offline
+    # TB-LP ending where it did. TB-LP is within 0.3 % of the MILP on the built-in cycles
+    # (make bench), so no drive can be more than that below it.
+    assert 0.2 <= data['final_battery_frac'] <= 0.8
+    assert -0.3 <= data['gap_to_tblp_at_final_battery_pct'] <= 2.0
     assert Path(data['png']).stat().st_size > 0
     # the summary file is named after the cycle, as the figure, and holds what was printed
     assert data['json'] == str(tmp_path / 'ece-15-demo.json')
