@@ -85,6 +85,13 @@ def _milp_at(maps: Any, cap: float, base: SupervisorParams, final_energy_j: floa
     return cache[key]
 
 
+def _borrowed_j(energy_j: Any, window: dict[str, float]) -> float:
+    """Energy a drive took beyond its window [J]: above E_max, and below E_min."""
+    e = np.asarray(energy_j)
+    return (max(0.0, float(e.max()) - window['max_energy_j'])
+            + max(0.0, window['min_energy_j'] - float(e.min())))
+
+
 def _gap_pct(fuel_j: float, reference_j: float) -> float:
     """Fuel above the reference [%]; a drive that burns nothing, like its reference, is 0."""
     if reference_j == 0.0:
@@ -118,8 +125,12 @@ def terminal_table(cycles: tuple[str, ...],
 
         def row(method: str, h: int, seed: int, fuel_j: float, end_j: float, *,
                 _name: str = name, _maps: Any = maps, _cache: dict[float, Any] = cache,
-                **extra: Any) -> dict[str, Any]:
-            milp, ref = _milp_at(_maps, cap, base, end_j, _cache, milp_time_limit_s)
+                borrowed_j: float = 0.0, **extra: Any) -> dict[str, Any]:
+            # A drive that passed its window by a hair (the plant's tolerance, e.g. 0.03 J
+            # above E_max) may end where no plan inside the window can: the reference ends
+            # that much lower.
+            milp, ref = _milp_at(_maps, cap, base, end_j - borrowed_j, _cache,
+                                 milp_time_limit_s)
             out = {'cycle': _name, 'method': method, 'horizon_steps': h, 'seed': seed,
                    'fuel_mj': fuel_j / 1e6, 'milp_fuel_mj': milp.fuel_j / 1e6,
                    'reference_fuel_mj': ref / 1e6,
@@ -143,6 +154,7 @@ def terminal_table(cycles: tuple[str, ...],
                     res = drive(setup)
                     t = np.asarray(res.solve_times_s)
                     rows.append(row(mode, h, seed, res.fuel_j, res.final_energy_j,
+                                    borrowed_j=_borrowed_j(res.battery_energy_j, window),
                                     fallbacks=res.fallbacks,
                                     deadline_misses=res.deadline_misses + res.missed_deadlines,
                                     p50_ms=1e3 * float(np.median(t)),
@@ -151,6 +163,7 @@ def terminal_table(cycles: tuple[str, ...],
             strategy='ecms'), preview=PreviewParams(steps=30, noise=NOISE, seed=0))
         res = drive(setup)
         rows.append(row('ecms-adaptive', 0, 0, res.fuel_j, res.final_energy_j,
+                        borrowed_j=_borrowed_j(res.battery_energy_j, window),
                         fallbacks=res.fallbacks, deadline_misses=res.deadline_misses))
         factor = best_constant_factor(maps, **window)
         const = ecms(maps, options=EcmsOptions(mode='constant', factor=factor), **window)

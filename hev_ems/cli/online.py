@@ -418,6 +418,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from hev_ems.backends.fast import FastBackend
     from hev_ems.backends.highs import HighsBackend
     from hev_ems.powertrain.model import step_maps
+    from hev_ems.powertrain.plant_check import ENERGY_TOLERANCE_J
     from hev_ems.problems import FinalEnergy
     from hev_ems.report import fuel_l_per_100km, fuel_mass_g
 
@@ -448,9 +449,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
     # The fair comparison for a drive that ends off its start: an offline plan that ends where
     # the drive did (a trajectory, plant-checked; with start costs a price on the difference
     # is no bound, since the fuel is not linear in the final energy).
-    at_end = tblp(maps, FastBackend(), final_energy=FinalEnergy.EXACT,
-                  **(bounds | {'target_energy_j': total.final_energy_j}))
-    at_end_j = at_end.fuel_j if _is_trajectory(at_end) else math.nan
+    # The plant lets a drive pass its window by ENERGY_TOLERANCE_J; one that did so just
+    # before its end may end where no plan inside the window can, so that much lower counts.
+    at_end_j = math.nan
+    for below_j in (0.0, ENERGY_TOLERANCE_J):
+        at_end = tblp(maps, FastBackend(), final_energy=FinalEnergy.EXACT,
+                      **(bounds | {'target_energy_j': total.final_energy_j - below_j}))
+        if _is_trajectory(at_end):
+            at_end_j = at_end.fuel_j
+            break
     distance = setup.cycle.distance_m
     corrected = fuel_at_target_j(total.fuel_j, total.final_energy_j, e0,
                                  energy_price(offline.thresholds))
