@@ -16,17 +16,20 @@ hev_ems_supervisor:
     # Price mode: each horizon's final energy is valued at lambda [J fuel / J battery]:
     # lambda = filtered base + K_p e + K_i integral(e), e = (E_ref - E_b) / capacity,
     # E_ref = target - price_kinetic_weight x kinetic energy (hev_ems/online/price.py).
-    # price_default: the multiplier of NEDC's charge-sustaining offline optimum (MILP, window
-    # [0.2, 0.8], 0.5 -> 0.5): a constant lambda of 3.00 ends NEDC at 0.42, 3.05 at 0.59.
+    # price_default: the multiplier of NEDC's charge-sustaining offline optimum (window
+    # [0.2, 0.8], 0.5 -> 0.5): 3.05 on the default car, 3.03 on the paper-style one (where a
+    # constant lambda of 3.00 ends NEDC at 0.42, 3.05 at 0.59).
+    # K_p 1 and the end credit 1 since 2026-12-24, with the convex default car (K_p 2, credit 0
+    # before; README, "Online: the price terminal condition").
     price_default: 3.0          # lambda_0 [-]
-    price_gain_p: 2.0           # K_p [-]
+    price_gain_p: 1.0           # K_p [-]
     price_gain_i: 0.003         # K_i [1/s]
     price_gain_cubic: 0.0       # K_3 on e^3 [-] (300: closer to target_frac, more fuel; README)
     price_time_constant_s: 600.0  # tau of the preview-price filter [s]
     price_preview_weight: 1.0   # w: weight of the horizon's relaxed-LP price in the base [-]
     price_preview_time_s: 120.0 # T_w: a preview of T s weighs w T^4 / (T^4 + T_w^4) [s]
     price_kinetic_weight: 0.5   # share of the kinetic energy expected back by braking [-]
-    price_end_credit: 0.0       # start cost only: a run paying at a full horizon's end counts
+    price_end_credit: 1.0       # start cost only: a run paying at a full horizon's end counts
                                 # as lasting as long again (its extra gain <= one start) [-]
     k_eps: 100.0                # slack penalty k_eps, Eq. (36) [J/J]
     backend: fast               # fast | highs

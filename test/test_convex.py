@@ -347,4 +347,3 @@ def test_supervisor_gives_the_end_credit_only_to_full_horizons(convex: VehiclePa
                          power_request_w=maps.power_request_w[sl],
                          battery_energy_j=0.5 * car.battery.energy_capacity_j))
         assert seen[-1].get('end_credit') == credit, (car.name, steps)
-    assert SupervisorParams().price_end_credit == 0.0  # opt-in: the shipped behaviour stays

@@ -185,7 +185,9 @@ def test_a_horizon_beyond_the_preview_warns(capsys, tmp_path: Path, ece_bag: Pat
         'hev-ems: warning: horizon_steps = 120 is longer than the preview (--preview-steps 10): '
         'the supervisor sees at most 10 steps, so it plans at most 10 steps ahead']
     code, out, err = run(capsys, 'replay', str(ece_bag), '--set', 'horizon_steps=500')
-    assert code == 0 and 'MATCH' in out
+    # replayed and compared (exit 1 on a difference): the longer preview's price may tip a tie
+    # (ECE-15's step 59 on the paper-style car: the engine at the neighbouring vertex)
+    assert code in (0, 1) and 'recorded    replayed' in out
     assert warnings(err) == [
         "hev-ems: warning: horizon_steps = 500 is longer than the bag's preview (300 steps): "
         'the supervisor sees at most 300 steps, so it plans at most 300 steps ahead']

@@ -184,14 +184,14 @@ class SupervisorParams:
     target_frac: float = 0.5
     reference_time_constant_s: float = 600.0
     price_default: float = DEFAULT_PRICE
-    price_gain_p: float = 2.0
+    price_gain_p: float = 1.0
     price_gain_i: float = 0.003
     price_gain_cubic: float = 0.0
     price_time_constant_s: float = 600.0
     price_preview_weight: float = 1.0
     price_preview_time_s: float = 120.0
     price_kinetic_weight: float = 0.5
-    price_end_credit: float = 0.0
+    price_end_credit: float = 1.0
     k_eps: float = DEFAULT_SLACK_PENALTY
     backend: str = 'fast'
     strategy: str = 'tblp'
