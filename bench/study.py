@@ -9,6 +9,9 @@ Run: ``.venv/bin/python bench/study.py [--quick] [--json FILE]``. Never fails on
    LocalCluster, side by side, median of the repeats (cluster start-up timed apart).
 3. Dask's overhead against a plain in-process loop over the same batches (1 worker).
 4. Cases per second per method (tblp, ecms, dp, milp) on NEDC, 2 workers.
+
+Every case varies the paper-style car (``config/vehicle-paper.yaml``), as issue 13 measured
+it; a case of the convex default costs about ten times as much (TB-LP on NEDC: bench/convex.py).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ sys.path.insert(0, str(ROOT))
 import psutil  # noqa: E402
 
 from hev_ems.platform_info import cpu_model  # noqa: E402
+from hev_ems.powertrain.config import PAPER_VEHICLE_FILE, default_config_path  # noqa: E402
 from hev_ems.study.cases import make_batches, run_batch  # noqa: E402
 from hev_ems.study.engine import Engine, EngineOptions  # noqa: E402
 from hev_ems.study.runner import batch_size, run_study  # noqa: E402
@@ -41,7 +45,8 @@ def grid_spec(n_cap: int, n_motor: int, n_target: int, method: str = 'tblp') -> 
     motors = [round(15e3 + i * 25e3 / max(1, n_motor - 1)) for i in range(n_motor)]
     targets = [round(0.4 + i * 0.2 / max(1, n_target - 1), 6) for i in range(n_target)]
     return {'cycles': ['nedc'], 'methods': [method],
-            'vehicle': {'vary': {'battery.energy_capacity_j': caps,
+            'vehicle': {'base': str(default_config_path(PAPER_VEHICLE_FILE)),
+                        'vary': {'battery.energy_capacity_j': caps,
                                  'motor.max_power_w': motors}},
             'battery': {'start': 0.5, 'target': targets}}
 
