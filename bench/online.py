@@ -208,6 +208,12 @@ def closed_loop(horizons: tuple[int, ...], strategy: str = 'tblp',
         res = drive(setup)
         wall = time.perf_counter() - started
         t = np.asarray(res.solve_times_s)
+        # the fair reference of a drive that ends off 0.5: offline TB-LP ending where it did
+        end_j = res.final_energy_j - _borrowed_j(res.battery_energy_j, bounds)
+        at_end = tblp(maps, FastBackend(), final_energy=FinalEnergy.EXACT,
+                      **(bounds | {'target_energy_j': end_j}))
+        at_end_ok = (at_end.ok and at_end.plant_check is not None and at_end.plant_check.ok
+                     and at_end.slack_j <= 1.0)
         rows.append({
             'strategy': strategy,
             'horizon_steps': h,
@@ -221,6 +227,8 @@ def closed_loop(horizons: tuple[int, ...], strategy: str = 'tblp',
             'fuel_mj': res.fuel_j / 1e6,
             'milp_fuel_mj': milp.fuel_j / 1e6,
             'gap_to_milp_pct': (res.fuel_j / milp.fuel_j - 1) * 100,
+            'tblp_at_end_fuel_mj': at_end.fuel_j / 1e6 if at_end_ok else math.nan,
+            'gap_at_end_pct': _gap_pct(res.fuel_j, at_end.fuel_j) if at_end_ok else math.nan,
             'final_battery_frac': res.final_energy_frac,
             'wall_s': wall,
         })
@@ -287,7 +295,9 @@ def main() -> int:
         med = walls[len(walls) // 2]
         print(f'demo over DDS (hev-ems demo, NEDC, {len(runs)} run(s)): wall time median '
               f'{med:.1f} s, of which the closed loop {loops[len(loops) // 2]:.1f} s '
-              f'(goal: under 60 s); gap to MILP {runs[0][2]["gap_to_milp_pct"]:+.2f} %, '
+              f'(goal: under 60 s); gap to MILP {runs[0][2]["gap_to_milp_pct"]:+.2f} % (at the '
+              f'final battery {runs[0][2]["final_battery_frac"]:.4f}: '
+              f'{runs[0][2]["gap_to_tblp_at_final_battery_pct"]:+.2f} %), '
               f'p99 {1e3 * runs[0][2]["solve_time_p99_s"]:.2f} ms, '
               f'misses {runs[0][2]["deadline_misses"]}')
         report['demo'] = [r[2] for r in runs]
@@ -299,7 +309,8 @@ def main() -> int:
 def print_closed_loop(rows: list[dict[str, Any]]) -> None:
     """The closed loops of one vehicle as a table."""
     head = (f'{"strategy":<9}{"H":>5}{"p50 ms":>9}{"p99 ms":>9}{"max ms":>9}{"misses":>8}'
-            f'{"fallb.":>8}{"LP/step":>9}{"fuel MJ":>9}{"vs MILP":>10}{"E_end":>8}{"wall s":>8}')
+            f'{"fallb.":>8}{"LP/step":>9}{"fuel MJ":>9}{"vs MILP":>10}{"E_end":>8}'
+            f'{"at E_end":>10}{"wall s":>8}')
     print(head)
     print('-' * len(head))
     for r in rows:
@@ -307,8 +318,9 @@ def print_closed_loop(rows: list[dict[str, Any]]) -> None:
               f'{r["solve_p99_ms"]:>9.2f}{r["solve_max_ms"]:>9.2f}{r["deadline_misses"]:>8}'
               f'{r["fallbacks"]:>8}{r["lp_per_step"]:>9.1f}{r["fuel_mj"]:>9.4f}'
               f'{r["gap_to_milp_pct"]:>+9.2f}%{r["final_battery_frac"]:>8.4f}'
-              f'{r["wall_s"]:>8.1f}')
-    print(f'MILP optimum on the same window: {rows[0]["milp_fuel_mj"]:.4f} MJ. Goals (issue 3): '
+              f'{r["gap_at_end_pct"]:>+9.2f}%{r["wall_s"]:>8.1f}')
+    print(f'MILP optimum on the same window (0.5 to 0.5): {rows[0]["milp_fuel_mj"]:.4f} MJ; '
+          '"at E_end": against offline TB-LP ending where the drive did. Goals (issue 3): '
           'p99 <= 100 ms and 0 misses at H = 120; fuel within +3 % at H = 120.')
 
 
