@@ -184,10 +184,12 @@ def plot_closed_loop(
     capacity_j: float,
     bounds_frac: tuple[float, float],
     title: str,
+    end_reference_energy_j: np.ndarray | None = None,
 ) -> Path:
     """A closed-loop run: speed, engine, motor, battery, and solve time against the budget.
 
-    The battery panel also shows the offline optimum's trajectory when given.
+    The battery panel also shows the offline optimum's trajectory when given, and the offline
+    plan that ends where the drive ended (``end_reference_energy_j``).
     """
     n = np.asarray(engine_on).size
     t = np.arange(n) * time_step_s
@@ -207,10 +209,14 @@ def plot_closed_loop(
         tr = np.arange(np.asarray(reference_energy_j).size) * time_step_s
         axes[3].plot(tr, np.asarray(reference_energy_j) / capacity_j, color='k', ls='--',
                      lw=1, label='offline MILP')
+    if end_reference_energy_j is not None:
+        tr = np.arange(np.asarray(end_reference_energy_j).size) * time_step_s
+        axes[3].plot(tr, np.asarray(end_reference_energy_j) / capacity_j, color='tab:orange',
+                     ls=':', lw=1.2, label='offline TB-LP ending where the drive did')
     for frac in bounds_frac:
         axes[3].axhline(frac, color='gray', ls='-.', lw=1)
     axes[3].set_ylabel('E_b / capacity [-]')
-    axes[3].legend(loc='lower left', fontsize=8)
+    axes[3].legend(loc='best', fontsize=8)
     st = np.asarray(solve_time_s) * 1e3
     axes[4].plot(np.arange(st.size) * time_step_s, st, '.', ms=2, color='tab:purple')
     axes[4].axhline(time_budget_s * 1e3, color='tab:red', ls='--', lw=1, label='budget')

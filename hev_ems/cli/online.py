@@ -451,12 +451,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     # is no bound, since the fuel is not linear in the final energy).
     # The plant lets a drive pass its window by ENERGY_TOLERANCE_J; one that did so just
     # before its end may end where no plan inside the window can, so that much lower counts.
-    at_end_j = math.nan
+    at_end_j, at_end_energy_j = math.nan, None
     for below_j in (0.0, ENERGY_TOLERANCE_J):
         at_end = tblp(maps, FastBackend(), final_energy=FinalEnergy.EXACT,
                       **(bounds | {'target_energy_j': total.final_energy_j - below_j}))
         if _is_trajectory(at_end):
-            at_end_j = at_end.fuel_j
+            at_end_j, at_end_energy_j = at_end.fuel_j, at_end.values['battery_energy_j']
             break
     distance = setup.cycle.distance_m
     corrected = fuel_at_target_j(total.fuel_j, total.final_energy_j, e0,
@@ -497,7 +497,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     report['png'] = str(png)
     report['json'] = str(out / f'{stem}-demo.json')
     with OutputSet(out) as files:
-        _plot(files.path(png.name), setup, collector, maps, milp, report, total)
+        _plot(files.path(png.name), setup, collector, maps, milp, report, total,
+              at_end_energy_j)
         write_json(files.path(f'{stem}-demo.json'), report)
     if args.json:
         print_json(report)
@@ -570,8 +571,10 @@ def _table(r: dict[str, Any]) -> str:
 
 
 def _plot(path: Path, setup: DriveSetup, collector: _Collector, maps: Any, milp: Any,
-          report: dict[str, Any], total: Any) -> Path:
+          report: dict[str, Any], total: Any, at_end_energy_j: Any = None) -> Path:
     """The demo's figure: the setpoints the bus applied in each step, not the answers in order.
+
+    ``at_end_energy_j``: the battery of the offline plan that ends where the drive ended.
 
     A step the supervisor did not answer in time ran on held (or default) setpoints, and its
     late answer was never applied: drawn in answer order, 53 answers of 195 steps filled the
@@ -602,5 +605,9 @@ def _plot(path: Path, setup: DriveSetup, collector: _Collector, maps: Any, milp:
         capacity_j=cap,
         bounds_frac=(setup.params.min_energy_frac, setup.params.max_energy_frac),
         title=(f'{setup.cycle.name} closed loop: {report["closed_loop_fuel_g"]:.1f} g, '
-               f'{report["gap_to_milp_pct"]:+.2f} % vs MILP'),
+               f'{report["gap_to_milp_pct"]:+.2f} % vs the MILP from '
+               f'{setup.initial_energy_frac:.2f} to {setup.initial_energy_frac:.2f}, '
+               f'{report["gap_to_tblp_at_final_battery_pct"]:+.2f} % vs offline TB-LP ending at '
+               f'{total.final_energy_frac:.3f}'),
+        end_reference_energy_j=at_end_energy_j,
     )
