@@ -406,10 +406,16 @@ def test_demo_figure_draws_the_applied_setpoints_of_every_step(monkeypatch) -> N
                             engine_on=(False, True, True, True, False),
                             motor_power_w=(0.0, 1.0, 1.0, 2.0, 0.0))
     milp = SimpleNamespace(has_solution=False, values={})
-    report = {'closed_loop_fuel_g': 1.0, 'gap_to_milp_pct': 0.0}
+    report = {'closed_loop_fuel_g': 1.0, 'gap_to_milp_pct': 0.0, 'initial_battery_frac': 0.5,
+              'final_battery_frac': 0.5, 'gap_to_tblp_at_final_battery_pct': float('nan')}
     online._plot(Path('x.png'), setup, collector, maps, milp, report, total)  # type: ignore[arg-type]
     assert drawn['engine_on'].tolist() == [False, True, True, True, False]
     assert drawn['motor_power_w'].tolist() == [0.0, 1.0, 1.0, 2.0, 0.0]
     # each solve time at its step, nothing where no answer came
     assert np.isnan(drawn['solve_time_s'][[1, 2, 4]]).all()
     assert drawn['solve_time_s'][[0, 3]].tolist() == [0.004, 0.005]
+    # no offline plan ending where the drive did: the title names the MILP's gap only
+    assert drawn['title'] == 'ECE-15 closed loop: 1.0 g, +0.00 % vs the MILP from 0.50 to 0.50'
+    assert online._title('NEDC', report | {'gap_to_tblp_at_final_battery_pct': 0.18,
+                                           'final_battery_frac': 0.7751}).endswith(
+        ', +0.18 % vs offline TB-LP ending at 0.775')

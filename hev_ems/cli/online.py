@@ -570,6 +570,17 @@ def _table(r: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+def _title(cycle: str, r: dict[str, Any]) -> str:
+    """The demo figure's title: the fuel and both gaps of the report."""
+    start = r['initial_battery_frac']
+    title = (f'{cycle} closed loop: {r["closed_loop_fuel_g"]:.1f} g, '
+             f'{r["gap_to_milp_pct"]:+.2f} % vs the MILP from {start:.2f} to {start:.2f}')
+    if math.isfinite(r['gap_to_tblp_at_final_battery_pct']):
+        title += (f', {r["gap_to_tblp_at_final_battery_pct"]:+.2f} % vs offline TB-LP ending at '
+                  f'{r["final_battery_frac"]:.3f}')
+    return title
+
+
 def _plot(path: Path, setup: DriveSetup, collector: _Collector, maps: Any, milp: Any,
           report: dict[str, Any], total: Any, at_end_energy_j: Any = None) -> Path:
     """The demo's figure: the setpoints the bus applied in each step, not the answers in order.
@@ -604,10 +615,6 @@ def _plot(path: Path, setup: DriveSetup, collector: _Collector, maps: Any, milp:
         time_budget_s=setup.params.time_budget_s,
         capacity_j=cap,
         bounds_frac=(setup.params.min_energy_frac, setup.params.max_energy_frac),
-        title=(f'{setup.cycle.name} closed loop: {report["closed_loop_fuel_g"]:.1f} g, '
-               f'{report["gap_to_milp_pct"]:+.2f} % vs the MILP from '
-               f'{setup.initial_energy_frac:.2f} to {setup.initial_energy_frac:.2f}, '
-               f'{report["gap_to_tblp_at_final_battery_pct"]:+.2f} % vs offline TB-LP ending at '
-               f'{total.final_energy_frac:.3f}'),
+        title=_title(setup.cycle.name, report),
         end_reference_energy_j=at_end_energy_j,
     )
