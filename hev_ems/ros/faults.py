@@ -525,12 +525,30 @@ def heartbeat_rate(workdir: Path, seconds: float = 3.0, rate_hz: float = 1.0) ->
     }
 
 
+def bag_vehicle_file(bag: Path, workdir: Path) -> Path:
+    """The vehicle a bag recorded, as a file for a supervisor's ``vehicle_config``.
+
+    A played bag should meet a supervisor of its own car: the committed bags drive the
+    paper-style car, and the default car's first solves (its tables) are slower, which at 20x
+    real time cost answered steps.
+    """
+    from hev_ems.bag import BagReader
+    from hev_ems.bag.recorder import METADATA_NAME
+    from hev_ems.online.closed_loop import DriveSetup
+
+    setup = DriveSetup.from_metadata(BagReader(bag).metadata()[METADATA_NAME])
+    path = workdir / f'{bag.stem}-vehicle.yaml'
+    path.write_text(json.dumps(setup.vehicle.to_dict()), encoding='utf-8')  # JSON is YAML
+    return path
+
+
 def bag_loop(workdir: Path, bag: Path, loops: int = 2, rate: float = 20.0) -> dict[str, Any]:
-    """``hev-ems play --loop`` against a supervisor: /clock jumps back at every new pass."""
+    """``hev-ems play --loop`` against a supervisor of the bag's car: /clock jumps back."""
     started = time.monotonic()
     with harness() as h:
         # Steps come 1 / rate apart: the step window must be shorter (see inputs.py, rule 5).
-        sup = supervisor(workdir, 'sup-loop', input_sync_window_s=0.01)
+        sup = supervisor(workdir, 'sup-loop', input_sync_window_s=0.01,
+                         vehicle_config=str(bag_vehicle_file(bag, workdir)))
         wait_until(h.subscribed, WAIT_S, 'the supervisor')
         play = Proc([sys.executable, '-m', 'hev_ems.cli', 'play', str(bag), '--rate', f'{rate:g}',
                      '--loop', str(loops)], workdir / 'play-loop.log')

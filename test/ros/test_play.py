@@ -44,8 +44,10 @@ def test_play_clock_variants_and_loop(tmp_path: Path, short_bag: Path,
         # 2 s of sim time (the default input age limit) are 100 ms of wall time, which a loaded
         # machine can exceed; staleness has tests of its own. (At 40x, a 10 ms window and the
         # default age limit, one CI run lost a step of the play with the bag's /clock.)
+        # The bag's own car (the paper-style one) answers the bag's steps.
         sup = faults.supervisor(tmp_path, 'sup-play', input_sync_window_s=0.02,
-                                max_input_age_s=60.0)
+                                max_input_age_s=60.0,
+                                vehicle_config=str(faults.bag_vehicle_file(short_bag, tmp_path)))
         faults.wait_until(h.subscribed, faults.WAIT_S, 'the supervisor')
         # Each play is a new DDS participant, which the supervisor discovers 0.2-3 s late on
         # this machine: wait as long as the other fault tests do (returns as soon as matched).
