@@ -212,8 +212,7 @@ def closed_loop(horizons: tuple[int, ...], strategy: str = 'tblp',
         end_j = res.final_energy_j - _borrowed_j(res.battery_energy_j, bounds)
         at_end = tblp(maps, FastBackend(), final_energy=FinalEnergy.EXACT,
                       **(bounds | {'target_energy_j': end_j}))
-        at_end_ok = (at_end.ok and at_end.plant_check is not None and at_end.plant_check.ok
-                     and at_end.slack_j <= 1.0)
+        at_end_ok = at_end.is_trajectory(slack_tolerance_j=1.0)  # as _milp_at's references
         rows.append({
             'strategy': strategy,
             'horizon_steps': h,

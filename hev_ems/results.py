@@ -104,6 +104,15 @@ class StrategyResult:
         """Whether trajectories are available (possibly not optimal)."""
         return bool(self.values)
 
+    def is_trajectory(self, slack_tolerance_j: float = SLACK_TOLERANCE_J) -> bool:
+        """Whether this is a plan a vehicle drives (a relaxation, a bound, never is).
+
+        Optimal, through the exact plant's check, and meeting the request up to
+        ``slack_tolerance_j`` [J].
+        """
+        check = self.plant_check
+        return self.ok and check is not None and check.ok and self.slack_j <= slack_tolerance_j
+
     @property
     def fuel_j(self) -> float:
         """Fuel energy sum P_f Ts and the start fuel of every engine start [J]."""

@@ -387,3 +387,16 @@ def test_a_drive_started_on_an_empty_battery_stays_physical() -> None:
                               initial_energy_frac=0.0))
     assert min(result.battery_energy_j) >= 0.0  # it was -10.8 kJ before the bus's limits
     assert result.unmet_energy_j > 1e3
+
+
+def test_a_trajectory_is_a_plan_the_plant_drives_and_a_relaxation_never_is(
+        ece_maps, capacity: float) -> None:  # noqa: ANN001
+    from hev_ems.algorithms.reference import solve_relaxed
+
+    b = _bounds(capacity, 0.5, 0.5)
+    plan = tblp(ece_maps, FastBackend(), **b)
+    assert plan.is_trajectory()
+    assert not solve_relaxed(ece_maps, HighsBackend(), **b).is_trajectory()  # a bound
+    short = tblp(ece_maps, FastBackend(), **_bounds(capacity, 0.5, 1.0))  # needs slack
+    assert short.slack_j > 1.0 and not short.is_trajectory()
+    assert not short.is_trajectory(slack_tolerance_j=1.0)

@@ -455,7 +455,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     for below_j in (0.0, ENERGY_TOLERANCE_J):
         at_end = tblp(maps, FastBackend(), final_energy=FinalEnergy.EXACT,
                       **(bounds | {'target_energy_j': total.final_energy_j - below_j}))
-        if _is_trajectory(at_end):
+        if at_end.is_trajectory():
             at_end_j, at_end_energy_j = at_end.fuel_j, at_end.values['battery_energy_j']
             break
     distance = setup.cycle.distance_m
@@ -519,13 +519,6 @@ def _gap_pct(fuel_j: float, reference_j: float) -> float:
     if reference_j == 0.0 and fuel_j == 0.0:
         return 0.0
     return (fuel_j / reference_j - 1.0) * 100.0 if reference_j > 0.0 else math.nan
-
-
-def _is_trajectory(result: Any) -> bool:
-    """A plan that the exact plant drives, meeting the request (not a relaxation's bound)."""
-    check = result.plant_check
-    return bool(result.ok and check is not None and check.ok
-                and result.slack_j <= SLACK_TOLERANCE_J)
 
 
 def _table(r: dict[str, Any]) -> str:
